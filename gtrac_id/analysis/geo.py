@@ -15,7 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["LocalFrame", "local_frame", "geodetic_to_enu"]
+__all__ = ["LocalFrame", "local_frame", "geodetic_to_enu", "antenna_to_rear_axle"]
 
 
 @lru_cache(maxsize=1)
@@ -145,3 +145,37 @@ def geodetic_to_enu(
         return np.full(n, np.nan), np.full(n, np.nan), None
     e, n_, _ = frame.to_enu(lat_deg, lon_deg)
     return e, n_, frame
+
+
+def antenna_to_rear_axle(
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    heading_deg: np.ndarray,
+    antenna_x_m: float,
+    antenna_y_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Remove the GNSS antenna's lever arm: the rear-axle centre's local position.
+
+    Parameters
+    ----------
+    x_m, y_m : array_like, shape (n,)
+        Antenna east and north in the local frame, metres.
+    heading_deg : array_like, shape (n,)
+        Vehicle heading, compass degrees (clockwise from north), as the dual-antenna
+        receiver sends it (PGN 127250).
+    antenna_x_m, antenna_y_m : float
+        Antenna ahead of and left of the rear-axle centre, metres (vehicle frame).
+
+    Returns
+    -------
+    x_m, y_m : ndarray, shape (n,)
+        Rear-axle centre east and north, metres; NaN where any input is NaN.
+    """
+    psi = np.radians(np.asarray(heading_deg, np.float64))
+    # Compass heading psi: forward unit vector is (sin psi, cos psi) in (east, north);
+    # left is forward rotated +90 deg counter-clockwise: (-cos psi, sin psi).
+    fwd_e, fwd_n = np.sin(psi), np.cos(psi)
+    left_e, left_n = -fwd_n, fwd_e
+    xr = np.asarray(x_m, np.float64) - antenna_x_m * fwd_e - antenna_y_m * left_e
+    yr = np.asarray(y_m, np.float64) - antenna_x_m * fwd_n - antenna_y_m * left_n
+    return xr, yr
