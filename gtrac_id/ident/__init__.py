@@ -1,0 +1,1 @@
+"""Identification: fit the built-in model's parameters to logs (CasADi multiple shooting)."""
