@@ -15,7 +15,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from gtrac_id.analysis.geo import LocalFrame
+from gtrac_id.analysis.geo import LocalFrame, preferred_fixes
 from gtrac_id.can.dbc import Database, load_database
 from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES
 from gtrac_id.can.io import detect_format, read_log
@@ -32,6 +32,11 @@ from gtrac_id.rows import (
     arrow_schema,
     empty_columns,
 )
+
+#: NMEA 2000 GNSS Position Data: full resolution and the altitude.
+GNSS_POSITION_PGN = 129029
+#: The position channels, taken from each GNSS epoch's best message when resampling.
+POSITION_CHANNELS = ("lat_deg", "lon_deg", "x_m", "y_m")
 
 __all__ = ["DecodeOptions", "ChannelStream", "ChannelRows", "decode", "decode_to_file", "parse_source_option"]
 
@@ -117,6 +122,7 @@ class ChannelStream:
 
     def _parts(self, messages: list[MessageSamples], n_frames: int) -> RowParts | None:
         parts = []
+        heights: list[tuple[np.ndarray, np.ndarray]] = []  # 129029 altitudes, for the frame's height
         for ms in messages:
             chans = channels_of_message(ms.pgn, ms.signals)
             if not chans:
@@ -131,16 +137,27 @@ class ChannelStream:
                 chans = {k: v[sel] for k, v in chans.items()}
             if t.size:
                 parts.append((t, ms.pgn, sa, fi, chans))
+                if ms.pgn == GNSS_POSITION_PGN and "Altitude" in ms.signals and self.frame is None:
+                    alt = np.asarray(ms.signals["Altitude"], np.float64)
+                    if want is not None:
+                        alt = alt[sel]
+                    heights.append((t, alt))
         if not parts:
             return None
-        self._add_xy(parts)
+        self._add_xy(parts, heights)
         for part in parts:
             for name, v in part[4].items():
                 self.samples[CHANNEL_INDEX[name]] += int(np.count_nonzero(np.isfinite(v)))
         return RowParts(parts, n_frames, self.pool)
 
-    def _add_xy(self, parts: list) -> None:
-        """Add x_m/y_m to the parts that carry positions (in place)."""
+    def _add_xy(self, parts: list, heights: list | None = None) -> None:
+        """Add x_m/y_m to the parts that carry positions (in place).
+
+        The frame's height is 129029's altitude at its first valid fix in the chunk that
+        sets the frame (0 where the log has no 129029 there): east and north are
+        computed at that height, since on the ellipsoid surface every distance of a
+        tractor at 500 m would come out 8e-5 short.
+        """
         with_pos = [p[4] for p in parts if "lat_deg" in p[4]]
         if not with_pos:
             return
@@ -158,7 +175,13 @@ class ChannelStream:
                         best = (t[i], chans["lat_deg"][i], chans["lon_deg"][i])
             if best is None:
                 return
-            self.frame = LocalFrame(float(best[1]), float(best[2]), 0.0)
+            height0 = 0.0
+            for t, alt in heights or ():
+                ok = np.flatnonzero(np.isfinite(alt))
+                if ok.size:
+                    height0 = float(alt[ok[np.argmin(t[ok])]])
+                    break
+            self.frame = LocalFrame(float(best[1]), float(best[2]), height0)
         for chans in with_pos:
             e, n, _ = self.frame.to_enu(chans["lat_deg"], chans["lon_deg"])
             chans["x_m"], chans["y_m"] = e, n
@@ -214,8 +237,27 @@ def decode(path: str | Path, *, rate_hz: float | None = None, options: DecodeOpt
         chunks = [c.to_numpy() for c in stream] or [empty_columns()]
         table = pd.DataFrame({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]})
     else:
-        table = pd.DataFrame(_resampled([c.samples() for c in stream], rate_hz))
+        table = pd.DataFrame(_resampled([_best_fix_samples(c) for c in stream], rate_hz))
     return table, stream.summary
+
+
+def _best_fix_samples(rows: ChannelRows) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """A chunk's finite samples per channel, positions from each epoch's best message only.
+
+    A receiver sends one fix in 129029 (full resolution), 129025 (1e-7 deg) and 65267;
+    on a uniform grid they would be mixed, so a fix that a better message of the same
+    epoch carries is dropped (:func:`gtrac_id.analysis.geo.preferred_fixes`).
+    """
+    samples = rows.samples()
+    if "lat_deg" in samples:
+        has = np.isfinite(rows.channel("lat_deg"))
+        keep = preferred_fixes(rows.time_s[has], rows.pgn[has])
+        for name in POSITION_CHANNELS:
+            if name in samples:
+                v = rows.channel(name)[has][keep]
+                ok = np.isfinite(v)
+                samples[name] = (rows.time_s[has][keep][ok], v[ok].copy())
+    return samples
 
 
 def _resampled(chunks: list[dict], rate_hz: float) -> dict[str, np.ndarray]:
@@ -280,7 +322,7 @@ def decode_to_file(
                 writer.put(parts)  # assembled, converted and written in the writer thread
         else:
             stream = ChannelStream(path, options, database)
-            table = _columns_to_arrow(_resampled([c.samples() for c in stream], rate_hz))
+            table = _columns_to_arrow(_resampled([_best_fix_samples(c) for c in stream], rate_hz))
             writer.put(table)
         writer.close()
     except BaseException:

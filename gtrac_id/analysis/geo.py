@@ -15,7 +15,24 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["LocalFrame", "local_frame", "geodetic_to_enu", "antenna_to_rear_axle"]
+__all__ = [
+    "LocalFrame",
+    "local_frame",
+    "parse_origin",
+    "geodetic_to_enu",
+    "antenna_to_rear_axle",
+    "POSITION_PGNS",
+    "POSITION_RESOLUTION_DEG",
+    "preferred_fixes",
+]
+
+#: The messages that carry a position, best first: 129029 GNSS Position Data (1e-16 deg,
+#: 1 Hz), 129025 Position Rapid Update (1e-7 deg, about 1.1 cm, 10 Hz), 65267 J1939
+#: Vehicle Position (1e-7 deg, 1 Hz).
+POSITION_PGNS: tuple[int, ...] = (129029, 129025, 65267)
+
+#: Resolution of latitude and longitude per position message, degrees.
+POSITION_RESOLUTION_DEG: dict[int, float] = {129029: 1e-16, 129025: 1e-7, 65267: 1e-7}
 
 
 @lru_cache(maxsize=1)
@@ -127,9 +144,23 @@ def local_frame(lat_deg: np.ndarray, lon_deg: np.ndarray, height_m: np.ndarray |
 
 
 def geodetic_to_enu(
-    lat_deg: np.ndarray, lon_deg: np.ndarray, frame: LocalFrame | None = None
+    lat_deg: np.ndarray,
+    lon_deg: np.ndarray,
+    frame: LocalFrame | None = None,
+    height_m: np.ndarray | float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, LocalFrame | None]:
     """East and north, metres, of a track about ``frame`` (default: its first valid fix).
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : array_like, shape (n,)
+        WGS84 latitude and longitude, degrees; NaN where missing.
+    frame : LocalFrame, optional
+        The reference point (e.g. :func:`parse_origin`); default the first valid fix
+        (at its height when ``height_m`` is given, else at height 0).
+    height_m : array_like, shape (n,) or float, optional
+        Ellipsoidal heights, m; default the frame's height.  Horizontal distances scale
+        with ``(R + h) / R``: a height 500 m off makes them 8e-5 too short or long.
 
     Returns
     -------
@@ -139,11 +170,12 @@ def geodetic_to_enu(
         The frame used (None if the track has no valid fix and none was given).
     """
     if frame is None:
-        frame = local_frame(lat_deg, lon_deg)
+        h = None if height_m is None else np.broadcast_to(np.asarray(height_m, np.float64), np.shape(lat_deg))
+        frame = local_frame(lat_deg, lon_deg, h)
     if frame is None:
         n = np.asarray(lat_deg).shape[0]
         return np.full(n, np.nan), np.full(n, np.nan), None
-    e, n_, _ = frame.to_enu(lat_deg, lon_deg)
+    e, n_, _ = frame.to_enu(lat_deg, lon_deg, height_m)
     return e, n_, frame
 
 
@@ -179,3 +211,72 @@ def antenna_to_rear_axle(
     xr = np.asarray(x_m, np.float64) - antenna_x_m * fwd_e - antenna_y_m * left_e
     yr = np.asarray(y_m, np.float64) - antenna_x_m * fwd_n - antenna_y_m * left_n
     return xr, yr
+
+
+def parse_origin(text: str) -> LocalFrame:
+    """A reference point the user gives, ``"LAT,LON"`` or ``"LAT,LON,HEIGHT"``.
+
+    Parameters
+    ----------
+    text : str
+        Latitude and longitude in WGS84 degrees, optional ellipsoidal height in metres.
+
+    Returns
+    -------
+    LocalFrame
+
+    Raises
+    ------
+    UsageError
+        When the text is not two or three numbers or the latitude/longitude are out of range.
+    """
+    from gtrac_id.errors import UsageError
+
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not all(np.isfinite(values)):
+        raise UsageError(f"origin {text!r}: expected LAT,LON or LAT,LON,HEIGHT in degrees and metres")
+    if not (-90.0 <= values[0] <= 90.0 and -180.0 <= values[1] <= 360.0):
+        raise UsageError(f"origin {text!r}: latitude must be in [-90, 90] and longitude in [-180, 360] degrees")
+    return LocalFrame(values[0], values[1], values[2] if len(values) == 3 else 0.0)
+
+
+def preferred_fixes(time_s: np.ndarray, pgn: np.ndarray, same_epoch_s: float = 0.05) -> np.ndarray:
+    """Which position samples to use: the best message of each GNSS epoch.
+
+    A receiver sends one fix several times: at full resolution in 129029 (1 Hz), rounded
+    to 1e-7 deg (about 1 cm) in 129025 (10 Hz) and 65267 (1 Hz).  A sample is dropped
+    when a sample of a better message (:data:`POSITION_PGNS`) lies within
+    ``same_epoch_s`` of it, so each epoch counts once, at its best resolution.  Samples
+    of other PGNs (or a table without PGNs) are all kept.
+
+    Parameters
+    ----------
+    time_s : array_like, shape (n,)
+        Sample times, s.
+    pgn : array_like, shape (n,)
+        The PGN of each sample.
+    same_epoch_s : float
+        Samples closer than this are one epoch, s (half the rapid-update period).
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
+    t = np.asarray(time_s, np.float64)
+    pgn = np.asarray(pgn)
+    keep = np.ones(t.shape, bool)
+    rank = {p: i for i, p in enumerate(POSITION_PGNS)}
+    for i, p in enumerate(POSITION_PGNS[1:], start=1):
+        mine = np.flatnonzero(pgn == p)
+        better = np.sort(t[np.isin(pgn, [q for q, r in rank.items() if r < i])])
+        if mine.size == 0 or better.size == 0:
+            continue
+        k = np.searchsorted(better, t[mine])
+        lo = np.abs(t[mine] - better[np.clip(k - 1, 0, better.size - 1)])
+        hi = np.abs(better[np.clip(k, 0, better.size - 1)] - t[mine])
+        keep[mine[np.minimum(lo, hi) < same_epoch_s]] = False
+    return keep
