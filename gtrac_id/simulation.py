@@ -23,7 +23,9 @@ __all__ = [
     "simulate_scenario",
     "scenario_run",
     "write_scenario_log",
+    "message_phase",
     "replay_commands",
+    "replay_inputs",
     "write_replay_log",
     "with_fixes",
 ]
@@ -168,9 +170,15 @@ def with_fixes(params, fixes: Mapping[str, float]):
     return dataclasses.replace(params, **dict(fixes)) if fixes else params
 
 
-def _log_samples(path: Path, pgns: tuple[int, ...]) -> dict[int, dict[str, np.ndarray]]:
-    """Every decoded sample of the given PGNs in a log: pgn -> {time_s, signals...}."""
+def _log_samples(path: Path, pgns: tuple[int, ...],
+                 timing: dict[int, list] | None = None) -> dict[int, dict[str, np.ndarray]]:
+    """Every decoded sample of the given PGNs in a log: pgn -> {time_s, signals...}.
+
+    ``timing``, if given, receives per PGN of the bus schedule the sample times (epoch s)
+    sent from that message's scheduled source address, as a list of arrays.
+    """
     from gtrac_id.can.dbc import load_database
+    from gtrac_id.can.encode import BUS_SCHEDULE
     from gtrac_id.can.io import read_log
     from gtrac_id.can.stream import LogDecoder
 
@@ -180,6 +188,9 @@ def _log_samples(path: Path, pgns: tuple[int, ...]) -> dict[int, dict[str, np.nd
         for ms in decoder.feed(chunk):
             if ms.pgn in parts:
                 parts[ms.pgn].append({"time_s": ms.time_s, **ms.signals})
+            if timing is not None and ms.pgn in BUS_SCHEDULE:
+                sel = ms.source_address == BUS_SCHEDULE[ms.pgn].source_address
+                timing.setdefault(ms.pgn, []).append(ms.time_s[sel])
     out = {}
     for pgn, items in parts.items():
         if items:
@@ -189,6 +200,64 @@ def _log_samples(path: Path, pgns: tuple[int, ...]) -> dict[int, dict[str, np.nd
 
         raise UnreadableLogError("no readable CAN frame in this file", path)
     return out
+
+
+def message_phase(time_s: np.ndarray, period_s: float) -> tuple[float, float]:
+    """The schedule of one periodic message from its sample times: ``(t_first, period)``.
+
+    The samples are numbered by whole periods (a gap of n periods counts n, so dropped
+    frames do not shift the count; the local period is the median spacing), and a
+    straight line ``t = t_first + k * period`` is fitted to them by least squares, so that
+    a logger's jitter averages out and a clock drift shows in the period.  For a log
+    without jitter ``t_first`` is the first sample's time.
+
+    Parameters
+    ----------
+    time_s : ndarray of float64, shape (n,)
+        The message's sample times, s (epoch), n >= 1.
+    period_s : float
+        The nominal period, s: returned when fewer than 3 samples tell another.
+
+    Returns
+    -------
+    (float, float)
+        The fitted time of the first sample (s, epoch) and the period (s).
+    """
+    t = np.sort(np.asarray(time_s, np.float64).reshape(-1))
+    if t.size < 3:
+        return float(t[0]), float(period_s)
+    d = np.diff(t)
+    local = float(np.median(d))
+    if not local > 0:
+        return float(t[0]), float(period_s)
+    k = np.concatenate([[0.0], np.cumsum(np.round(d / local))])
+    slope, offset = np.polyfit(k, t - t[0], 1)  # relative to t[0]: epoch seconds lose digits
+    return float(t[0] + offset), float(slope)
+
+
+def replay_inputs(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, float], dict[int, tuple[float, float]]]:
+    """:func:`replay_commands` and the schedule of the log's messages, in one pass.
+
+    Returns
+    -------
+    commands, start
+        As :func:`replay_commands`.
+    phases : dict of int to (float, float)
+        Per PGN of the bus schedule (:data:`gtrac_id.can.encode.BUS_SCHEDULE`) that the log
+        carries from its scheduled source address: ``(t_first, period)`` of
+        :func:`message_phase` (epoch s, s), what
+        :func:`gtrac_id.can.encode_channels.encode_run` takes as ``phases``.
+    """
+    from gtrac_id.can.encode import BUS_SCHEDULE
+
+    timing: dict[int, list] = {}
+    cmd, start = _replay_commands(Path(path), timing)
+    phases = {}
+    for pgn, parts in timing.items():
+        t = np.concatenate(parts)
+        if t.size:
+            phases[pgn] = message_phase(t, BUS_SCHEDULE[pgn].period_s)
+    return cmd, start, phases
 
 
 def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, float]]:
@@ -205,10 +274,14 @@ def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
         ``t0_s`` (epoch of the first command), ``speed_mps``, ``front_deg``, ``rear_deg``,
         ``heading_deg``, ``lat_deg``, ``lon_deg``: the first values the log shows.
     """
+    return _replay_commands(Path(path))
+
+
+def _replay_commands(path: Path, timing: dict[int, list] | None = None
+                     ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     from gtrac_id.errors import UsageError
 
-    path = Path(path)
-    s = _log_samples(path, (65297, 65298, 65296, 65097, 129026, 127250, 129025, 129029))
+    s = _log_samples(path, (65297, 65298, 65296, 65097, 129026, 127250, 129025, 129029), timing)
     if 65297 not in s or 65298 not in s:
         raise UsageError("the log has no GTRAC_SteerCommand and GTRAC_SpeedCommand to replay", path)
     steer, speed = s[65297], s[65298]
@@ -254,20 +327,25 @@ def write_replay_log(
     seed: int | None = None,
     noise: bool = False,
     dt_s: float = 0.001,
+    transmission: str = "cvt",
 ) -> dict:
     """Drive the model with the commands recorded in ``log`` and write the twin's bus.
 
     The twin starts in the state the log shows (speed, axle angles, heading, position of
-    the first fix) and keeps the log's time base, so real and twin logs line up.
+    the first fix) and keeps the log's time base: each of its messages is phase-locked
+    to the same message of the log (its first sample there, then its period,
+    :func:`message_phase`), so the twin's samples fall at the real ones' times.  A
+    message the log lacks keeps the encoder's default schedule.  ``transmission`` is
+    ``'cvt'`` or ``'stepped'`` (:class:`gtrac_id.model.ModelOptions`).
     """
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.encode_channels import ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
-    from gtrac_id.model import Params, initial_state, simulate
+    from gtrac_id.model import ModelOptions, Params, initial_state, simulate
     from gtrac_id.model.simulate import limit_acceleration
 
     params = params or Params()
-    cmd, start = replay_commands(log)
+    cmd, start, phases = replay_inputs(log)
     yaw_deg = 90.0 - start["heading_deg"]
     # The first fix is the antenna's: put the rear-axle centre behind it by the lever arm.
     c, s_ = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
@@ -279,11 +357,12 @@ def write_replay_log(
     t = cmd["time_s"]
     speed = limit_acceleration(t, cmd["speed_cmd_mps"], cmd["max_accel_mps2"], v0=start["speed_mps"])
     u = np.column_stack([cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], speed])
-    sim = simulate(model, params, t, u, x0, dt=dt_s)
-    run = scenario_run(sim, cmd, params)
+    sim = simulate(model, params, t, u, x0, dt=dt_s, options=ModelOptions(transmission=transmission))
+    run = scenario_run(sim, cmd, params, transmission=transmission)
     origin = LocalFrame(start["lat_deg"], start["lon_deg"], DEFAULT_ORIGIN.height0_m)
     frames = encode_run(
-        load_database(), run, start_s=start["t0_s"], noise=ChannelNoise() if noise else None, seed=seed, origin=origin
+        load_database(), run, start_s=start["t0_s"], noise=ChannelNoise() if noise else None, seed=seed, origin=origin,
+        phases=phases,
     )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -418,3 +418,38 @@ def test_bad_inputs(db):
         encode_run(db, {"time_s": np.array([0.0, 0.0, 1.0]), "yaw_rate_dps": np.zeros(3)})
     with pytest.raises(ValueError, match="drop_fraction"):
         encode_run(db, smooth_run(1.0), drop_fraction=1.0)
+
+
+def test_sample_times_phase_locked_to_an_anchor():
+    # every whole period from the anchor, backwards too, inside the run's span
+    t = sample_times(65296, 1.0, 2.0, anchor_s=5.0123)
+    assert t[0] == pytest.approx(1.0123, abs=1e-9) and t[-1] == pytest.approx(1.9923, abs=1e-9)
+    assert np.allclose(np.diff(t), 0.020, atol=1e-9) and t.size == 50
+    t = sample_times(129029, 0.0, 10.0, anchor_s=0.25, period_s=0.999)
+    assert t[0] == pytest.approx(0.25) and np.allclose(np.diff(t), 0.999, atol=1e-9)
+    assert sample_times(65251, 0.0, 1.0, anchor_s=7.0).size == 0  # 2.0 and 7.0: outside
+    with pytest.raises(ValueError, match="period"):
+        sample_times(65296, 0.0, 1.0, anchor_s=0.0, period_s=0.0)
+
+
+def test_encode_run_sends_phase_locked_messages_at_their_anchors(db, tmp_path):
+    run = smooth_run(6.0)
+    # a single frame, a BAM and a fast packet, each locked to its own anchor and period
+    phases = {65296: (START - 0.0075, 0.020), 65251: (START + 1.2345, 2.0), 129029: (START + 0.3, 0.5)}
+    path = tmp_path / "locked.log"
+    write_log(path, [encode_run(db, run, start_s=START, phases=phases)])
+    table, _ = decode(path)
+    for pgn, (anchor, period) in phases.items():
+        t = _rows(table, pgn)["time_s"].to_numpy()
+        k = (t - anchor) / period
+        assert np.abs(k - np.round(k)).max() * period < 2e-6, pgn  # on the anchor's grid
+        assert np.abs(np.diff(t) - period).max() < 2e-6, pgn
+        assert t[0] - START < period + 1e-6 and t[-1] - START > 6.0 - period - 1e-6, pgn  # the whole run
+        assert t.min() >= START - 1e-6 and t.max() <= START + 6.0 + 1e-6
+    # and the values are the run's at those times (half a step: 0.005 deg)
+    rows = _rows(table, 65296)
+    want = np.interp(rows["time_s"].to_numpy() - START, run["time_s"], run["front_axle_angle_deg"])
+    assert np.abs(rows["front_axle_angle_deg"].to_numpy() - want).max() <= 0.005 + 1e-9
+    # messages without a phase keep the default schedule
+    t = _rows(table, 61444)["time_s"].to_numpy() - START
+    assert np.abs(t - sample_times(61444, 0.0, 6.0)).max() < 1e-6

@@ -203,3 +203,24 @@ def test_relations_between_parameters_are_checked(tmp_path):
     with pytest.raises(ParamsError, match="lugre_mu_s"):
         load_params(path)
     assert Params().check() == Params()
+
+
+@pytest.mark.parametrize("suffix", [".json", ".yaml"])
+def test_the_file_carries_the_transmission(tmp_path, suffix):
+    path = tmp_path / f"p{suffix}"
+    save_params(path, Params(), model="dynamic-linear", transmission="stepped")
+    pf = load_params(path)
+    assert pf.transmission == "stepped" and pf.model == "dynamic-linear"
+    save_params(path, Params())  # not given: not written, read as the CVT
+    assert "transmission" not in path.read_text() and load_params(path).transmission == "cvt"
+    with pytest.raises(ParamsError, match="transmission"):
+        save_params(path, Params(), transmission="manual")
+
+
+def test_an_unknown_transmission_is_a_one_line_error_naming_the_file(tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"schema": SCHEMA, "transmission": "manual", "parameters": {}}))
+    with pytest.raises(ParamsError) as info:
+        load_params(path)
+    msg = str(info.value)
+    assert "p.json" in msg and "'manual'" in msg and "cvt or stepped" in msg and "\n" not in msg

@@ -258,7 +258,12 @@ def test_energy_balance_on_a_straight_coast_down(level):
     power = t_e * w[s] - f_roll * v[s]
     if level >= 2:
         f_drive = m * r["ax_mps2"][s] + f_roll
-        power -= f_drive * (r["wheel_speed_mps"][s] - v[s])  # tyre slip loss
+        # the tyres' slip loss: the drive force at the drive's circumferential speed
+        # (DriveSpeedRatio x engine speed x R, the inter-axle differential's carrier)
+        # less the ground speed; at level 3 the axles slip differently, split by the
+        # differential, but their slip power adds up to this
+        w_carrier = r["drive_speed_ratio"][s] * w[s] * p.rolling_radius_m
+        power -= f_drive * (w_carrier - v[s])
     assert v[-1] < 0.5 * v[0]  # it did coast down
     scale = np.max(np.abs(power))
     assert np.max(np.abs(de - power)) < 2e-3 * scale

@@ -62,10 +62,10 @@ def test_gear_of_ratio():
 def test_steady_gear_wheel_speed_is_engine_speed_times_ratio_times_radius(level, gear):
     p = Params()
     rho_k = GEARS[gear - 1]
-    # a command the box holds in `gear` only: 1700 rpm there, 2076 rpm (above the
-    # upshift speed at part load) in the gear below, 1392 rpm (below the downshift
-    # speed) in the gear above
-    v_cmd = rho_k * 1700.0 / pt.RPM_PER_RAD_S * p.rolling_radius_m
+    # a command the box holds in `gear` only: 1780 rpm there, 2174 rpm (above the
+    # upshift speed) in the gear below, 1458 rpm (below the downshift speed) in the gear
+    # above
+    v_cmd = rho_k * 1780.0 / pt.RPM_PER_RAD_S * p.rolling_radius_m
     t, u = straight(30.0, v_cmd)
     r = simulate(level, p, t, u, options=STEPPED)
     w = r["t"] > 25.0
@@ -73,9 +73,8 @@ def test_steady_gear_wheel_speed_is_engine_speed_times_ratio_times_radius(level,
     assert np.allclose(r["drive_speed_ratio"][w], rho_k, rtol=0.01)
     w_e = r["engine_speed_rpm"][w] / pt.RPM_PER_RAD_S
     assert np.allclose(r["wheel_speed_mps"][w], w_e * rho_k * p.rolling_radius_m, rtol=0.01)
-    # the governor holds the commanded speed in that gear, within its droop
-    assert np.all(r["wheel_speed_mps"][w] >= v_cmd * 0.995)
-    assert np.all(r["wheel_speed_mps"][w] <= v_cmd * (1 + pt.DROOP))
+    # the speed control trims the governor's droop away: the commanded speed in that gear
+    np.testing.assert_allclose(r["wheel_speed_mps"][w], v_cmd, rtol=1e-3)
 
 
 def _upshifts(r: dict, ratios: tuple[float, ...], tol: float = 0.005):
@@ -118,7 +117,7 @@ def test_full_throttle_acceleration_shifts_up_through_the_gears():
         assert after / before == pytest.approx(closed, rel=0.05)
         if a * ratios[k] ** 2 > 10 * J:
             assert after / before == pytest.approx(ratios[k] / ratios[k + 1], rel=0.05)
-    # and in top gear the governor holds the vehicle within its droop
+    # and it ends in top gear
     assert gear[-1] == len(ratios)
 
 
@@ -209,5 +208,26 @@ def test_coast_and_shuttle_reversal():
     for s, v_cmd in ((49.0, -3.0), (69.0, 5.0)):
         i = int(np.searchsorted(r["t"], s))
         assert np.sign(gear[i]) == np.sign(v_cmd)
-        assert abs(r["wheel_speed_mps"][i]) == pytest.approx(abs(v_cmd), rel=pt.DROOP)
+        assert abs(r["wheel_speed_mps"][i]) == pytest.approx(abs(v_cmd), rel=0.01)
         assert np.sign(r["wheel_speed_mps"][i]) == np.sign(v_cmd)
+
+
+@pytest.mark.parametrize("level", [1, 2, 3])
+def test_speed_tracks_the_command_in_a_fixed_gear_whatever_the_load(level):
+    """The droop governor alone would settle ``DROOP * (1 - throttle)`` over the command
+    (up to 8 % at light load, less under a heavy one); the stepped box's speed control
+    holds the wheel speed at the command within 0.3 % from a light to a heavy load, and
+    the engine at the speed the gear needs, ``v / (rho_k R)``."""
+    gear = 13
+    for crr, scale in ((0.01, 1.0), (0.12, 0.6)):
+        p = Params().replace(rolling_resistance_coeff=crr, engine_torque_scale=scale)
+        v_cmd = GEARS[gear - 1] * 1780.0 / pt.RPM_PER_RAD_S * p.rolling_radius_m
+        t, u = straight(25.0, v_cmd)
+        r = simulate(level, p, t, u, options=STEPPED)
+        w = r["t"] > 21.0
+        assert np.all(pt.gear_of_ratio(r["drive_speed_ratio"][w]) == gear)
+        torque = np.mean(r["engine_torque_pct"][w])
+        # a light load (throttle about 0.1) and a heavy one (about 0.6 of a weak engine)
+        assert (torque < 12.0) if crr < 0.05 else (torque > 35.0)
+        np.testing.assert_allclose(r["wheel_speed_mps"][w], v_cmd, rtol=3e-3)
+        np.testing.assert_allclose(r["engine_speed_rpm"][w], 1780.0, rtol=3e-3)

@@ -189,14 +189,25 @@ def default_node_names() -> dict[int, int]:
     }
 
 
-def sample_times(pgn: int, t0: float, t1: float) -> np.ndarray:
+def sample_times(pgn: int, t0: float, t1: float, *, anchor_s: float | None = None,
+                 period_s: float | None = None) -> np.ndarray:
     """Times (s, run time) of a message's samples over a run spanning ``[t0, t1]``.
 
     ``t0 + MESSAGE_OFFSETS_S[pgn] + k * period`` for k = 0, 1, ... while within ``t1``,
     rounded to the microsecond.  A multi-frame message completes at these times.
+
+    With ``anchor_s`` (run time of one sample, e.g. the first of that message in a real
+    log) the samples are phase-locked to it instead: ``anchor_s + k * period`` for every
+    integer k (negative too) that falls within ``[t0, t1]``.  ``period_s`` replaces the
+    schedule's period (:data:`~gtrac_id.can.encode.BUS_SCHEDULE`).
     """
-    period = BUS_SCHEDULE[pgn].period_s
-    first = t0 + MESSAGE_OFFSETS_S[pgn]
+    period = BUS_SCHEDULE[pgn].period_s if period_s is None else float(period_s)
+    if not period > 0:
+        raise ValueError(f"PGN {pgn}: period {period} must be > 0")
+    if anchor_s is None:
+        first = t0 + MESSAGE_OFFSETS_S[pgn]
+    else:
+        first = anchor_s + period * np.ceil((t0 - anchor_s) / period - 1e-9)
     if first > t1 + 1e-9:
         return np.empty(0)
     n = int(np.floor((t1 - first) / period + 1e-9)) + 1
@@ -479,9 +490,12 @@ def run_signals(
     origin=None,
     messages: Iterable[int] | None = None,
     engine_config: Mapping[str, float] | None = None,
+    phases: Mapping[int, tuple[float, float]] | None = None,
     _entropy=None,
 ) -> dict[int, tuple[np.ndarray, dict[str, np.ndarray]]]:
     """The signal values of every message that :func:`encode_run` sends, before encoding.
+
+    The keyword arguments are those of :func:`encode_run`.
 
     Returns
     -------
@@ -502,7 +516,9 @@ def run_signals(
     config = DEFAULT_ENGINE_CONFIG if engine_config is None else dict(engine_config)
     out = {}
     for pgn in pgns:
-        t = sample_times(pgn, float(r.t[0]), float(r.t[-1]))
+        anchor, period = (phases or {}).get(pgn, (None, None))
+        t = sample_times(pgn, float(r.t[0]), float(r.t[-1]), period_s=period,
+                         anchor_s=None if anchor is None else float(anchor) - start_s)
         t_abs = start_s + t
         sampler = _Sampler(r, t, noise, _rng(entropy, pgn, 0))
         out[pgn] = (t_abs, _message_signals(pgn, sampler, t_abs, origin, config))
@@ -529,6 +545,7 @@ def encode_run(
     messages: Iterable[int] | None = None,
     names: Mapping[int, int] | None = None,
     engine_config: Mapping[str, float] | None = None,
+    phases: Mapping[int, tuple[float, float]] | None = None,
 ) -> FrameChunk:
     """Encode a run of canonical channels into the frames of the G-trac bus.
 
@@ -567,6 +584,12 @@ def encode_run(
     engine_config : dict of str to float, optional
         EC1 signals other than the reference torque; default
         :data:`DEFAULT_ENGINE_CONFIG`.
+    phases : dict of int to (float, float), optional
+        Per PGN, ``(epoch time of one of its samples, period s)``: that message is sent
+        at those times plus whole periods, within the run (:func:`sample_times` with an
+        anchor), e.g. locked to the frames of a real log; a multi-frame message
+        completes at them.  Messages not in it keep :data:`MESSAGE_OFFSETS_S` and their
+        schedule's period.
 
     Returns
     -------
@@ -578,7 +601,8 @@ def encode_run(
     entropy = np.random.SeedSequence(seed).entropy
     r = run if isinstance(run, _Run) else _Run(run)
     sig = run_signals(
-        r, start_s=start_s, noise=noise, origin=origin, messages=messages, engine_config=engine_config, _entropy=entropy
+        r, start_s=start_s, noise=noise, origin=origin, messages=messages, engine_config=engine_config,
+        phases=phases, _entropy=entropy,
     )
     parts = []
     claims = default_node_names() if names is None else dict(names)

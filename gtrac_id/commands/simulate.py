@@ -23,8 +23,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, metavar="OUT", help="the log to write")
     p.add_argument("--model", default=None, choices=("kinematic", "dynamic-linear", "dynamic-lugre"),
                    help="model level (default: the params file's, else dynamic-linear)")
-    p.add_argument("--transmission", choices=("cvt", "stepped"), default="cvt",
-                   help="the power-split CVT (default) or the stepped powershift box")
+    p.add_argument("--transmission", choices=("cvt", "stepped"), default=None,
+                   help="the power-split CVT or the stepped powershift box (default: the params file's, else cvt)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--seed", type=int, default=None, help="seed of the noise and of dropped frames")
     p.add_argument("--noise", action="store_true", help="add sensor noise (typical of the G-trac's sensors) before quantisation")
@@ -48,17 +48,20 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.model import Params, load_params, parse_fix
     from gtrac_id.simulation import with_fixes, write_replay_log, write_scenario_log
 
-    model = args.model
+    model, transmission = args.model, args.transmission
     if args.params is not None:
         pf = load_params(args.params)
         params = pf.params
         model = model or pf.model
+        transmission = transmission or pf.transmission
     else:
         params = Params()
+    transmission = transmission or "cvt"
     params = with_fixes(params, dict(parse_fix(f) for f in args.fix))
     if args.replay is not None:
         info = write_replay_log(
-            args.output, args.replay, params, model=model or "dynamic-linear", seed=args.seed, noise=args.noise
+            args.output, args.replay, params, model=model or "dynamic-linear", seed=args.seed, noise=args.noise,
+            transmission=transmission,
         )
         print(f"{info['log']}: {info['scenario']}, {info['duration_s']:.1f} s, {info['frames']} frames ({info['model']})",
               file=sys.stderr)
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         noise=args.noise,
         drop_fraction=args.drop_fraction,
-        transmission=args.transmission,
+        transmission=transmission,
     )
     print(f"{info['log']}: {info['scenario']}, {info['duration_s']:.1f} s, {info['frames']} frames ({info['model']})",
           file=sys.stderr)

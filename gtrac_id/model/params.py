@@ -29,6 +29,7 @@ __all__ = [
     "PARAM_INFO",
     "PARAM_NAMES",
     "SCHEMA",
+    "TRANSMISSIONS",
     "ParamInfo",
     "Params",
     "ParamsFile",
@@ -42,6 +43,10 @@ SCHEMA = "gtrac-id/params/1"
 
 #: The ``model`` names of the file, one per vehicle level (1, 2, 3).
 MODEL_NAMES = {1: "kinematic", 2: "dynamic-linear", 3: "dynamic-lugre"}
+
+#: The file's ``transmission`` values: the power-split CVT (the default) or the stepped
+#: powershift box (:class:`gtrac_id.model.vehicle.ModelOptions`).
+TRANSMISSIONS: tuple[str, ...] = ("cvt", "stepped")
 
 
 @dataclass(frozen=True)
@@ -251,6 +256,9 @@ class ParamsFile:
         The file's ``model`` (one of :data:`MODEL_NAMES`' values), if given.
     correlation, fit : dict or None
         The file's ``correlation`` and ``fit`` sections, as read.
+    transmission : str
+        The file's ``transmission`` (one of :data:`TRANSMISSIONS`), ``"cvt"`` when the
+        file does not say.
     """
 
     params: Params
@@ -260,9 +268,10 @@ class ParamsFile:
     model: str | None = None
     correlation: dict[str, Any] | None = None
     fit: dict[str, Any] | None = None
+    transmission: str = "cvt"
 
 
-_TOP_KEYS = {"schema", "model", "parameters", "correlation", "fit"}
+_TOP_KEYS = {"schema", "model", "transmission", "parameters", "correlation", "fit"}
 _ENTRY_KEYS = {"value", "std", "unit", "fixed"}
 
 
@@ -305,6 +314,9 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
     model = doc.get("model")
     if model is not None and model not in MODEL_NAMES.values():
         raise ParamsError(f"unknown model '{model}' (expected {', '.join(MODEL_NAMES.values())})", path)
+    transmission = doc.get("transmission", "cvt")
+    if transmission not in TRANSMISSIONS:
+        raise ParamsError(f"unknown transmission {transmission!r} (expected {' or '.join(TRANSMISSIONS)})", path)
     entries = doc.get("parameters", {})
     if entries is None:
         entries = {}
@@ -349,6 +361,7 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
         model=model,
         correlation=doc.get("correlation"),
         fit=doc.get("fit"),
+        transmission=transmission,
     )
 
 
@@ -376,8 +389,12 @@ def params_document(
     model: str | None = None,
     correlation: Mapping[str, Any] | None = None,
     fit: Mapping[str, Any] | None = None,
+    transmission: str | None = None,
 ) -> dict[str, Any]:
-    """The ``gtrac-id/params/1`` document of ``params`` as a plain dict (every parameter)."""
+    """The ``gtrac-id/params/1`` document of ``params`` as a plain dict (every parameter).
+
+    ``model`` and ``transmission`` (one of :data:`TRANSMISSIONS`) are written when given.
+    """
     std = dict(std or {})
     fixed_map = dict(fixed or {})
     for name in list(std) + list(fixed_map):
@@ -385,6 +402,10 @@ def params_document(
     doc: dict[str, Any] = {"schema": SCHEMA}
     if model is not None:
         doc["model"] = model
+    if transmission is not None:
+        if transmission not in TRANSMISSIONS:
+            raise ParamsError(f"unknown transmission {transmission!r} (expected {' or '.join(TRANSMISSIONS)})")
+        doc["transmission"] = transmission
     doc["parameters"] = {
         n: {
             "value": float(getattr(params, n)),
@@ -405,7 +426,8 @@ def save_params(path: str | Path, params: Params, **kwargs: Any) -> Path:
     """Write every parameter (value, std or null, unit, fixed) to ``path``.
 
     JSON, or YAML by a ``.yaml``/``.yml`` suffix.  Keyword arguments are those of
-    :func:`params_document` (std, fixed, model, correlation, fit).  Returns the path.
+    :func:`params_document` (std, fixed, model, correlation, fit, transmission).
+    Returns the path.
     """
     path = Path(path)
     doc = params_document(params, **kwargs)

@@ -30,8 +30,10 @@ is below the pair's geometric mid ratio and the downshift speed
 state itself: the hysteresis of the strategy).  Below first gear the launch clutch slips:
 the target is the ratio that gives the commanded speed, clamped to the first gear's;
 above the first gear's downshift speed the first gear is engaged whatever the command.
-The governor's set speed is the one that gives the commanded speed in the engaged gear
-(between idle and rated), so the box holds a gear at part speed.  ``rho`` approaches the
+The engine speed that gives the commanded speed in the engaged gear (between idle and
+rated) is the target of a speed control that trims the governor's set speed for the
+load (:func:`droop_compensated_setpoint`), so the box holds a gear at part speed and the
+wheel speed settles at the command, not up to ``DROOP`` above it.  ``rho`` approaches the
 target with time constant ``shift_time_constant_s`` and at most ``shift_rate_per_s``
 times the engaged ratio per second (a relative rate limit: a shift takes the same time
 in every gear; ``cvt_ratio_rate_per_s``, an absolute limit fit for the CVT's slow sweep,
@@ -67,6 +69,7 @@ __all__ = [
     "RATIO_MIN",
     "RPM_PER_RAD_S",
     "cvt_ratio_rate",
+    "droop_compensated_setpoint",
     "engine_speed_setpoint",
     "friction_torque_nm",
     "full_load_torque_nm",
@@ -253,6 +256,31 @@ def stepped_ratio_rate(
                                   upshift_rpm, downshift_rpm)
     limit = shift_rate_per_s * _engaged_ratio(rho, tuple(float(r) for r in ratios))
     return smooth_sat((target - rho) / shift_time_constant_s, limit)
+
+
+def droop_compensated_setpoint(omega_target_rad_s: Any, load_torque_nm: Any, torque_scale: Any) -> Any:
+    """The stepped box's speed control: the governor set speed, rad/s, whose droop line
+    passes through ``omega_target_rad_s`` at the throttle the load needs.
+
+    A droop governor settles ``DROOP * (1 - throttle)`` above its set speed, which in a
+    fixed gear is the same error in ground speed (up to 8 % at light load).  A tractor's
+    cruise control in a fixed gear trims the engine speed demand until the speed is
+    right; its steady state is this set speed: with the throttle that holds the load
+    ``thr* = (T_load + T_friction) / (T_full_load * scale + T_friction)`` (clamped
+    smoothly to 0..1, at the target speed), ``omega_set = omega_target / (1 + DROOP (1 -
+    thr*))`` puts the governor's steady state at ``omega_target`` whatever the load.  The
+    load enters as a feed-forward, so there is no integrator state; at full load the set
+    speed is ``omega_target`` as without it (full-throttle behaviour is unchanged).
+
+    Parameters
+    ----------
+    omega_target_rad_s : the engine speed that gives the commanded speed in the gear, rad/s.
+    load_torque_nm : the driveline's torque at the crankshaft, Nm (positive when driving).
+    torque_scale : ``engine_torque_scale``.
+    """
+    t_fr = friction_torque_nm(omega_target_rad_s)
+    need = (load_torque_nm + t_fr) / (full_load_torque_nm(omega_target_rad_s) * torque_scale + t_fr)
+    return omega_target_rad_s / (1.0 + DROOP * (1.0 - smooth_clamp(need, 0.0, 1.0, 0.01)))
 
 
 def gear_of_ratio(rho: Any, ratios: tuple[float, ...] = GEAR_RATIOS) -> np.ndarray:

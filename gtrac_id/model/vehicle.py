@@ -11,8 +11,14 @@ Levels (design.md, 'The built-in model'):
    differential (``front_drive_torque_share``), rolling resistance and a friction circle
    per axle (static axle loads).
 3. ``dynamic-lugre``: level 2 with a lumped LuGre tyre per axle (lateral and
-   longitudinal bristle states) and a quasi-static longitudinal load transfer
-   (:func:`dynamic_lugre`).
+   longitudinal bristle states), a quasi-static longitudinal load transfer, the same
+   inter-axle split (each axle with its own slip, as an ideal differential shares them)
+   and the same friction circle on the dynamic loads (:func:`dynamic_lugre`).
+
+At levels 2 and 3 the drive force acts along the steered wheels, so a steered driven
+axle's traction has a lateral component in the body frame; :func:`axle_forces_function`
+gives the per-axle forces.  Level 2 reports the carrier's single slip on both axles'
+wheel speeds; level 3 reports each axle's own.
 
 Frames (ISO 8855): ``x`` east, ``y`` north, ``yaw`` counter-clockwise from east (rad);
 compass heading = 90 - yaw (deg).  Positions are those of the rear-axle centre.
@@ -50,7 +56,8 @@ import casadi as ca
 
 from gtrac_id.errors import UsageError
 from gtrac_id.model import powertrain as pt
-from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES
+from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES, TRANSMISSIONS
+from gtrac_id.model.smooth import softplus
 from gtrac_id.model.steering import steer_rate
 from gtrac_id.model.tyre import (
     friction_circle,
@@ -62,12 +69,14 @@ from gtrac_id.model.tyre import (
 )
 
 __all__ = [
+    "AXLE_FORCE_NAMES",
     "DEFAULT_OPTIONS",
     "INPUT_NAMES",
     "OUTPUT_NAMES",
     "STATE_NAMES",
     "G",
     "ModelOptions",
+    "axle_forces_function",
     "level_of",
     "model_function",
     "state_names",
@@ -200,10 +209,14 @@ def _steering(P: dict[str, Any], df: Any, dr: Any, u: Any) -> tuple[Any, Any]:
 
 
 def _engine(P: dict[str, Any], we: Any, rho: Any, vcmd: Any,
-            options: ModelOptions = DEFAULT_OPTIONS) -> dict[str, Any]:
+            options: ModelOptions = DEFAULT_OPTIONS, load_nm: Any = None) -> dict[str, Any]:
+    """The engine and transmission terms; ``load_nm``: the driveline's torque at the
+    crankshaft, Nm, for the stepped box's speed control (the CVT does not use it)."""
     if options.transmission == "stepped":
         ratios = tuple(float(r) for r in options.gear_ratios)
         w_set = pt.stepped_engine_speed_setpoint(vcmd, rho, P["rolling_radius_m"], ratios)
+        if load_nm is not None:
+            w_set = pt.droop_compensated_setpoint(w_set, load_nm, P["engine_torque_scale"])
     else:
         w_set = pt.engine_speed_setpoint(vcmd)
     thr = pt.governor_throttle(we, w_set)
@@ -261,9 +274,10 @@ def kinematic(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS) 
     x, y, yaw, df, dr, we, rho = (xs[i] for i in range(7))
     m, L, R, eta = P["mass_kg"], P["wheelbase_m"], P["rolling_radius_m"], P["driveline_efficiency"]
     ddf, ddr = _steering(P, df, dr, u)
-    e = _engine(P, we, rho, u[2], options)
     v = rho * we * R  # rear-axle centre speed, along the rear wheels
     f_roll = P["rolling_resistance_coeff"] * m * G * ca.tanh(v / options.sign_speed_mps)
+    # (the steady load, for the stepped box's speed control)
+    e = _engine(P, we, rho, u[2], options, load_nm=rho * R * f_roll / eta)
     # Rigid CVT and no slip: J_e*dwe = T_e - rho/eta * (wheel torque), with the wheel
     # torque m R^2 d(rho*we)/dt + R F_roll; solved for dwe.
     dwe = (e["t_e"] - rho / eta * (m * R * R * e["drho"] * we + R * f_roll)) / (
@@ -280,6 +294,51 @@ def kinematic(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS) 
     return xdot, yout
 
 
+#: The per-axle forces of :func:`axle_forces_function` (levels 2 and 3), in the axle's
+#: wheel frame (x along the steered wheels, y to their left), N, and slip velocities, m/s.
+AXLE_FORCE_NAMES: tuple[str, ...] = (
+    "drive_front_n",  # traction of the front tyres (before rolling resistance)
+    "drive_rear_n",
+    "fx_front_n",  # longitudinal tyre force: traction less rolling resistance
+    "fx_rear_n",
+    "fy_front_n",  # lateral tyre force
+    "fy_rear_n",
+    "fz_front_n",  # normal load (level 3: with the load transfer)
+    "fz_rear_n",
+    "slip_front_mps",  # longitudinal slip velocity: circumferential minus wheel-plane speed
+    "slip_rear_mps",
+)
+
+
+def _record(forces: dict[str, Any] | None, axle: str, drive: Any, fx: Any, fy: Any, fz: Any, slip: Any) -> None:
+    if forces is not None:
+        name = {"f": "front", "r": "rear"}[axle]
+        forces.update({f"drive_{name}_n": drive, f"fx_{name}_n": fx, f"fy_{name}_n": fy, f"fz_{name}_n": fz,
+                       f"slip_{name}_mps": slip})
+
+
+def axle_forces_function(level: int | str = 2, options: ModelOptions = DEFAULT_OPTIONS) -> ca.Function:
+    """The tyre forces of each axle as ``casadi.Function('axle_forces', [x, u, p], [f])``.
+
+    For diagnostics and tests: the same expressions as :func:`model_function` (levels 2
+    and 3 only), ``f`` of shape (10,) in :data:`AXLE_FORCE_NAMES` order.
+    """
+    return _build_forces(level_of(level), options)
+
+
+@cache
+def _build_forces(lv: int, options: ModelOptions) -> ca.Function:
+    if lv not in (2, 3):
+        raise UsageError(f"model level {lv} has no tyre forces (levels 2 and 3 have)")
+    xs = ca.SX.sym("x", len(state_names(lv)))
+    u = ca.SX.sym("u", len(INPUT_NAMES))
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    forces: dict[str, Any] = {}
+    {2: dynamic_linear, 3: dynamic_lugre}[lv](xs, u, p, options, forces)
+    return ca.Function("axle_forces", [xs, u, p], [ca.vertcat(*[forces[n] for n in AXLE_FORCE_NAMES])],
+                       ["x", "u", "p"], ["f"])
+
+
 def _single_track(
     P: dict[str, Any],
     xs: Any,
@@ -290,7 +349,7 @@ def _single_track(
     ddr: Any,
     e: dict[str, Any],
     wheel: dict[str, Any],
-    slip_v: Any,
+    slip_v: Any | dict[str, Any],
     extra_rates: tuple = (),
 ) -> tuple[Any, Any]:
     """The rigid body of levels 2 and 3, once: from the body-frame axle forces to ``(xdot, y)``.
@@ -298,8 +357,10 @@ def _single_track(
     ``fx_b``/``fy_b``: forces of the front ("f") and rear ("r") axle in the body frame, N;
     ``f_drive``: the drive force the engine sees, N; ``ddf``/``ddr``: axle angle rates;
     ``e``: the engine terms; ``wheel``: wheel-plane velocities; ``slip_v``: the drive slip
-    velocity, m/s; ``extra_rates``: the rates of the level's own states (LuGre bristles).
+    velocity, m/s, common to both axles or a dict per axle ("f", "r"); ``extra_rates``:
+    the rates of the level's own states (LuGre bristles).
     """
+    slip = slip_v if isinstance(slip_v, dict) else {"f": slip_v, "r": slip_v}
     x, y, yaw, vx, vy, r, df, dr, we, rho = (xs[i] for i in range(10))
     m, L, R, eta = P["mass_kg"], P["wheelbase_m"], P["rolling_radius_m"], P["driveline_efficiency"]
     lf = P["cog_to_front_axle_m"]
@@ -313,20 +374,23 @@ def _single_track(
     v_r = vy - lr * r
     xdot = ca.vertcat(cy * vx - sy * v_r, sy * vx + cy * v_r, r, dvx, dvy, dr_, ddf, ddr, dwe, e["drho"], *extra_rates)
     yout = _outputs(P, x=x, y=y, yaw=yaw, r=r, u_r=vx, v_r=v_r, df=df, dr=dr, we=we, rho=rho,
-                    t_ind=e["t_ind"], ax=fx / m, ay=fy / m, front_w=(wheel["f"][0] + slip_v) / R,
-                    rear_w=(wheel["r"][0] + slip_v) / R)
+                    t_ind=e["t_ind"], ax=fx / m, ay=fy / m, front_w=(wheel["f"][0] + slip["f"]) / R,
+                    rear_w=(wheel["r"][0] + slip["r"]) / R)
     return xdot, yout
 
 
-def dynamic_linear(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS) -> tuple[Any, Any]:
-    """Level 2 right-hand side: ``(xdot, y)`` of state ``xs`` (10,), input ``u`` (3,), parameters ``p`` (29,)."""
+def dynamic_linear(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS,
+                   forces: dict[str, Any] | None = None) -> tuple[Any, Any]:
+    """Level 2 right-hand side: ``(xdot, y)`` of state ``xs`` (10,), input ``u`` (3,), parameters ``p`` (29,).
+
+    ``forces``, if given a dict, receives the per-axle forces (see :data:`AXLE_FORCE_NAMES`).
+    """
     P = _params(p)
     x, y, yaw, vx, vy, r, df, dr, we, rho = (xs[i] for i in range(10))
     m, L, R = P["mass_kg"], P["wheelbase_m"], P["rolling_radius_m"]
     lf = P["cog_to_front_axle_m"]
     lr = L - lf
     ddf, ddr = _steering(P, df, dr, u)
-    e = _engine(P, we, rho, u[2], options)
     veps = options.low_speed_mps
     c_x = options.slip_stiffness_per_load * m * G
     w_speed = rho * we * R  # circumferential speed of the driven wheels (lead ratio 1)
@@ -350,23 +414,62 @@ def dynamic_linear(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTI
         scale = friction_circle(fx_w, fy_w, P["tyre_friction_coeff"] * fz[k])
         f_drive = f_drive + scale * drive
         fx_b[k], fy_b[k] = to_body(scale * fx_w, scale * fy_w, d)
+        _record(forces, k, scale * drive, scale * fx_w, scale * fy_w, fz[k], slip_v)
+    # (the tyres do not depend on the engine terms: the drive's torque feeds them forward)
+    e = _engine(P, we, rho, u[2], options, load_nm=rho * R * f_drive / P["driveline_efficiency"])
     return _single_track(P, xs, fx_b, fy_b, f_drive, ddf, ddr, e, wheel, slip_v)
 
 
-def dynamic_lugre(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS) -> tuple[Any, Any]:
+def _secant_stiffness(z: tuple[Any, Any], g: Any, s0: Any, s2: Any, kappa_u: Any, circle: Any) -> Any:
+    """Steady-state secant slip stiffness of a LuGre axle per unit load, s/m, from its
+    bristle state alone (no slip velocity, so no algebraic loop).
+
+    In steady state ``z = v / (s0 |v| / g + kappa_u)`` in both directions, so
+    ``|z| / |v| = (1 - s0 |z| / g) / kappa_u`` and the force per load per slip velocity
+    is ``s0 |z| / |v| + s2``, times the friction circle's factor ``circle``.  The factor
+    ``1 - s0 |z| / g`` is floored smoothly at about 1.5 % (a transient may push ``|z|``
+    past ``g / s0``), so the stiffness stays positive.
+    """
+    zmag = ca.sqrt(z[0] * z[0] + z[1] * z[1] + 1e-12)
+    grip = softplus(1.0 - s0 * zmag / g, 0.02) + 1e-3
+    return (s0 * grip / kappa_u + s2) * circle
+
+
+def dynamic_lugre(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS,
+                  forces: dict[str, Any] | None = None) -> tuple[Any, Any]:
     """Level 3 right-hand side: ``(xdot, y)`` of state ``xs`` (14,), input ``u`` (3,), parameters ``p`` (29,).
 
     Level 2 with a lumped LuGre tyre per axle (bristle deflections ``z_x, z_y``, m) in
-    place of the linear lateral tyre, the longitudinal slip coupling and the friction
-    circle, and a quasi-static longitudinal load transfer.  The contact-patch constant
-    ``kappa`` of each axle is set so that the small-slip lateral stiffness equals that
-    axle's ``cornering_stiffness_*`` (``kappa = sigma0 Fz_static / C``): at small slip
-    level 3 reproduces level 2's linear tyres; at large slip the force tends to
-    ``Fz (g(v) + sigma2 v)``, the Stribeck friction.  The slip velocity of the driven
-    wheels is common to both axles (the drive's circumferential speed minus the
-    ``front_drive_torque_share``-weighted wheel-plane speed, as at level 2), so the
-    force split follows the axle loads; ``tyre_friction_coeff`` is not used (LuGre's
-    ``mu_c``/``mu_s`` are the friction limits).
+    place of the linear lateral tyre and the longitudinal slip coupling, and a
+    quasi-static longitudinal load transfer.  The contact-patch constant ``kappa`` of
+    each axle is set so that the small-slip lateral stiffness equals that axle's
+    ``cornering_stiffness_*`` (``kappa = sigma0 Fz_static / C``): at small slip level 3
+    reproduces level 2's linear tyres; at large slip the force tends to
+    ``Fz (g(v) + sigma2 v)``, the Stribeck friction.
+
+    Drive (an ideal inter-axle differential that sends ``front_drive_torque_share`` of
+    the drive torque to the front axle, wheel inertia neglected): the axles' slip
+    velocities ``s_f, s_r`` obey the differential's kinematics ``share s_f + (1 - share)
+    s_r = s`` (``s``: the drive's circumferential speed minus the share-weighted
+    wheel-plane speed, as at level 2) and split the force as ``k_f s_f : k_r s_r = share
+    : 1 - share``, with ``k`` each axle's steady-state secant slip stiffness at its
+    current bristle deflection, load and friction circle (:func:`_secant_stiffness`).
+    So in a steady state with the tyres gripping the front axle carries ``share`` of
+    the traction (within 0.5 % under full throttle); while one axle spins, the spinning
+    axle limits the other as in an open differential, and the split drifts by a few per
+    cent (0.46-0.49 for a share of 0.5: the secant stiffness takes the Stribeck level at
+    the common slip, not at the axle's own); during a bristle transient it is approximate.  Each axle's
+    combined force (traction less rolling resistance, and lateral) is then limited by
+    the friction circle ``tyre_friction_coeff * Fz`` (:func:`~gtrac_id.model.tyre.friction_circle`)
+    as at level 2, on the dynamic load.  The wheel-frame traction of a steered axle turns
+    with the axle, so it has a lateral component in the body frame.
+
+    Load transfer: ``dFz = h m a_x / L`` (``h`` = ``options.cog_height_m``) with
+    ``m a_x`` the body-x ground force estimated from the state: each axle's steady-state
+    traction ``sigma0 z_x`` per load less its rolling resistance, in its friction circle,
+    turned into the body frame, on the transferred loads (solved in closed form).
+
+    ``forces``, if given a dict, receives the per-axle forces (see :data:`AXLE_FORCE_NAMES`).
     """
     P = _params(p)
     x, y, yaw, vx, vy, r, df, dr, we, rho = (xs[i] for i in range(10))
@@ -375,9 +478,9 @@ def dynamic_lugre(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIO
     lf = P["cog_to_front_axle_m"]
     lr = L - lf
     ddf, ddr = _steering(P, df, dr, u)
-    e = _engine(P, we, rho, u[2], options)
     veps = options.low_speed_mps
     share = P["front_drive_torque_share"]
+    mu, crr = P["tyre_friction_coeff"], P["rolling_resistance_coeff"]
     s0, s1, s2 = P["lugre_sigma0_per_m"], P["lugre_sigma1_per_m"], P["lugre_sigma2_s_per_m"]
     fz0 = {"f": m * G * lr / L, "r": m * G * lf / L}
     c_alpha = {"f": P["cornering_stiffness_front_n_per_rad"], "r": P["cornering_stiffness_rear_n_per_rad"]}
@@ -385,30 +488,48 @@ def dynamic_lugre(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIO
     wheel = {k: wheel_frame(ua, va, d) for k, (ua, va, d) in axles.items()}
     u_ref = share * wheel["f"][0] + (1 - share) * wheel["r"][0]
     slip_v = rho * we * R - u_ref
-    norm, dz = {}, {}
+    roll_n = {k: crr * ca.tanh(wheel[k][0] / options.sign_speed_mps) for k in ("f", "r")}  # per load
+    # Quasi-static longitudinal load transfer from the state: the body-x ground force per
+    # load a_k of each axle (the bristles' steady traction less rolling resistance, in
+    # the friction circle) on the loads it shifts, dFz = h/L sum(Fz_k a_k), solved in
+    # closed form (the denominator floored smoothly: it nears 0 only at a wheelie).
+    h_l = options.cog_height_m / L
+    circle = {k: friction_circle(s0 * z[k][0] - roll_n[k], s0 * z[k][1], mu) for k in ("f", "r")}
+    a_n = {k: circle[k] * to_body(s0 * z[k][0] - roll_n[k], s0 * z[k][1], axles[k][2])[0] for k in ("f", "r")}
+    den_fz = 0.25 + softplus(1 + h_l * (a_n["f"] - a_n["r"]) - 0.25, 0.02)
+    dfz = h_l * (fz0["f"] * a_n["f"] + fz0["r"] * a_n["r"]) / den_fz
+    fz = {"f": fz0["f"] - dfz, "r": fz0["r"] + dfz}
+    kappa_u, g, k_sec = {}, {}, {}
     for k in ("f", "r"):
         u_w, v_w = wheel[k]
-        vrx, vry = slip_v, -v_w
-        v_rel = ca.sqrt(vrx * vrx + vry * vry + 1e-6)
-        g = stribeck(v_rel, P["lugre_mu_c"], P["lugre_mu_s"], P["lugre_vs_mps"])
-        kappa_u = s0 * fz0[k] / c_alpha[k] * ca.sqrt(u_w * u_w + veps * veps)
-        dzx = lugre_rate(z[k][0], vrx, v_rel, g, s0, kappa_u)
-        dzy = lugre_rate(z[k][1], vry, v_rel, g, s0, kappa_u)
-        dz[k] = (dzx, dzy)
-        # friction force per unit load, wheel frame
-        norm[k] = (s0 * z[k][0] + s1 * dzx + s2 * vrx, s0 * z[k][1] + s1 * dzy + s2 * vry)
-    # quasi-static longitudinal load transfer from the static-load traction estimate
-    ax_est = (norm["f"][0] * fz0["f"] + norm["r"][0] * fz0["r"]) / m
-    dfz = m * ax_est * options.cog_height_m / L
-    fz = {"f": fz0["f"] - dfz, "r": fz0["r"] + dfz}
-    fx_b, fy_b, f_drive = {}, {}, 0
+        kappa_u[k] = s0 * fz0[k] / c_alpha[k] * ca.sqrt(u_w * u_w + veps * veps)
+        # the Stribeck level at the common slip (the axles' own slips differ little in it)
+        g_est = stribeck(ca.sqrt(slip_v * slip_v + v_w * v_w + 1e-6), P["lugre_mu_c"], P["lugre_mu_s"],
+                         P["lugre_vs_mps"])
+        k_sec[k] = fz[k] * _secant_stiffness(z[k], g_est, s0, s2, kappa_u[k], circle[k])
+    # the ideal differential's slip velocities (see the docstring)
+    den = share * share * k_sec["r"] + (1 - share) * (1 - share) * k_sec["f"]
+    slip = {"f": slip_v * share * k_sec["r"] / den, "r": slip_v * (1 - share) * k_sec["f"] / den}
+    fx_b, fy_b, f_drive, dz = {}, {}, 0, {}
     for k in ("f", "r"):
-        u_w, _ = wheel[k]
-        fx_t, fy_t = fz[k] * norm[k][0], fz[k] * norm[k][1]
-        f_drive = f_drive + fx_t
-        roll = P["rolling_resistance_coeff"] * fz[k] * ca.tanh(u_w / options.sign_speed_mps)
-        fx_b[k], fy_b[k] = to_body(fx_t - roll, fy_t, axles[k][2])
-    return _single_track(P, xs, fx_b, fy_b, f_drive, ddf, ddr, e, wheel, slip_v, (dz["f"][0], dz["f"][1], dz["r"][0], dz["r"][1]))
+        u_w, v_w = wheel[k]
+        vrx, vry = slip[k], -v_w
+        v_rel = ca.sqrt(vrx * vrx + vry * vry + 1e-6)
+        g[k] = stribeck(v_rel, P["lugre_mu_c"], P["lugre_mu_s"], P["lugre_vs_mps"])
+        dzx = lugre_rate(z[k][0], vrx, v_rel, g[k], s0, kappa_u[k])
+        dzy = lugre_rate(z[k][1], vry, v_rel, g[k], s0, kappa_u[k])
+        dz[k] = (dzx, dzy)
+        # friction force, wheel frame
+        fx_t = fz[k] * (s0 * z[k][0] + s1 * dzx + s2 * vrx)
+        fy_t = fz[k] * (s0 * z[k][1] + s1 * dzy + s2 * vry)
+        roll = roll_n[k] * fz[k]
+        scale = friction_circle(fx_t - roll, fy_t, mu * fz[k])
+        f_drive = f_drive + scale * fx_t
+        fx_b[k], fy_b[k] = to_body(scale * (fx_t - roll), scale * fy_t, axles[k][2])
+        _record(forces, k, scale * fx_t, scale * (fx_t - roll), scale * fy_t, fz[k], slip[k])
+    e = _engine(P, we, rho, u[2], options, load_nm=rho * R * f_drive / P["driveline_efficiency"])
+    return _single_track(P, xs, fx_b, fy_b, f_drive, ddf, ddr, e, wheel, slip,
+                         (dz["f"][0], dz["f"][1], dz["r"][0], dz["r"][1]))
 
 
 def model_function(level: int | str = 1, options: ModelOptions = DEFAULT_OPTIONS) -> ca.Function:
@@ -432,7 +553,7 @@ def model_function(level: int | str = 1, options: ModelOptions = DEFAULT_OPTIONS
 
 @cache
 def _build(lv: int, options: ModelOptions) -> ca.Function:
-    if options.transmission not in ("cvt", "stepped"):
+    if options.transmission not in TRANSMISSIONS:
         raise UsageError(f"unknown transmission '{options.transmission}' (expected cvt or stepped)")
     if options.transmission == "stepped":
         ratios = [float(r) for r in options.gear_ratios]
