@@ -1,0 +1,86 @@
+"""``gtrac-id metrics``: find the test in each log and compute its validation metrics.
+
+Writes the ``gtrac-id/metrics/1`` document (``--json``), or prints a table.  The work is
+:func:`gtrac_id.analysis.metrics.metrics_document`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["build_parser", "run", "format_table"]
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Find the test each log holds (turn, min_turn_radius, acceleration or other) from the "
+        "automation computer's commands and compute its metrics: mean axle angles (Table 1), turn radius "
+        "from GNSS, time to 90 % of top speed, top speed, engine speed and wheel slip.",
+    )
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log files, or folders searched recursively")
+    p.add_argument("--json", metavar="OUT.json", help="write the gtrac-id/metrics/1 document here ('-': stdout)")
+    p.add_argument("--manifest", type=Path, metavar="M.yaml",
+                   help="a gtrac-id/manifest/1 file (test names, kinds, window_s overrides); default: the one "
+                   "beside the logs, if any")
+    p.add_argument("--no-manifest", action="store_true", help="do not look for a manifest beside the logs")
+    p.add_argument("--params", type=Path, metavar="P.json",
+                   help="a gtrac-id/params/1 file: its antenna lever arm and wheelbase give the rear-axle radius "
+                   "and, with --track-m, the ISO 789-3 turning diameter")
+    p.add_argument("--track-m", metavar="T[,REAR]",
+                   help="track width, m (tyre contact centre lines; front,rear if they differ) for the ISO 789-3 "
+                   "turning diameter (needs --params)")
+    return p
+
+
+def _fmt(v, spec: str = ".3f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def format_table(doc: dict) -> str:
+    """The document as a plain text table, one row per log."""
+    head = ("log", "test", "name", "window_s", "front cmd", "front mean", "rear cmd", "rear mean",
+            "radius m", "t90 s", "top m/s")
+    rows = []
+    for e in doc["tests"]:
+        w = e["window_s"]
+        rows.append((
+            e["log"], e["test"], e["name"] or "-", f"{w[0]:.2f}..{w[1]:.2f}",
+            _fmt(e["front_axle_angle_cmd_deg"], ".2f"), _fmt(e["front_axle_angle_mean_deg"]),
+            _fmt(e["rear_axle_angle_cmd_deg"], ".2f"), _fmt(e["rear_axle_angle_mean_deg"]),
+            _fmt(e["turn_radius_m"]), _fmt(e["time_to_90pct_top_speed_s"]), _fmt(e["top_speed_mps"]),
+        ))
+    widths = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
+    lines = ["  ".join(str(c).ljust(wd) if i < 4 else str(c).rjust(wd) for i, (c, wd) in enumerate(zip(r, widths)))
+             for r in [head, *rows]]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gtrac_id.analysis.metrics import expand_log_args, metrics_document, parse_track
+    from gtrac_id.errors import UsageError
+    from gtrac_id.manifest import find_manifest
+
+    track = parse_track(args.track_m)
+    if track is not None and args.params is None:
+        raise UsageError("--track-m needs --params (the lever arm and wheelbase place the wheels)")
+    logs = expand_log_args(args.logs)
+    manifest = args.manifest
+    if manifest is None and not args.no_manifest:
+        manifest = find_manifest(logs)
+    doc = metrics_document(logs, manifest=manifest, params=args.params, track_m=track)
+    if args.json is None:
+        print(format_table(doc))
+        return 0
+    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    if args.json == "-":
+        sys.stdout.write(text)
+    else:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+        print(f"{out}: {len(doc['tests'])} logs", file=sys.stderr)
+    return 0
