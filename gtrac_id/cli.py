@@ -26,6 +26,14 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, tuple[str, str]] = {
     "decode": ("decode", "decode CAN logs into canonical channels (parquet/csv) with a summary"),
     "simulate": ("simulate", "simulate a test scenario on the built-in model and write the whole bus to a log"),
+    "metrics": ("metrics", "find the test in each log and compute its validation metrics (JSON or table)"),
+    "compare": ("compare", "compare a real and a twin log of the same test (Table 1, heading, radius)"),
+    "fit": ("fit", "identify the model's parameters from logs (CasADi multiple shooting, IPOPT)"),
+    "report": ("report", "write the HTML (and PDF) validation report of real against twin logs"),
+    "export": ("export", "export fitted parameters to JSON, YAML, URDF, SDF, the twin config or an FMU"),
+    "twin": ("twin", "run the built-in model as the tractor's nodes on a live CAN bus"),
+    "drive": ("drive", "play a test scenario on a CAN bus as the automation computer"),
+    "record": ("record", "record a CAN bus to a log file (candump, ASC, BLF, MCAP)"),
 }
 
 
@@ -57,7 +65,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     name, rest = args[0], args[1:]
     if name not in COMMANDS:
         top.error(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")
-    module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
+    try:
+        module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
+    except ModuleNotFoundError as exc:
+        if debug or not (exc.name or "").startswith("gtrac_id.commands"):
+            raise
+        print(f"error: the {name!r} command is not installed in this build", file=sys.stderr)
+        return 2
     parser = module.build_parser(f"gtrac-id {name}")
     ns = parser.parse_args(rest)
     ns.debug = debug
