@@ -16,6 +16,7 @@ __all__ = [
     "DbcError",
     "ParamsError",
     "UsageError",
+    "BusError",
 ]
 
 
@@ -59,3 +60,7 @@ class ParamsError(GtracError):
 
 class UsageError(GtracError):
     """A command-line option or argument combination is invalid."""
+
+
+class BusError(GtracError):
+    """A live CAN bus cannot be opened, or fails while the twin, driver or recorder runs."""

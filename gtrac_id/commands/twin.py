@@ -1,0 +1,83 @@
+"""``gtrac-id twin``: the built-in model as the tractor's nodes on a live CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    from gtrac_id.twin.bus import add_bus_options
+
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Run the built-in tractor model in real time as the G-trac's nodes (engine 0x00, transmission "
+        "0x03, steering 0x13, GNSS 0x1C, TECU 0xF0) on a CAN bus: address claims, every status message at its "
+        "period, the automation computer's commands with the bus's safety rules (checksum, counter, source "
+        "address, 200 ms watchdog).  Ctrl-C (or SIGTERM) stops it cleanly.",
+    )
+    add_bus_options(p)
+    p.add_argument("--params", type=Path, metavar="P.json", help="a gtrac-id/params/1 file (default: the model's defaults)")
+    p.add_argument("--rate-hz", type=float, default=1000.0, metavar="HZ", help="model steps per second (default 1000)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the sensor noise")
+    p.add_argument("--noise", action="store_true", help="add the G-trac's typical sensor noise before quantisation")
+    p.add_argument("--model", default=None, choices=("kinematic", "dynamic-linear", "dynamic-lugre"),
+                   help="model level (default: the params file's, else dynamic-linear)")
+    p.add_argument("--transmission", default=None, choices=("cvt", "stepped"),
+                   help="the power-split CVT or the stepped box (default: the params file's, else cvt)")
+    p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="override a parameter (repeatable)")
+    p.add_argument("--stop-decel", type=float, default=1.5, metavar="M/S2",
+                   help="deceleration of the controlled stop after the command watchdog (default 1.5 m/s^2)")
+    p.add_argument("--stats-json", type=Path, metavar="S.json", help="write the twin's counts and timing here at the end")
+    return p
+
+
+def summary_line(stats: dict, why: str) -> str:
+    """One line on how a twin run went."""
+    acc = sum(stats["commands_accepted"].values())
+    rej = stats["commands_rejected"]
+    ignored = {k: v for k, v in rej.items() if k not in ("counter sync", "curvature while axle commands")}
+    faults = sum(1 for _, e in stats["events"] if e == "fault")
+    text = (f"twin: {why} after {stats['run_s']:.1f} s: {stats['frames_sent']} frames sent, {acc} commands accepted, "
+            f"{sum(ignored.values())} ignored")
+    if ignored:
+        text += " (" + ", ".join(f"{k} {v}" for k, v in sorted(ignored.items())) + ")"
+    text += f", {faults} watchdog stop{'s' if faults != 1 else ''}; send lateness p99 {stats['lateness_p99_s'] * 1e3:.2f} ms"
+    if stats["tx_errors"]:
+        text += f", {stats['tx_errors']} frames not sent"
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    from gtrac_id.model import parse_fix
+    from gtrac_id.simulation import with_fixes
+    from gtrac_id.twin.bus import check_duration, describe_bus, open_bus, sigterm_as_interrupt, wait_until
+    from gtrac_id.twin.twin import Twin, resolve_params
+
+    check_duration(args.duration)
+    params, model, transmission = resolve_params(args.params, args.model, args.transmission)
+    params = with_fixes(params, dict(parse_fix(f) for f in args.fix))
+    bus = open_bus(args.interface, args.channel, bitrate=args.bitrate)
+    try:
+        twin = Twin(bus, params, model=model, transmission=transmission, rate_hz=args.rate_hz, seed=args.seed,
+                    noise=args.noise, stop_decel_mps2=args.stop_decel)
+        with sigterm_as_interrupt():
+            twin.start()
+            print(f"twin: on {describe_bus(args.interface, args.channel)} as engine 0x00, transmission 0x03, "
+                  f"steering 0x13, GNSS 0x1C, TECU 0xF0 ({model}, {args.rate_hz:g} Hz); Ctrl-C stops",
+                  file=sys.stderr)
+            why = wait_until(twin, args.duration)
+            twin.stop(raise_error=False)
+        stats = twin.stats()
+        if twin.error is not None:
+            raise twin.error
+        print(summary_line(stats, {"duration": "stopped", "interrupted": "stopped by Ctrl-C"}.get(why, "ended")),
+              file=sys.stderr)
+        if args.stats_json is not None:
+            args.stats_json.parent.mkdir(parents=True, exist_ok=True)
+            args.stats_json.write_text(json.dumps(stats, indent=1, default=str) + "\n")
+    finally:
+        bus.shutdown()
+    return 0

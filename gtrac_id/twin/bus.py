@@ -1,0 +1,280 @@
+"""What the twin, the driver and the recorder share: opening a bus, the bus clock, and
+a background worker with clean start, stop and error handling.
+
+Every bus is a python-can bus (``can.BusABC``); the caller owns it and shuts it down.
+A worker never shuts down a bus it was given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from typing import Any, Iterator
+
+import can
+
+from gtrac_id.errors import BusError, GtracError
+from gtrac_id.twin.claims import Frame
+
+__all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error", "add_bus_options",
+           "check_duration", "sigterm_as_interrupt", "wait_until"]
+
+
+def describe_bus(interface: str | None, channel: Any) -> str:
+    """``interface channel`` as messages name a bus."""
+    return f"{interface or 'can'} {channel}"
+
+
+def open_bus(interface: str, channel: Any, *, bitrate: int | None = None, **kwargs: Any) -> can.BusABC:
+    """A python-can bus; any failure is a one-line :class:`~gtrac_id.errors.BusError`.
+
+    Parameters
+    ----------
+    interface : str
+        A python-can interface name (``socketcan``, ``virtual``, ``pcan``, ``kvaser``, ...).
+    channel : str
+        The interface's channel (``vcan0``, ``PCAN_USBBUS1``, any name for ``virtual``).
+    bitrate : int, optional
+        Bit/s, for interfaces that set it (ignored by ``socketcan`` and ``virtual``, whose
+        bitrate belongs to the system or to nobody).
+    """
+    opts = dict(kwargs)
+    if bitrate is not None and interface not in ("socketcan", "virtual"):
+        opts["bitrate"] = int(bitrate)
+    where = describe_bus(interface, channel)
+    try:
+        return can.Bus(interface=interface, channel=channel, **opts)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+        raise BusError(f"cannot open the bus: {one_line(exc)}", where) from None
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line of text (its type when it says nothing)."""
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def bus_error(exc: BaseException, bus: can.BusABC | None, what: str) -> BusError:
+    """A bus failure as a one-line BusError naming the bus."""
+    where = getattr(bus, "channel_info", None) or type(bus).__name__
+    return BusError(f"bus error while {what}: {one_line(exc)}", where)
+
+
+def to_message(frame: Frame, epoch_s: float) -> can.Message:
+    """A :class:`~gtrac_id.twin.claims.Frame` (run time) as a 29-bit python-can message."""
+    return can.Message(timestamp=epoch_s + frame.time_s, arbitration_id=frame.can_id, is_extended_id=True,
+                       data=frame.data, dlc=len(frame.data))
+
+
+class BusClock:
+    """Bus timestamps (``can.Message.timestamp``) on a worker's run time (s from start).
+
+    python-can gives most interfaces' timestamps in epoch seconds (``virtual``,
+    ``socketcan``, ...): then a frame's run time is its reception's run time less its
+    age on the wall clock (``time.time() - timestamp``), so that a wall clock slewed by
+    NTP during a long run does not shift it.  An interface with another clock is
+    detected on the first frame (more than 10 s away from the wall clock) and mapped by
+    the smallest offset seen between reception and timestamp (the reception delay is
+    never negative).
+    """
+
+    def __init__(self) -> None:
+        self.mode: str | None = None
+        self._offset = 0.0
+
+    def to_run(self, timestamp: float | None, received_s: float, wall_s: float | None = None) -> float:
+        """The run time of a frame stamped ``timestamp``, received at run time
+        ``received_s`` and wall time ``wall_s`` (default now)."""
+        if not timestamp:
+            return received_s
+        wall = time.time() if wall_s is None else wall_s
+        if self.mode is None:
+            self.mode = "epoch" if abs(wall - timestamp) < 10.0 else "offset"
+            self._offset = received_s - timestamp
+        if self.mode == "epoch":
+            return received_s - (wall - timestamp)
+        self._offset = min(self._offset, received_s - timestamp)
+        return timestamp + self._offset
+
+
+class BusWorker:
+    """A loop on a bus in a background thread: ``start()``, ``stop()``, ``with``.
+
+    Subclasses implement :meth:`_run` (checking :attr:`_stopping`).  A python-can error
+    or an OSError ends the loop and is kept as a one-line BusError, which :meth:`stop`
+    raises (and :attr:`error` holds); any other exception is a bug and :meth:`stop`
+    raises it as it is.
+    """
+
+    thread_name = "gtrac-id bus worker"
+
+    def __init__(self, bus: can.BusABC) -> None:
+        if not isinstance(bus, can.BusABC):
+            raise GtracError(f"{bus!r} is not a python-can bus (can.BusABC)")
+        self.bus = bus
+        self._stopping = threading.Event()
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self._raised = False
+        self.tx_errors = 0
+        self._fail_since: float | None = None
+        self.epoch_s = float("nan")
+        self.monotonic0 = float("nan")
+
+    # -- lifecycle
+
+    def start(self):
+        """Start the loop in a background thread; returns self."""
+        if self._thread is not None:
+            raise GtracError(f"{type(self).__name__} already started")
+        self._thread = threading.Thread(target=self._main, name=self.thread_name, daemon=True)
+        self.monotonic0 = time.monotonic()
+        self.epoch_s = time.time()
+        self._thread.start()
+        return self
+
+    def _main(self) -> None:
+        try:
+            self._run()
+        except BusError as exc:
+            self.error = exc
+        except (can.CanError, OSError) as exc:
+            self.error = bus_error(exc, self.bus, "running")
+        except BaseException as exc:  # a bug: handed to stop()
+            self.error = exc
+        finally:
+            try:
+                self._finish()
+            except BaseException as exc:  # writers closing a file
+                if self.error is None:
+                    self.error = exc if not isinstance(exc, OSError) else BusError(one_line(exc))
+            self._done.set()
+
+    def _run(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        """Called once in the worker thread when the loop ends (close files)."""
+
+    @property
+    def running(self) -> bool:
+        """Whether the loop runs."""
+        return self._thread is not None and not self._done.is_set()
+
+    def now(self) -> float:
+        """Run time, s since :meth:`start` (monotonic clock)."""
+        return time.monotonic() - self.monotonic0
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until the loop ends by itself (an error, or the work is done); True if it did."""
+        if self._thread is None:
+            raise GtracError(f"{type(self).__name__} not started")
+        return self._done.wait(timeout)
+
+    def stop(self, timeout: float = 5.0, *, raise_error: bool = True) -> None:
+        """End the loop and wait for it (at most ``timeout`` s); then raise its error, if any.
+
+        Safe to call more than once and before :meth:`start`.
+        """
+        self._stopping.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                raise GtracError(f"{type(self).__name__} did not stop within {timeout:g} s")
+        if raise_error and self.error is not None and not self._raised:
+            self._raised = True
+            raise self.error
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.stop(raise_error=exc_type is None)
+
+    # -- helpers for loops
+
+    #: Sending may fail this long (s) before the loop gives up with a BusError.
+    tx_failure_limit_s = 0.1
+    send_timeout_s = 0.005
+
+    def _send_frame(self, frame: Frame) -> bool:
+        """Send one frame; a failure is counted and tolerated for
+        :attr:`tx_failure_limit_s` without a success in between, then it is a BusError.
+        Returns whether the frame went out."""
+        now = self.now()
+        try:
+            self.bus.send(to_message(frame, self.epoch_s), timeout=self.send_timeout_s)
+        except (can.CanError, OSError) as exc:
+            self.tx_errors += 1
+            if self._fail_since is None:
+                self._fail_since = now
+            elif now - self._fail_since > self.tx_failure_limit_s:
+                raise bus_error(exc, self.bus, "sending") from None
+            return False
+        self._fail_since = None
+        return True
+
+    def _sleep_recv(self, until_s: float, cap_s: float = 0.05) -> can.Message | None:
+        """Wait for a frame until run time ``until_s`` (at most ``cap_s``): the deadline
+        wait of the loops, woken early by the bus."""
+        wait = until_s - self.now()
+        try:
+            return self.bus.recv(timeout=min(max(wait, 0.0), cap_s))
+        except (can.CanError, OSError) as exc:
+            raise bus_error(exc, self.bus, "receiving") from None
+
+
+def add_bus_options(parser, *, interface_required: bool = True) -> None:
+    """The options every live command takes: --interface, --channel, --bitrate, --duration."""
+    parser.add_argument("--interface", required=interface_required, metavar="NAME",
+                        help="python-can interface: socketcan, virtual, pcan, kvaser, vector, ... "
+                             "(virtual works only inside one process)")
+    parser.add_argument("--channel", required=True, metavar="NAME",
+                        help="the interface's channel: vcan0, can0, PCAN_USBBUS1, any name for virtual")
+    parser.add_argument("--bitrate", type=int, default=None, metavar="BIT/S",
+                        help="bitrate for interfaces that set it (pcan, kvaser, ...; socketcan's is set by the system)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this many seconds")
+
+
+def check_duration(duration: float | None) -> None:
+    """--duration must be a positive number of seconds."""
+    from gtrac_id.errors import UsageError
+
+    if duration is not None and not duration > 0:
+        raise UsageError(f"--duration {duration:g}: must be > 0 seconds")
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM (a service manager's stop) ends a command as Ctrl-C does."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGTERM"):
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def wait_until(worker: BusWorker, duration_s: float | None, tick_s: float = 0.25, on_tick=None) -> str:
+    """Block until ``worker`` ends, ``duration_s`` passes or Ctrl-C; returns why:
+    ``'done'``, ``'duration'`` or ``'interrupted'``."""
+    try:
+        while True:
+            left = None if duration_s is None else duration_s - worker.now()
+            if left is not None and left <= 0:
+                return "duration"
+            if worker.wait(tick_s if left is None else min(tick_s, left)):
+                return "done"
+            if on_tick is not None:
+                on_tick()
+    except KeyboardInterrupt:
+        return "interrupted"

@@ -1,0 +1,402 @@
+"""The twin, driver and recorder on python-can's virtual bus, in real time (seconds each).
+
+Timing figures are asserted twice: exactly on the twin's schedule (the status slot that
+showed the fault), and loosely on the bus timestamps, which carry the send lateness of a
+machine that other work loads.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import threading
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+import gtrac_id
+from gtrac_id.can import j1939
+from gtrac_id.can.encode_channels import MESSAGE_OFFSETS_S, default_node_names
+from gtrac_id.can.io import read_log
+from gtrac_id.cli import main
+from gtrac_id.errors import BusError
+from gtrac_id.simulation import write_scenario_log
+from gtrac_id.twin import Driver, Recorder, Twin
+from twin_helpers import claim, short_turn, speed_cmd, steer_cmd
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+WATCHDOG_S = 0.200  # can-interface.md
+
+
+def _channel() -> str:
+    return f"gtrac-test-{uuid.uuid4().hex[:10]}"
+
+
+def _bus(channel: str) -> can.BusABC:
+    return can.Bus(interface="virtual", channel=channel)
+
+
+class Monitor:
+    """Every frame of a virtual channel, with its bus timestamp, from a background thread."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = _bus(channel)
+        self.frames: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            m = self.bus.recv(0.02)
+            if m is not None:
+                self.frames.append(m)
+
+    def close(self) -> list[can.Message]:
+        self._stop.set()
+        self._thread.join()
+        self.bus.shutdown()
+        return self.frames
+
+    def stamp(self, can_id: int, data: bytes, timeout: float = 1.0) -> float:
+        """The bus timestamp of the last copy seen of a frame (waits for it)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for m in reversed(list(self.frames)):
+                if m.arbitration_id == can_id and bytes(m.data) == data:
+                    return m.timestamp
+            time.sleep(0.005)
+        raise AssertionError("the monitor never saw the frame")
+
+    def of(self, pgn: int, source: int | None = None) -> list[can.Message]:
+        return [m for m in list(self.frames) if j1939.pgn_of(m.arbitration_id) == pgn
+                and (source is None or m.arbitration_id & 0xFF == source)]
+
+
+def _send(bus, can_id: int, data: bytes) -> None:
+    bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
+
+
+def _play(bus, seconds: float, make, k0: int = 0) -> None:
+    """Send make(k) -> [(can_id, data), ...] every 20 ms for ``seconds`` (deadlines from a
+    monotonic start)."""
+    start = time.monotonic()
+    k = 0
+    while k * 0.02 < seconds - 1e-9:
+        wait = start + k * 0.02 - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        for cid, data in make(k0 + k):
+            _send(bus, cid, data)
+        k += 1
+
+
+# ----------------------------------------------------------------------------- a turn test
+
+def _turn_metrics(df, t0: float, window: tuple[float, float]) -> dict[str, float]:
+    """Mean axle angles, yaw rate, speed, heading change and the GNSS circle's radius over a
+    window (s after ``t0``, the first steer command)."""
+    t = df["time_s"].to_numpy() - t0
+    w = (t >= window[0]) & (t <= window[1])
+
+    def mean(c):
+        v = df[c].to_numpy()[w]
+        return float(np.nanmean(v))
+
+    h = df["heading_deg"].to_numpy()[w]
+    h = np.unwrap(np.radians(h[np.isfinite(h)]))
+    x, y = df["x_m"].to_numpy()[w], df["y_m"].to_numpy()[w]
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    # algebraic circle fit: x^2 + y^2 = 2 a x + 2 b y + c
+    sol = np.linalg.lstsq(np.column_stack([2 * x, 2 * y, np.ones_like(x)]), x * x + y * y, rcond=None)[0]
+    radius = math.sqrt(sol[2] + sol[0] ** 2 + sol[1] ** 2)
+    return {
+        "front_deg": mean("front_axle_angle_deg"),
+        "rear_deg": mean("rear_axle_angle_deg"),
+        "yaw_rate_dps": mean("yaw_rate_dps"),
+        "speed_mps": mean("ground_speed_mps"),
+        "heading_change_deg": float(np.degrees(h[-1] - h[0])),
+        "radius_m": radius,
+    }
+
+
+def test_a_turn_driven_live_and_recorded_gives_the_offline_simulations_metrics(tmp_path):
+    scenario = short_turn(front=20.0, rear=0.0, speed=2.0, duration=6.0)
+    ch = _channel()
+    buses = [_bus(ch) for _ in range(3)]
+    try:
+        rec = Recorder(buses[2], tmp_path / "live.blf").start()
+        twin = Twin(buses[0]).start()
+        driver = Driver(buses[1], scenario).start()
+        assert driver.wait(scenario.duration_s + 3.0), "the driver did not finish"
+        driver.stop()
+        stats = twin.stats()
+        twin.stop()
+        rec.stop()
+    finally:
+        for b in buses:
+            b.shutdown()
+    # 300 steer and 300 speed commands, 60 guidance commands (a few may be skipped when late)
+    assert driver.finished and 0.98 * 660 <= driver.sent <= 660
+    assert [s for _, s in driver.steer_states][-1] == 1  # automatic active to the end
+    assert stats["commands_rejected"].get("checksum", 0) == 0 and stats["commands_rejected"].get("source", 0) == 0
+    write_scenario_log(tmp_path / "offline.blf", scenario)
+    live, _ = gtrac_id.decode(tmp_path / "live.blf")
+    offline, _ = gtrac_id.decode(tmp_path / "offline.blf")
+    # the same messages from the same addresses
+    assert set(zip(live.pgn, live.source_address)) == set(zip(offline.pgn, offline.source_address))
+
+    def first_cmd(df):
+        return float(df.loc[df.pgn == 65297, "time_s"].iloc[0])
+
+    m_live = _turn_metrics(live, first_cmd(live), (3.5, 5.9))
+    m_off = _turn_metrics(offline, first_cmd(offline), (3.5, 5.9))
+    assert abs(m_off["front_deg"] - 19.8) < 0.1 and abs(m_off["radius_m"] - 7.0) < 1.0  # a real turn
+    for key, tol in (("front_deg", 0.05), ("rear_deg", 0.02), ("speed_mps", 0.01)):
+        assert m_live[key] == pytest.approx(m_off[key], abs=tol), key
+    for key in ("yaw_rate_dps", "heading_change_deg", "radius_m"):
+        assert m_live[key] == pytest.approx(m_off[key], rel=0.01), key
+    # status messages at their period (median over the run)
+    t65296 = live.loc[live.pgn == 65296, "time_s"].to_numpy()
+    assert np.median(np.diff(t65296)) == pytest.approx(0.020, abs=0.0005)
+
+
+# ----------------------------------------------------------------------------- misbehaviour
+
+def _valid(k):
+    return [steer_cmd(k, 2.0), speed_cmd(k, 1.0)]
+
+
+BAD = {
+    "checksum": lambda k: [steer_cmd(k, 15.0, bad_checksum=True), speed_cmd(k, 1.0, bad_checksum=True)],
+    "frozen counter": lambda k: [steer_cmd(24, 15.0), speed_cmd(24, 1.0)],  # the last valid counter, again
+    "foreign source": lambda k: [steer_cmd(k, 15.0, source=0x81), speed_cmd(k, 1.0, source=0x81)],
+    "silent": lambda k: [],
+}
+
+
+@pytest.mark.parametrize("misbehaviour", list(BAD))
+def test_a_misbehaving_automation_computer_is_ignored_and_stopped_by_the_watchdog(misbehaviour):
+    ch = _channel()
+    tbus, abus = _bus(ch), _bus(ch)
+    mon = Monitor(ch)
+    try:
+        twin = Twin(tbus).start()
+        time.sleep(0.05)
+        _play(abus, 0.5, _valid)  # counters 0..24
+        _play(abus, 0.6, BAD[misbehaviour], k0=25)
+        setpoint = twin.node.gate.speed_setpoint_mps
+        twin.stop()
+    finally:
+        frames = mon.close()
+        tbus.shutdown()
+        abus.shutdown()
+    # the bus timestamp of the last valid command: the 50th command frame on the bus
+    commands = [m for m in frames if j1939.pgn_of(m.arbitration_id) in (65297, 65298)]
+    t_last_valid = commands[49].timestamp
+    status = [m for m in frames if j1939.pgn_of(m.arbitration_id) == 65296]
+    state = np.array([m.data[4] >> 4 for m in status])
+    front = np.array([int.from_bytes(m.data[0:2], "little") * 0.01 - 320 for m in status])
+    ts = np.array([m.timestamp for m in status])
+    assert np.all(state[(ts > t_last_valid - 0.3) & (ts < t_last_valid)] == 1)
+    fault = np.flatnonzero(state == 2)
+    assert fault.size and np.all(state[fault[0]:] == 2)
+    t_fault = ts[fault[0]]
+    # exactly on the schedule: the slot that showed the fault (run time), from the last valid command
+    run_ts = t_fault - twin.epoch_s
+    off = MESSAGE_OFFSETS_S[65296]
+    slot = off + 0.02 * math.floor((run_ts - off) / 0.02 + 1e-6)
+    last_run = t_last_valid - twin.epoch_s
+    assert WATCHDOG_S - 0.004 <= slot - last_run <= WATCHDOG_S + 0.020
+    # and as the bus saw it (the slack is the send lateness of a loaded machine)
+    assert WATCHDOG_S - 0.004 <= t_fault - t_last_valid <= WATCHDOG_S + 0.020 + 0.015
+    assert front.max() < 2.0 + 0.02  # never toward the bad 15 deg
+    assert setpoint < 1.0 - 0.1  # the controlled stop is under way
+
+
+# ----------------------------------------------------------------------------- claims
+
+def test_address_claims_requests_and_a_contest_live():
+    ch = _channel()
+    tbus, other = _bus(ch), _bus(ch)
+    mon = Monitor(ch)
+    names = default_node_names()
+    try:
+        t_start = time.time()
+        twin = Twin(tbus).start()
+        time.sleep(0.3)
+        claims = mon.of(60928)
+        assert sorted(m.arbitration_id & 0xFF for m in claims) == [0x00, 0x03, 0x13, 0x1C, 0xF0]
+        assert max(m.timestamp for m in claims) - t_start < 1.0
+        # a global request for Address Claimed: every node answers
+        n0 = len(mon.of(60928))
+        _send(other, j1939.make_id(j1939.PGN_REQUEST, 0x80, 6, 0xFF), (60928).to_bytes(3, "little"))
+        time.sleep(0.1)
+        assert len(mon.of(60928)) == n0 + 5
+        # a higher NAME claims 0x13: the twin claims it again and keeps sending from it
+        _send(other, *claim(0x13, names[0x13] + 1))
+        t_c = mon.stamp(*claim(0x13, names[0x13] + 1))
+        time.sleep(0.15)
+        again = [m for m in mon.of(60928, 0x13) if m.timestamp > t_c]
+        assert again and int.from_bytes(again[0].data, "little") == names[0x13] and again[0].timestamp - t_c < 0.05
+        assert [m for m in mon.of(65296, 0x13) if m.timestamp > t_c + 0.05]
+        # a lower NAME claims 0x13: the steering node moves, silent for 250 ms on its new address
+        _send(other, *claim(0x13, names[0x13] - 1))
+        t_c = mon.stamp(*claim(0x13, names[0x13] - 1))
+        time.sleep(0.5)
+        moved = [m for m in mon.of(60928) if m.timestamp > t_c and int.from_bytes(m.data, "little") == names[0x13]]
+        new = moved[0].arbitration_id & 0xFF
+        assert 128 <= new <= 247 and moved[0].timestamp - t_c < 0.05
+        assert not [m for m in mon.of(65296, 0x13) if m.timestamp > t_c + 0.005]
+        resumed = [m.timestamp for m in mon.of(65296, new)]
+        assert resumed and min(resumed) - moved[0].timestamp >= 0.25 - 0.001
+        twin.stop()
+    finally:
+        mon.close()
+        tbus.shutdown()
+        other.shutdown()
+
+
+# ----------------------------------------------------------------------------- shutdown and errors
+
+def test_clean_shutdown_leaves_the_bus_to_its_owner():
+    ch = _channel()
+    tbus = _bus(ch)
+    mon = Monitor(ch)
+    with Twin(tbus) as twin:
+        time.sleep(0.2)
+        assert twin.running
+    t_stopped = time.time()
+    assert not twin.running and twin.error is None
+    twin.stop()  # again: nothing happens
+    time.sleep(0.1)
+    frames = mon.close()
+    assert frames and max(m.timestamp for m in frames) <= t_stopped
+    tbus.send(can.Message(arbitration_id=0x18FF0080, data=b"\0" * 8))  # still the caller's, still open
+    tbus.shutdown()
+
+
+class FailingBus(can.BusABC):
+    """A bus whose transmit path breaks after a few frames, like a socketcan bus gone off."""
+
+    def __init__(self, channel: str, good_frames: int = 20) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.good = good_frames
+        self.channel_info = f"failing bus {channel}"
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        if self.good <= 0:
+            raise can.CanOperationError("Transmit buffer full")
+        self.good -= 1
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self.inner._recv_internal(timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_a_bus_error_ends_the_twin_with_a_one_line_error():
+    bus = FailingBus(_channel())
+    twin = Twin(bus).start()
+    t0 = time.monotonic()
+    assert twin.wait(2.0) and time.monotonic() - t0 < 1.0  # gave up after 100 ms of failures
+    with pytest.raises(BusError) as info:
+        twin.stop()
+    text = str(info.value)
+    assert "\n" not in text and text.startswith("failing bus") and "Transmit buffer full" in text
+    assert twin.stats()["tx_errors"] > 0
+    bus.shutdown()
+
+
+def test_cli_bus_errors_are_one_line(monkeypatch, capsys):
+    assert main(["twin", "--interface", "no-such-interface", "--channel", "x"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("error: no-such-interface x: cannot open the bus:")
+    import gtrac_id.twin.bus as busmod
+
+    monkeypatch.setattr(busmod, "open_bus", lambda interface, channel, bitrate=None: FailingBus(channel))
+    assert main(["twin", "--interface", "virtual", "--channel", _channel()]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: failing bus") and "bus error while sending: Transmit buffer full" in err[-1]
+
+
+def test_cli_twin_stops_cleanly_on_ctrl_c(capsys, tmp_path):
+    ch = _channel()
+    mon = Monitor(ch)
+    timer = threading.Timer(1.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        rc = main(["twin", "--interface", "virtual", "--channel", ch, "--duration", "20",
+                   "--stats-json", str(tmp_path / "s.json")])
+    finally:
+        timer.cancel()
+        frames = mon.close()
+    assert rc == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("twin: stopped by Ctrl-C after") and "frames sent" in err[-1]
+    assert len(frames) > 100 and (tmp_path / "s.json").is_file()
+    assert ch not in can.interfaces.virtual.channels or len(can.interfaces.virtual.channels[ch]) == 0
+
+
+# ----------------------------------------------------------------------------- recorder and CLI
+
+def test_the_recorder_writes_every_format_the_decoder_reads(tmp_path):
+    ch = _channel() + "-7654321"  # trailing digits that are no CAN channel number (BLF has 16 bits)
+    sender, reference = _bus(ch), _bus(ch)  # the virtual bus stamps every copy of a frame alike
+    paths = [tmp_path / f"rec{s}" for s in (".log", ".asc", ".blf", ".mcap")]
+    recs = [Recorder(_bus(ch), p).start() for p in paths]
+    sent = []
+    for k in range(40):
+        cid, data = steer_cmd(k, 0.5 * k)
+        _send(sender, cid, data)
+        sent.append((cid, data))
+        time.sleep(0.002)
+    time.sleep(0.1)
+    for r in recs:
+        r.stop()
+        r.bus.shutdown()
+    stamps = []
+    while (m := reference.recv(0)) is not None:
+        stamps.append(m.timestamp)
+    sender.shutdown()
+    reference.shutdown()
+    assert len(stamps) == 40
+    for p, r in zip(paths, recs):
+        chunks = list(read_log(p))
+        ids = np.concatenate([c.can_id for c in chunks])
+        data = np.concatenate([c.data[:, :8] for c in chunks])
+        ts = np.concatenate([c.timestamp_s for c in chunks])
+        assert r.frames == 40 and ids.tolist() == [s[0] for s in sent], p.suffix
+        assert [bytes(d) for d in data] == [s[1] for s in sent], p.suffix
+        expect = np.array(stamps)
+        if p.suffix == ".asc":  # python-can writes ASC times from the first frame
+            expect = expect - expect[0]
+            ts = ts - ts[0]
+        np.testing.assert_allclose(ts, expect, rtol=0, atol=2e-6, err_msg=p.suffix)  # microseconds, as written
+
+
+def test_cli_drive_with_twin_and_record(tmp_path, capsys):
+    out = tmp_path / "drive.log"
+    rc = main(["drive", "--interface", "virtual", "--channel", _channel(), "--scenario", "turn_20_0",
+               "--duration", "1.5", "--with-twin", "--record", str(out)])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "drive: turn_20_0" in err and "1 at" in err
+    df, summary = gtrac_id.decode(out)
+    pgns = set(df.pgn)
+    assert {65296, 65297, 65298, 61444} <= pgns
+    cmd = df.loc[df.pgn == 65297, "time_s"].to_numpy()
+    assert 70 <= cmd.size <= 76 and np.median(np.diff(cmd)) == pytest.approx(0.02, abs=0.001)
+    assert main(["record", "--interface", "virtual", "--channel", _channel(), "-o", str(tmp_path / "x.txt"),
+                 "--duration", "0.1"]) == 2
+    assert "cannot record to .txt" in capsys.readouterr().err
