@@ -272,7 +272,8 @@ def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
         ``command_status``, plus ``time_s`` relative to the first command.
     start : dict of str to float
         ``t0_s`` (epoch of the first command), ``speed_mps``, ``front_deg``, ``rear_deg``,
-        ``heading_deg``, ``lat_deg``, ``lon_deg``: the first values the log shows.
+        ``heading_deg``, ``lat_deg``, ``lon_deg``, ``height_m`` (129029's altitude),
+        ``engine_speed_rpm`` (EEC1; NaN without it): the first values the log shows.
     """
     return _replay_commands(Path(path))
 
@@ -281,7 +282,7 @@ def _replay_commands(path: Path, timing: dict[int, list] | None = None
                      ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     from gtrac_id.errors import UsageError
 
-    s = _log_samples(path, (65297, 65298, 65296, 65097, 129026, 127250, 129025, 129029), timing)
+    s = _log_samples(path, (65297, 65298, 65296, 65097, 129026, 127250, 129025, 129029, 61444), timing)
     if 65297 not in s or 65298 not in s:
         raise UsageError("the log has no GTRAC_SteerCommand and GTRAC_SpeedCommand to replay", path)
     steer, speed = s[65297], s[65298]
@@ -314,6 +315,8 @@ def _replay_commands(path: Path, timing: dict[int, list] | None = None
         "heading_deg": float(np.degrees(first(127250, "Heading"))),
         "lat_deg": first(pos, "Latitude", DEFAULT_ORIGIN.lat0_deg),
         "lon_deg": first(pos, "Longitude", DEFAULT_ORIGIN.lon0_deg),
+        "height_m": first(129029, "Altitude", DEFAULT_ORIGIN.height0_m),
+        "engine_speed_rpm": first(61444, "EngSpeed", float("nan")),
     }
     return cmd, start
 
@@ -353,13 +356,14 @@ def write_replay_log(
     x0 = initial_state(
         model, params, speed_mps=start["speed_mps"], front_deg=start["front_deg"], rear_deg=start["rear_deg"],
         x_m=-(c * ax - s_ * ay), y_m=-(s_ * ax + c * ay), yaw_deg=yaw_deg,
+        engine_speed_rpm=start.get("engine_speed_rpm"),
     )
     t = cmd["time_s"]
     speed = limit_acceleration(t, cmd["speed_cmd_mps"], cmd["max_accel_mps2"], v0=start["speed_mps"])
     u = np.column_stack([cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], speed])
     sim = simulate(model, params, t, u, x0, dt=dt_s, options=ModelOptions(transmission=transmission))
     run = scenario_run(sim, cmd, params, transmission=transmission)
-    origin = LocalFrame(start["lat_deg"], start["lon_deg"], DEFAULT_ORIGIN.height0_m)
+    origin = LocalFrame(start["lat_deg"], start["lon_deg"], start.get("height_m", DEFAULT_ORIGIN.height0_m))
     frames = encode_run(
         load_database(), run, start_s=start["t0_s"], noise=ChannelNoise() if noise else None, seed=seed, origin=origin,
         phases=phases,

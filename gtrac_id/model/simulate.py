@@ -157,17 +157,21 @@ def initial_state(
     x_m: float = 0.0,
     y_m: float = 0.0,
     yaw_deg: float = 0.0,
+    engine_speed_rpm: float | None = None,
 ) -> np.ndarray:
     """A state vector, shape (n_x,): at rest with the engine at idle, or rolling straight.
 
-    With ``speed_mps`` not zero the engine runs at rated speed and the CVT ratio gives
-    that speed (levels 2, 3: ``vx = speed_mps``, ``vy = r = 0``; level 3: bristles
-    undeflected); the axles stand at ``front_deg`` / ``rear_deg``.
+    With ``speed_mps`` not zero the engine runs at rated speed (or at ``engine_speed_rpm``
+    when given and finite, e.g. the first EEC1 sample of a replayed log) and the CVT
+    ratio gives that speed (levels 2, 3: ``vx = speed_mps``, ``vy = r = 0``; level 3:
+    bristles undeflected); the axles stand at ``front_deg`` / ``rear_deg``.
     """
     params = params or Params()
     lv = level_of(level)
     names = state_names(lv)
     rpm = pt.IDLE_RPM if speed_mps == 0.0 else pt.RATED_RPM
+    if engine_speed_rpm is not None and np.isfinite(engine_speed_rpm) and engine_speed_rpm > 0.0:
+        rpm = float(engine_speed_rpm)
     we = rpm / pt.RPM_PER_RAD_S
     values = {
         "x_m": x_m,
