@@ -11,13 +11,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
 from gtrac_id.analysis.geo import LocalFrame, preferred_fixes
 from gtrac_id.can.dbc import Database, load_database
-from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES
+from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FrameChunk
 from gtrac_id.can.io import detect_format, read_log
 from gtrac_id.can.stream import LogDecoder, MessageSamples
 from gtrac_id.channels import CANONICAL_CHANNELS, channels_of_message, resample
@@ -38,7 +38,20 @@ GNSS_POSITION_PGN = 129029
 #: The position channels, taken from each GNSS epoch's best message when resampling.
 POSITION_CHANNELS = ("lat_deg", "lon_deg", "x_m", "y_m")
 
-__all__ = ["DecodeOptions", "ChannelStream", "ChannelRows", "decode", "decode_to_file", "parse_source_option"]
+__all__ = [
+    "DecodeOptions",
+    "ChannelStream",
+    "ChannelRows",
+    "RELATIVE_CLOCK_FORMATS",
+    "decode",
+    "decode_to_file",
+    "parse_source_option",
+    "resampled_table",
+]
+
+#: Formats whose timestamps count from the start of the recording, never epoch seconds
+#: (README, 'How each log's clock is read'); their parquet ``time`` column is null.
+RELATIVE_CLOCK_FORMATS = frozenset({"asc", "trc"})
 
 
 def parse_source_option(text: str) -> tuple[int, int]:
@@ -113,11 +126,18 @@ class ChannelStream:
     def iter_parts(self) -> Iterator[RowParts]:
         """Like iterating, but yield each chunk's rows unassembled (:class:`RowParts`),
         so that assembling them can happen in another thread (the writer's)."""
-        chunks = read_log(self.path, fmt=self.format, chunk_frames=self.options.chunk_frames, channel=self.options.channel)
-        for chunk in chunks:
-            parts = self._parts(self.decoder.feed(chunk), len(chunk))
+        for _, _, parts in self.iter_chunks():
             if parts is not None:
                 yield parts
+
+    def iter_chunks(self) -> Iterator[tuple[FrameChunk, list[MessageSamples], RowParts | None]]:
+        """Every chunk of frames read, with its decoded samples per message and its rows
+        (None when no message of the chunk carries a channel), for exports that need the
+        raw frames and signals beside the channels (MCAP).  The summary is set at the end."""
+        chunks = read_log(self.path, fmt=self.format, chunk_frames=self.options.chunk_frames, channel=self.options.channel)
+        for chunk in chunks:
+            messages = self.decoder.feed(chunk)
+            yield chunk, messages, self._parts(messages, len(chunk))
         self.summary = self._summary()
 
     def _parts(self, messages: list[MessageSamples], n_frames: int) -> RowParts | None:
@@ -260,6 +280,24 @@ def _best_fix_samples(rows: ChannelRows) -> dict[str, tuple[np.ndarray, np.ndarr
     return samples
 
 
+def resampled_table(rows: Iterable[ChannelRows], rate_hz: float):
+    """The channel rows of a log (chunk by chunk) on a uniform grid, as a pyarrow Table.
+
+    Parameters
+    ----------
+    rows : iterable of ChannelRows
+        A log's rows in bus order (a :class:`ChannelStream`, or row groups read back).
+    rate_hz : float
+        Grid rate, Hz.
+
+    Returns
+    -------
+    pyarrow.Table
+        ``time_s`` (the grid) and every canonical channel (float64), as ``--rate HZ`` writes.
+    """
+    return _columns_to_arrow(_resampled([_best_fix_samples(c) for c in rows], rate_hz))
+
+
 def _resampled(chunks: list[dict], rate_hz: float) -> dict[str, np.ndarray]:
     """Resample the per-chunk channel samples (from :meth:`ChannelRows.samples`) onto a grid."""
     samples = {}
@@ -314,16 +352,15 @@ def decode_to_file(
     tmp = out.with_name(out.name + ".partial")
     # Two matrix buffers: one being filled while the other is queued or being written.
     pool = MatrixPool(slots=2)
-    writer = TableWriter(tmp, kind, pool, compression=compression)
+    stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)
+    epoch = False if stream.format in RELATIVE_CLOCK_FORMATS else None
+    writer = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch)
     try:
         if rate_hz is None:
-            stream = ChannelStream(path, options, database, pool=pool)
             for parts in stream.iter_parts():
                 writer.put(parts)  # assembled, converted and written in the writer thread
         else:
-            stream = ChannelStream(path, options, database)
-            table = _columns_to_arrow(_resampled([_best_fix_samples(c) for c in stream], rate_hz))
-            writer.put(table)
+            writer.put(resampled_table(stream, rate_hz))
         writer.close()
     except BaseException:
         try:

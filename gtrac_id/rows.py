@@ -26,9 +26,53 @@ __all__ = [
     "arrow_schema",
     "arrow_from_numpy",
     "empty_columns",
+    "COLUMN_UNITS",
+    "EPOCH_MIN_S",
+    "epoch_ns",
+    "parquet_schema",
+    "parquet_table",
+    "pandas_metadata",
+    "rows_from_arrow",
+    "numpy_of",
+    "parquet_writer_options",
 ]
 
 CHANNEL_INDEX = {name: i for i, name in enumerate(CANONICAL_CHANNELS)}
+
+#: Unit of each numeric column of decoded tables (parquet field metadata ``unit``).
+COLUMN_UNITS: dict[str, str] = {
+    "time_s": "s",
+    "front_axle_angle_deg": "deg",
+    "rear_axle_angle_deg": "deg",
+    "front_axle_angle_cmd_deg": "deg",
+    "rear_axle_angle_cmd_deg": "deg",
+    "engine_speed_rpm": "rpm",
+    "engine_torque_pct": "%",
+    "engine_reference_torque_nm": "N m",
+    "wheel_speed_mps": "m/s",
+    "ground_speed_mps": "m/s",
+    "speed_cmd_mps": "m/s",
+    "lat_deg": "deg",
+    "lon_deg": "deg",
+    "x_m": "m",
+    "y_m": "m",
+    "heading_deg": "deg",
+    "course_deg": "deg",
+    "sog_mps": "m/s",
+    "yaw_rate_dps": "deg/s",
+    "ax_mps2": "m/s^2",
+    "ay_mps2": "m/s^2",
+    "drive_speed_ratio": "1",
+    "front_wheel_speed_radps": "rad/s",
+    "rear_wheel_speed_radps": "rad/s",
+    "curvature_cmd_per_m": "1/m",
+    "curvature_per_m": "1/m",
+}
+
+#: A log whose first timestamp is at least this (1973-03-03) keeps epoch seconds; below
+#: it the clock counts from the start of the recording (ASC, TRC, TractorHacking CSV,
+#: or a logger without a real-time clock), so there is no UTC time to give.
+EPOCH_MIN_S = 1e8
 
 
 @dataclass
@@ -81,7 +125,7 @@ class ChannelRows:
         return out
 
     def to_arrow(self):
-        """A pyarrow Table over the same memory (no copy)."""
+        """A pyarrow Table over the same memory (no copy), in :func:`arrow_schema`."""
         import pyarrow as pa
 
         f64 = pa.float64()
@@ -162,6 +206,194 @@ def empty_columns() -> dict[str, np.ndarray]:
     return cols
 
 
+def numpy_of(column, dtype) -> np.ndarray:
+    """A column (pyarrow Array or ChunkedArray, no nulls) as numpy, without importing pandas.
+
+    ``to_numpy()`` of pyarrow imports pandas (0.2 s of start-up on the decode path); a
+    column of one chunk is viewed in place, others are concatenated.
+    """
+    chunks = column.chunks if hasattr(column, "chunks") else [column]
+    dtype = np.dtype(dtype)
+    parts = [np.frombuffer(c.buffers()[1], dtype, count=len(c), offset=c.offset * dtype.itemsize) for c in chunks]
+    if not parts:
+        return np.empty(0, dtype)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def rows_from_arrow(table) -> ChannelRows:
+    """The :class:`ChannelRows` of a table in :func:`arrow_schema` (a row group read back
+    from a decoded parquet file): the inverse of :meth:`ChannelRows.to_arrow`.
+
+    ``carried`` holds the channels with at least one finite value (a channel that the
+    chunk's messages carry but sent as 'not available' throughout has no samples either way).
+    """
+    n = table.num_rows
+    matrix = np.full((len(CANONICAL_CHANNELS), n), np.nan)
+    carried = set()
+    for i, name in enumerate(CANONICAL_CHANNELS):
+        if name in table.column_names:
+            matrix[i] = numpy_of(table.column(name), np.float64)
+            if np.isfinite(matrix[i]).any():
+                carried.add(name)
+    return ChannelRows(
+        time_s=numpy_of(table.column("time_s"), np.float64).copy(),
+        pgn=numpy_of(table.column("pgn"), np.uint32).copy(),
+        source_address=numpy_of(table.column("source_address"), np.uint8).copy(),
+        matrix=matrix,
+        carried=frozenset(carried),
+    )
+
+
+def epoch_ns(time_s: np.ndarray) -> np.ndarray:
+    """Epoch seconds (float64) as integer nanoseconds (int64), to the microsecond.
+
+    A float64 holds today's epoch seconds to 0.24 us (one unit in the last place), so
+    the digits below the microsecond are the float's rounding, not the log's: the value
+    is rounded to the microsecond, which gives back exactly what candump, ASC, TRC and
+    python-can CSV logs write.  The whole seconds are split off first (``time_s * 1e9``
+    itself would be rounded to 256 ns).
+
+    Parameters
+    ----------
+    time_s : ndarray of float64, shape (n,)
+        Seconds since 1970-01-01 UTC; finite.
+
+    Returns
+    -------
+    ndarray of int64, shape (n,)
+        Nanoseconds since 1970-01-01 UTC, multiples of 1000.
+    """
+    t = np.asarray(time_s, np.float64)
+    whole = np.floor(t)
+    return whole.astype(np.int64) * 1_000_000_000 + np.rint((t - whole) * 1e6).astype(np.int64) * 1000
+
+
+def _pandas_column(field) -> dict:
+    """One column's entry of the pandas metadata (pandas' 'Storing pandas DataFrame
+    objects in Apache Parquet format' layout, as pyarrow writes it)."""
+    import pyarrow as pa
+
+    t = field.type
+    meta = None
+    if pa.types.is_timestamp(t):
+        numpy_type = f"datetime64[{t.unit}]"
+        if t.tz is not None:
+            pandas_type, meta = "datetimetz", {"timezone": t.tz}
+        else:
+            pandas_type = "datetime"
+    elif pa.types.is_dictionary(t):
+        # Only the dataset's ``log`` column: one log, so one category, per file.
+        pandas_type, numpy_type = "categorical", t.index_type.to_pandas_dtype().__name__
+        meta = {"num_categories": 1, "ordered": bool(t.ordered)}
+    elif pa.types.is_string(t) or pa.types.is_large_string(t):
+        pandas_type, numpy_type = "unicode", "object"
+    else:
+        pandas_type = numpy_type = t.to_pandas_dtype().__name__
+    return {"name": field.name, "field_name": field.name, "pandas_type": pandas_type,
+            "numpy_type": numpy_type, "metadata": meta}
+
+
+_PANDAS_VERSION: list[str] = []
+
+
+def pandas_metadata(schema) -> bytes:
+    """The ``pandas`` schema metadata of a table of this schema, without importing pandas.
+
+    It says which pandas dtype each column is (``time`` datetime64[ns, UTC], the channels
+    float64, ``pgn`` uint32, ...) and that the table has no index, so ``pd.read_parquet``
+    restores exactly the frame ``pa.Table.from_pandas(df, preserve_index=False)`` stored.
+    """
+    import json
+
+    import pyarrow as pa
+
+    if not _PANDAS_VERSION:  # the version the layout is written for: the installed pandas
+        try:
+            from importlib.metadata import version
+
+            _PANDAS_VERSION.append(version("pandas"))
+        except Exception:  # noqa: BLE001 - pandas absent: the layout of pandas 2
+            _PANDAS_VERSION.append("2.0.0")
+    doc = {
+        "index_columns": [],
+        "column_indexes": [],
+        "columns": [_pandas_column(f) for f in schema],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": _PANDAS_VERSION[0],
+    }
+    return json.dumps(doc).encode("utf-8")
+
+
+def _time_field():
+    import pyarrow as pa
+
+    return pa.field("time", pa.timestamp("ns", tz="UTC"), nullable=True,
+                    metadata={"description": "time_s as UTC time (to the microsecond); null where the log's clock "
+                                       "is not epoch-based"})
+
+
+def parquet_schema(schema=None):
+    """The schema of decoded parquet files: ``schema`` (default :func:`arrow_schema`) with a
+    ``time`` column (timestamp[ns, UTC]) after ``time_s``, each numeric column's unit as
+    field metadata ``unit``, and the pandas metadata."""
+    import pyarrow as pa
+
+    schema = arrow_schema() if schema is None else schema
+    fields = []
+    for f in schema:
+        if f.name == "time":
+            continue
+        unit = COLUMN_UNITS.get(f.name)
+        fields.append(f.with_metadata({"unit": unit}) if unit is not None else f)
+        if f.name == "time_s":
+            fields.append(_time_field())
+    out = pa.schema(fields)
+    return out.with_metadata({b"pandas": pandas_metadata(out)})
+
+
+def parquet_table(table, epoch: bool):
+    """A decoded table in :func:`parquet_schema` (adds ``time``; a table that has it already
+    is only given the schema's metadata).
+
+    Parameters
+    ----------
+    table : pyarrow.Table
+        In :func:`arrow_schema` or a subset of it that has ``time_s`` (resampled tables).
+    epoch : bool
+        Whether ``time_s`` holds epoch seconds (then ``time`` is that instant in UTC,
+        else null: a clock from the start of a recording is no UTC time).
+    """
+    import pyarrow as pa
+
+    schema = parquet_schema(table.schema)
+    if "time" not in table.column_names:
+        at = table.column_names.index("time_s") + 1
+        if epoch and table.num_rows:
+            t = numpy_of(table.column("time_s"), np.float64)
+            col = pa.Array.from_buffers(schema.field("time").type, t.shape[0], [None, pa.py_buffer(epoch_ns(t))],
+                                        null_count=0)
+        else:
+            col = pa.nulls(table.num_rows, schema.field("time").type)
+        table = table.add_column(at, schema.field("time"), col)
+    # Same columns and types: only the field and schema metadata change (no copy).
+    return pa.Table.from_arrays(table.columns, schema=schema)
+
+
+def parquet_writer_options(schema) -> dict:
+    """Encodings of decoded parquet files, for ``pyarrow.parquet.ParquetWriter``.
+
+    Dictionary pages only for the message columns (the float channels rarely repeat), and
+    ``time`` delta-encoded: its int64 nanoseconds grow by a few milliseconds a row, which
+    LZ4 alone leaves at 8 bytes (+40 % file size, measured) and delta packing at about 1
+    (+1.5 %), at no measurable cost in time.
+    """
+    opts: dict = {"use_dictionary": [n for n in ("pgn", "source_address", "log") if n in schema.names]}
+    if "time" in schema.names:
+        opts["column_encoding"] = {"time": "DELTA_BINARY_PACKED"}
+    return opts
+
+
 class MatrixPool:
     """Hands out NaN-filled (channels x rows) matrices, reusing a few buffers.
 
@@ -210,11 +442,15 @@ class TableWriter:
     Once written, a chunk's matrix buffer goes back to ``pool``.
     """
 
-    def __init__(self, path: Path, kind: str, pool: MatrixPool | None = None, compression: str = "lz4") -> None:
+    def __init__(self, path: Path, kind: str, pool: MatrixPool | None = None, compression: str = "lz4",
+                 epoch: bool | None = None) -> None:
         self.path = path
         self.kind = kind
         self.pool = pool
         self.compression = compression
+        # Parquet gets the ``time`` column (:func:`parquet_table`); ``epoch`` None: from
+        # the first row's time (:data:`EPOCH_MIN_S`), False: the log's clock is not epoch.
+        self.epoch = epoch
         self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._error: BaseException | None = None
         self._writer = None
@@ -229,7 +465,7 @@ class TableWriter:
             # (LZ4_RAW) by default: measured on a 1M-frame decode it is the fastest
             # codec (0.39 s against snappy 0.47, zstd 0.49, none 0.46 with 200 MB of
             # output) and pyarrow, pandas, polars, DuckDB and Spark 3.3+ read it.
-            return pq.ParquetWriter(self.path, schema, compression=self.compression, use_dictionary=["pgn", "source_address"])
+            return pq.ParquetWriter(self.path, schema, compression=self.compression, **parquet_writer_options(schema))
         import pyarrow.csv as pacsv
 
         return pacsv.CSVWriter(self.path, schema)
@@ -250,6 +486,8 @@ class TableWriter:
                     continue
             try:
                 table = item.to_arrow() if isinstance(item, ChannelRows) else item
+                if self.kind == ".parquet":
+                    table = parquet_table(table, self._is_epoch(table))
                 if self._writer is None:
                     self._writer = self._open(table.schema)
                 self._writer.write_table(table)
@@ -259,6 +497,11 @@ class TableWriter:
                 if isinstance(item, ChannelRows) and self.pool is not None:
                     del table
                     self.pool.release(item.buffer)
+
+    def _is_epoch(self, table) -> bool:
+        if self.epoch is None and table.num_rows and "time" not in table.column_names:
+            self.epoch = bool(table.column("time_s")[0].as_py() >= EPOCH_MIN_S)
+        return bool(self.epoch)
 
     def put(self, item) -> None:
         """Queue a RowParts, a ChannelRows or a pyarrow Table for writing."""
@@ -271,7 +514,7 @@ class TableWriter:
         self._queue.put(None)
         self._thread.join()
         if self._writer is None and self._error is None:
-            self._writer = self._open(arrow_schema())
+            self._writer = self._open(parquet_schema() if self.kind == ".parquet" else arrow_schema())
         if self._writer is not None:
             self._writer.close()
         if self._error is not None:

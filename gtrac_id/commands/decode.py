@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
 from gtrac_id.errors import UsageError
+from gtrac_id.parallel import LogFailure, add_runner_arguments, runner_from_args
 
 COUNT_KEYS = ("records", "frames", "decoded_frames", "transport_frames", "unknown_frames", "malformed_records")
 
@@ -20,7 +22,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "with the G-trac ISOBUS DBC into canonical channels.",
     )
     p.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="log files, or folders searched recursively")
-    p.add_argument("-o", "--output", type=Path, help="OUT.parquet or OUT.csv; with several logs, a folder")
+    p.add_argument("-o", "--output", type=Path,
+                   help="OUT.parquet, OUT.csv or OUT.mcap (Foxglove); with several logs, or with --dataset, a folder")
     p.add_argument(
         "--rate",
         default="native",
@@ -30,7 +33,14 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--dbc", type=Path, action="append", default=[], metavar="FILE", help="extra DBC adding or overriding messages (repeatable)")
     p.add_argument("--channel", metavar="NAME", help="keep only this bus of a multi-bus log (e.g. can0, 1)")
     p.add_argument("--source", action="append", default=[], metavar="PGN=SA", help="take PGN's channels only from source address SA (repeatable)")
-    p.add_argument("--output-format", choices=("parquet", "csv"), default="parquet", help="file type when -o is a folder")
+    p.add_argument("--output-format", choices=("parquet", "csv", "mcap"), default="parquet",
+                   help="file type when -o is a folder")
+    p.add_argument("--dataset", action="store_true",
+                   help="write one parquet dataset under the -o folder, partitioned vehicle=/date=/test= (Hive style; "
+                   "pandas and dask.dataframe read the folder directly)")
+    p.add_argument("--manifest", type=Path, metavar="M.yaml",
+                   help="with --dataset: the manifest giving each log's vehicle and test (default: the one beside "
+                   "the logs, if any)")
     p.add_argument(
         "--compression",
         choices=("lz4", "snappy", "zstd", "gzip", "none"),
@@ -38,6 +48,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="parquet codec (default lz4, the fastest measured)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="print no summary on stdout")
+    add_runner_arguments(p, cache=True, keep_going=True)
     return p
 
 
@@ -66,8 +77,6 @@ def _output_paths(logs: list[Path], output: Path | None, fmt: str) -> list[Path 
         return [output / f"{stem}.{fmt}" for stem in stems]
     # Names collide (real/turn_20_0.blf and twin/turn_20_0.blf): keep the folders below
     # the logs' common parent, so that every output says which log it came from.
-    import os
-
     parents = [Path(os.path.abspath(log)).parent for log in logs]
     root = Path(os.path.commonpath([str(p) for p in parents]))
     paths = [output / parent.relative_to(root) / f"{stem}.{fmt}" for parent, stem in zip(parents, stems)]
@@ -99,44 +108,73 @@ def _print_summary(s: dict, out) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gtrac_id.can.dbc import load_database
+    from functools import partial
+
+    from gtrac_id.batch import decode_log, log_labels
     from gtrac_id.can.discover import find_logs
-    from gtrac_id.decoding import DecodeOptions, decode_to_file, parse_source_option, ChannelStream
+    from gtrac_id.decoding import DecodeOptions, parse_source_option
 
     rate = _rate(args.rate)
     logs = find_logs(args.logs)
     sources = dict(parse_source_option(s) for s in args.source)
     options = DecodeOptions(dbc=tuple(args.dbc), channel=args.channel, sources=sources)
-    database = load_database(options.dbc)
-    outputs = _output_paths(logs, args.output, args.output_format)
-    summaries = []
-    progress = None
-    if len(logs) > 1:
-        from tqdm import tqdm
+    runner = runner_from_args(args)
+    cache = runner.decode_cache()
+    if args.dataset:
+        from gtrac_id.dataset import decode_to_dataset
 
-        progress = tqdm(total=len(logs), unit="log", disable=None, file=sys.stderr)
-    for log, out in zip(logs, outputs):
-        if out is None:
-            stream = ChannelStream(log, options, database)
-            for _ in stream.iter_parts():  # the summary only: no rows to assemble
-                pass
-            summary = stream.summary
-        else:
-            summary = decode_to_file(log, out, rate_hz=rate, options=options, database=database, compression=args.compression)
-        summaries.append(summary)
+        root = _dataset_root(args, rate)
+        task = partial(decode_to_dataset, root=root, options=options, manifest=_manifest(args),
+                       cache=cache, compression=args.compression, base=os.getcwd())
+        items = list(zip(logs, log_labels(logs)))
+    else:
+        outputs = _output_paths(logs, args.output, args.output_format)
+        if any(o is not None and o.suffix.lower() == ".mcap" for o in outputs) and rate is not None:
+            raise UsageError("MCAP holds the native-rate samples: --rate HZ is for parquet and CSV")
+        task = partial(decode_log, rate_hz=rate, options=options, compression=args.compression, cache=cache,
+                       base=os.getcwd())
+        items = list(zip(logs, outputs))
+    results = runner.map(task, items, desc="decode")
+    summaries = [r for r in results if not isinstance(r, LogFailure)]
+    if args.dataset:
+        from gtrac_id.dataset import prune_moved
+
+        prune_moved(root, [s["dataset"]["file"] for s in summaries])
+    failures = [r for r in results if isinstance(r, LogFailure)]
+    for log, summary in zip(logs, results):
+        if isinstance(summary, LogFailure):
+            print(f"error: {summary.error}", file=sys.stderr)
+            continue
         if summary.get("stopped"):
             print(f"warning: {log}: {summary['stopped']}; decoded what it holds", file=sys.stderr)
-        if progress is not None:
-            progress.update(1)
         if not args.quiet:
             _print_summary(summary, sys.stdout)
-    if progress is not None:
-        progress.close()
     if args.summary_json is not None:
-        doc = summaries[0] if len(summaries) == 1 else {
+        doc = summaries[0] if len(results) == 1 and summaries else {
             **{k: sum(s[k] for s in summaries) for k in COUNT_KEYS},
             "logs": summaries,
         }
+        if failures:
+            doc["failed"] = [{"log": f.path, "error": str(f.error)} for f in failures]
         args.summary_json.parent.mkdir(parents=True, exist_ok=True)
         args.summary_json.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return 0
+    return 2 if failures else 0
+
+
+def _dataset_root(args: argparse.Namespace, rate: float | None) -> Path:
+    if args.output is None:
+        raise UsageError("--dataset needs -o OUT/, the dataset's folder")
+    if rate is not None:
+        raise UsageError("--dataset holds the native-rate samples: drop --rate")
+    if args.output_format != "parquet":
+        raise UsageError("--dataset is parquet: drop --output-format")
+    if args.output.exists() and not args.output.is_dir():
+        raise UsageError("--dataset needs -o to name a folder", args.output)
+    return Path(args.output)
+
+
+def _manifest(args: argparse.Namespace):
+    from gtrac_id.manifest import find_manifest, load_manifest
+
+    path = args.manifest if args.manifest is not None else find_manifest(args.logs)
+    return None if path is None else load_manifest(path)

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
+
+from gtrac_id.parallel import add_runner_arguments, runner_from_args
 
 __all__ = ["build_parser", "run", "format_table"]
 
@@ -33,6 +36,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--track-m", metavar="T[,REAR]",
                    help="track width, m (tyre contact centre lines; front,rear if they differ) for the ISO 789-3 "
                    "turning diameter (needs --params)")
+    add_runner_arguments(p, cache=True)
     return p
 
 
@@ -71,7 +75,11 @@ def run(args: argparse.Namespace) -> int:
     manifest = args.manifest
     if manifest is None and not args.no_manifest:
         manifest = find_manifest(logs)
-    doc = metrics_document(logs, manifest=manifest, params=args.params, track_m=track)
+    runner = runner_from_args(args)
+    if runner.scheduler is None and runner.cache is None and (runner.jobs == 1 or len(logs) <= 1):
+        doc = metrics_document(logs, manifest=manifest, params=args.params, track_m=track)
+    else:
+        doc = _parallel_document(logs, runner, manifest, args.params, track)
     if args.json is None:
         print(format_table(doc))
         return 0
@@ -84,3 +92,16 @@ def run(args: argparse.Namespace) -> int:
         out.write_text(text, encoding="utf-8")
         print(f"{out}: {len(doc['tests'])} logs", file=sys.stderr)
     return 0
+
+
+def _parallel_document(logs: list[str], runner, manifest, params, track) -> dict:
+    """The document of :func:`metrics_document`, its per-log entries run by ``runner``
+    (a pool, Dask, the decode cache): the same entries in the same order."""
+    from functools import partial
+
+    from gtrac_id.analysis.metrics import METRICS_SCHEMA, resolve_manifest, resolve_params
+    from gtrac_id.batch import metrics_entry
+
+    task = partial(metrics_entry, manifest=resolve_manifest(manifest), params=resolve_params(params),
+                   track_m=track, cache=runner.decode_cache(), base=os.getcwd())
+    return {"schema": METRICS_SCHEMA, "tests": runner.map(task, logs, desc="metrics")}

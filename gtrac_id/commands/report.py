@@ -6,8 +6,11 @@ The work is :func:`gtrac_id.report.build_report`.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
+
+from gtrac_id.parallel import LOCAL_DASK, add_runner_arguments, runner_from_args
 
 __all__ = ["build_parser", "run"]
 
@@ -36,6 +39,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--tolerance", action="append", default=[], metavar="NAME=VALUE",
                    help=f"a pass/fail tolerance (repeatable). Defaults: {tol}")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars and no closing line")
+    add_runner_arguments(p, cache=True)
     return p
 
 
@@ -44,8 +48,13 @@ def run(args: argparse.Namespace) -> int:
 
     tolerances = parse_tolerances(args.tolerance)
     progress = False if args.quiet else None
-    out = build_report(args.logs, args.output, params=args.params, manifest=args.manifest, pdf=args.pdf,
-                       tolerances=tolerances, progress=progress)
+    runner = runner_from_args(args, progress=progress)
+    logs = args.logs
+    if runner.scheduler is not None and runner.scheduler != LOCAL_DASK:
+        # Workers of a cluster run elsewhere: give them the logs' absolute paths.
+        logs = [os.path.abspath(p) for p in logs]
+    out = build_report(logs, args.output, params=args.params, manifest=args.manifest, pdf=args.pdf,
+                       tolerances=tolerances, progress=progress, runner=runner)
     if not args.quiet:
         extra = f" and {out.with_suffix('.pdf')}" if args.pdf else ""
         print(f"wrote {out}{extra}", file=sys.stderr)

@@ -82,7 +82,7 @@ def render_html(doc: Document, *, progress: bool = False) -> str:
 
 def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: str | Path | None = None,
                  manifest: Any = None, pdf: bool = False, tolerances: Mapping[str, float] | None = None,
-                 progress: bool | None = None) -> Path:
+                 progress: bool | None = None, runner: Any = None) -> Path:
     """Write the validation report of real against twin logs.
 
     Parameters
@@ -105,6 +105,9 @@ def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: s
         (:data:`gtrac_id.report.tolerances.DEFAULT_TOLERANCES`).
     progress : bool, optional
         tqdm bars (default: when stderr is a terminal).
+    runner : gtrac_id.parallel.Runner, optional
+        Reads the logs in parallel and through its decode cache (see
+        :func:`gtrac_id.report.collect.collect`).
 
     Returns
     -------
@@ -124,7 +127,8 @@ def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: s
     show = sys.stderr.isatty() if progress is None else progress
     inputs = [display_path(p) for p in paths]
     with tempfile.TemporaryDirectory(prefix="gtrac-id-report-") as work:
-        coll = collect(paths, params=params, manifest=manifest, tolerances=user, workdir=Path(work), progress=show)
+        coll = collect(paths, params=params, manifest=manifest, tolerances=user, workdir=Path(work), progress=show,
+                       runner=runner)
         doc = build_document(coll, inputs, params, user)
         html = render_html(doc, progress=show)
         out_html.parent.mkdir(parents=True, exist_ok=True)

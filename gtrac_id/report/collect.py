@@ -135,12 +135,14 @@ def _pairs_by_test(a: dict, b: dict) -> bool:
 
 
 def _measure(path: str, kind: str | None, man: Manifest | None, params: Any, database: Any,
-             simulated_from: str | None = None) -> LogRecord:
-    data = read_log_data(path)
+             simulated_from: str | None = None, cache: Any = None) -> LogRecord:
+    # ``cache``: a gtrac_id.cache.DecodeCache that holds (or keeps) both decodes of the log.
+    data = read_log_data(path) if cache is None else cache.log_data(path)
     entry = log_metrics(path, manifest=man, params=params, data=data)
     m_entry = man.entry_for(path) if man is not None else None
+    summary = decode_summary(path, database) if cache is None else cache.summary(path, database=database)
     return LogRecord(path=path, kind=kind or entry["kind"] or "real", data=data, entry=entry,
-                     summary=decode_summary(path, database), simulated_from=simulated_from, manifest_entry=m_entry)
+                     summary=summary, simulated_from=simulated_from, manifest_entry=m_entry)
 
 
 def _simulate_twin(real: LogRecord, pf: Any, workdir: Path, man: Manifest | None, database: Any,
@@ -162,7 +164,7 @@ def _simulate_twin(real: LogRecord, pf: Any, workdir: Path, man: Manifest | None
 
 def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, manifest: Any = None,
             tolerances: dict[str, float] | None = None, workdir: Path | None = None,
-            progress: bool | None = None) -> Collection:
+            progress: bool | None = None, runner: Any = None) -> Collection:
     """Read, measure and pair the logs of a report.
 
     Parameters
@@ -180,6 +182,9 @@ def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, ma
         Where simulated twins are written (required when they are needed).
     progress : bool, optional
         A tqdm bar (default: when stderr is a terminal).
+    runner : gtrac_id.parallel.Runner, optional
+        Reads and measures the logs in parallel (``--jobs``, Dask) and through its decode
+        cache; default: one after another in this process.
 
     Returns
     -------
@@ -204,8 +209,14 @@ def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, ma
     p_obj = pf.params if pf is not None else None
     database = load_database()
     show = sys.stderr.isatty() if progress is None else progress
-    records = [_measure(p, None, man, p_obj, database)
-               for p in tqdm(logs, unit="log", desc="reading logs", disable=not show, file=sys.stderr)]
+    if runner is None:
+        records = [_measure(p, None, man, p_obj, database)
+                   for p in tqdm(logs, unit="log", desc="reading logs", disable=not show, file=sys.stderr)]
+    else:
+        from functools import partial
+
+        records = runner.map(partial(_measure, kind=None, man=man, params=p_obj, database=None,
+                                     cache=runner.decode_cache()), logs, desc="reading logs")
     reals = [r for r in records if r.kind == "real"]
     twins = [r for r in records if r.kind == "twin"]
     used: set[int] = set()

@@ -80,6 +80,22 @@ def _release_pages(mm, start: int, end: int) -> int:
     return start
 
 
+def _close_map(mm) -> None:
+    """Close a mapping whose views may still be alive in a reference cycle the garbage
+    collector has not reached yet (Dask workers tune the collector): collect them first;
+    if one is still held, the mapping closes when its last view goes."""
+    try:
+        mm.close()
+    except BufferError:
+        import gc
+
+        gc.collect()
+        try:
+            mm.close()
+        except BufferError:
+            pass
+
+
 class _Reader:
     """Blocks of the file -> rows (one per line) in the chunk buffers -> FrameChunks.
 
@@ -194,7 +210,7 @@ class _Reader:
                 released = _release_pages(mm, released, p)
             del arr
             rest = mm[p:]
-            mm.close()
+            _close_map(mm)
             self.f.seek(0, 2)
             carry = len(rest)
             if len(buf) < carry + bs + _PAD:

@@ -1,0 +1,477 @@
+"""The opt-in decode cache (``--cache DIR``): decoded logs kept as parquet, keyed by content.
+
+A second run over the same logs reads what the first decoded instead of decoding again.
+Each entry is keyed by a SHA-256 of
+
+* the log's **content**: every byte, hashed as it streams (1 MiB at a time).  Not the
+  file's name, size or mtime: a log copied, renamed, moved to another disk or restored
+  with its old mtime (``cp -p``, ``rsync -a``, ``tar``) still hits, one rewritten in place
+  with the same size and mtime still misses, and the same cache serves every worker of a
+  cluster whatever path it mounts the logs under.  SHA-256 runs at 1.2 GB/s here
+  (hardware SHA; blake2b 0.76 GB/s, xxh3 3.7 GB/s would need a dependency), some twenty
+  times the decode's own speed, so a hit costs a read of the file and a miss 5 % more;
+* the **tool**: gtrac-id's version and a hash of the source of every module on the
+  decode path (``gtrac_id/can/``, channels, decoding, rows, cache, analysis/geo and
+  logdata), so an edited checkout never reads entries of the old code, and the numpy and
+  pyarrow versions (pyarrow names itself in every parquet file);
+* the **DBC**: the bytes of the project DBC and of every ``--dbc`` file, in order;
+* the **options that change the output**: ``--channel``, ``--source``, a user origin of
+  x/y, the chunk size (chunks are parquet row groups).  ``--rate``, the output format and
+  the codec are not in the key: they are made from the cached native-rate table, so one
+  entry serves them all.
+
+Layout under DIR (nothing is ever written beside the logs)::
+
+    CACHEDIR.TAG                      backup tools skip the folder (bford.org/cachedir)
+    channels/ab/<key>.parquet         the native-rate channel table, as decode writes it
+    channels/ab/<key>.json            its summary (written last: the entry's commit mark)
+    logdata/ab/<key>.parquet          every message's samples and signals, for metrics/report
+
+Entries are written to a temporary name in their folder and renamed into place, so
+concurrent runs (a pool, several machines on one shared folder) never see half an entry;
+a damaged entry is a miss and is written again.  Nothing is evicted: delete the folder,
+or its oldest files (``find DIR -type f -atime +30 -delete``), whenever you like.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gtrac_id.errors import UnreadableLogError
+
+__all__ = [
+    "CACHE_SCHEMA",
+    "CACHE_COMPRESSION",
+    "DecodeCache",
+    "content_hash",
+    "code_fingerprint",
+    "dbc_fingerprint",
+    "write_from_table",
+]
+
+#: Version of the cache's layout (part of every key).
+CACHE_SCHEMA = 1
+#: Codec of the cached tables: decode's default, so that a hit is a file copy.
+CACHE_COMPRESSION = "lz4"
+_HASH_BLOCK = 1 << 20
+_TAG = "Signature: 8a477f597d28d172789f06886806bc55\n# gtrac-id decode cache (--cache); safe to delete.\n"
+
+# The modules whose code decides what a decoded table holds.
+_CODE_DIRS = ("can",)
+_CODE_FILES = ("channels.py", "decoding.py", "rows.py", "cache.py", "analysis/geo.py", "analysis/logdata.py")
+
+
+def content_hash(path: str | Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB blocks (hex).
+
+    Raises
+    ------
+    UnreadableLogError
+        The file is missing or cannot be read.
+    """
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            while block := f.read(_HASH_BLOCK):
+                h.update(block)
+    except OSError as exc:
+        raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
+    return h.hexdigest()
+
+
+@lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """A hash of gtrac-id's version, the decode path's source files and numpy/pyarrow versions."""
+    import pyarrow
+
+    from gtrac_id import __version__
+
+    root = Path(__file__).resolve().parent
+    files = sorted(f for d in _CODE_DIRS for f in (root / d).rglob("*.py"))
+    files += [root / f for f in _CODE_FILES]
+    h = hashlib.sha256(f"gtrac-id {__version__} numpy {np.__version__} pyarrow {pyarrow.__version__}\0".encode())
+    for f in files:
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        try:
+            h.update(f.read_bytes())
+        except OSError:  # a zipped install: the version has to do
+            pass
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def dbc_fingerprint(extra_dbc: Any = ()) -> str:
+    """A hash of the project DBC and the extra DBC files, in order.
+
+    Raises
+    ------
+    DbcError
+        A DBC file cannot be read (as loading it would).
+    """
+    from gtrac_id.can.dbc import _read_bytes, project_dbc_path
+
+    h = hashlib.sha256()
+    for p in (project_dbc_path(), *map(Path, extra_dbc)):
+        h.update(hashlib.sha256(_read_bytes(p)).digest())
+    return h.hexdigest()
+
+
+def _options_doc(options: Any) -> dict:
+    frame = options.frame
+    return {
+        "channel": options.channel,
+        "sources": sorted([int(k), int(v)] for k, v in options.sources.items()),
+        "frame": None if frame is None else [repr(frame.lat0_deg), repr(frame.lon0_deg), repr(frame.height0_m)],
+        "chunk_frames": int(options.chunk_frames),
+    }
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+class DecodeCache:
+    """The decode cache under one folder (see the module doc).
+
+    Parameters
+    ----------
+    root : str or Path
+        The cache folder (created on first write).
+
+    Attributes
+    ----------
+    hits, misses : int
+        Look-ups of this object that found an entry, or decoded.
+    """
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(os.path.abspath(root))
+        self.hits = 0
+        self.misses = 0
+        self._content: dict[tuple, str] = {}
+
+    def __getstate__(self) -> dict:  # workers start with their own counters
+        return {"root": self.root}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["root"])
+
+    # -- keys -------------------------------------------------------------------
+    def _content_of(self, path: Path) -> str:
+        # Memo within one object only, so one run hashes a log once for several entries.
+        st = os.stat(path)
+        memo = (os.path.abspath(path), st.st_size, st.st_mtime_ns, st.st_ino)
+        if memo not in self._content:
+            self._content[memo] = content_hash(path)
+        return self._content[memo]
+
+    def _key(self, kind: str, path: Path, doc: dict) -> str:
+        body = {"schema": CACHE_SCHEMA, "kind": kind, "code": code_fingerprint(),
+                "content": self._content_of(path), **doc}
+        return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+    def channels_key(self, path: str | Path, options: Any = None) -> str:
+        """The key of a log's channel table and summary under ``options`` (DecodeOptions)."""
+        from gtrac_id.decoding import DecodeOptions
+
+        options = options or DecodeOptions()
+        path = self._check(path)
+        return self._key("channels", path, {"dbc": dbc_fingerprint(options.dbc), **_options_doc(options)})
+
+    def logdata_key(self, path: str | Path, channel: str | None = None) -> str:
+        """The key of a log's :class:`~gtrac_id.analysis.logdata.LogData` (project DBC)."""
+        path = self._check(path)
+        return self._key("logdata", path, {"dbc": dbc_fingerprint(), "channel": channel})
+
+    def _entry(self, kind: str, key: str, suffix: str) -> Path:
+        return self.root / kind / key[:2] / f"{key}{suffix}"
+
+    @staticmethod
+    def _check(path: str | Path) -> Path:
+        path = Path(path)
+        if path.is_dir():
+            raise UnreadableLogError("is a folder, not a log", path)
+        if not path.exists():
+            raise UnreadableLogError("no such file or folder", path)
+        return path
+
+    def _prepare(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        tag = self.root / "CACHEDIR.TAG"
+        if not tag.exists():
+            try:
+                _atomic_write(tag, _TAG.encode())
+            except OSError:
+                pass
+
+    # -- channel tables and summaries ---------------------------------------------
+    @staticmethod
+    def _read_summary(path: Path, log: Path) -> dict | None:
+        try:
+            summary = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        if not isinstance(summary, dict):
+            return None
+        summary["log"] = str(log)  # the summary names the log it was asked for
+        return summary
+
+    def _write_summary(self, path: Path, summary: dict) -> None:
+        self._prepare(path.parent)
+        _atomic_write(path, json.dumps(summary, allow_nan=False).encode("utf-8"))
+
+    def channels(self, path: str | Path, options: Any = None, database: Any = None) -> tuple[Path, dict]:
+        """A log's native-rate channel table in the cache, decoding it on a miss.
+
+        Parameters
+        ----------
+        path : str or Path
+            The log.
+        options : DecodeOptions, optional
+        database : Database, optional
+            Already loaded for ``options.dbc`` (else loaded on a miss).
+
+        Returns
+        -------
+        table : Path
+            The cached parquet file (what ``decode_to_file(path, OUT.parquet)`` writes);
+            read it, never change it.
+        summary : dict
+            The decode summary, ``log`` set to ``path``.
+        """
+        from gtrac_id.decoding import decode_to_file
+
+        path = self._check(path)
+        key = self.channels_key(path, options)
+        table, meta = self._entry("channels", key, ".parquet"), self._entry("channels", key, ".json")
+        summary = self._read_summary(meta, path) if _readable_parquet(table) else None
+        if summary is not None:
+            self.hits += 1
+            return table, summary
+        self.misses += 1
+        self._prepare(table.parent)
+        tmp = table.with_name(f".{key}.{uuid.uuid4().hex}.parquet")
+        try:
+            summary = decode_to_file(path, tmp, options=options, database=database, compression=CACHE_COMPRESSION)
+            os.replace(tmp, table)
+        finally:
+            tmp.unlink(missing_ok=True)
+        self._write_summary(meta, summary)
+        return table, summary
+
+    def summary(self, path: str | Path, options: Any = None, database: Any = None) -> dict:
+        """A log's decode summary (what ``gtrac-id decode --summary-json`` writes), from the
+        cache or by a decode that assembles no rows (and then cached)."""
+        from gtrac_id.decoding import ChannelStream
+
+        path = self._check(path)
+        key = self.channels_key(path, options)
+        meta = self._entry("channels", key, ".json")
+        summary = self._read_summary(meta, path)
+        if summary is not None:
+            self.hits += 1
+            return summary
+        self.misses += 1
+        stream = ChannelStream(path, options, database)
+        for _ in stream.iter_parts():
+            pass
+        self._write_summary(meta, stream.summary)
+        return stream.summary
+
+    def decode_to_file(self, path: str | Path, out: str | Path, *, rate_hz: float | None = None,
+                       options: Any = None, database: Any = None, compression: str = "lz4") -> dict:
+        """:func:`gtrac_id.decoding.decode_to_file` through the cache: the same file, byte
+        for byte, made from the cached table (a copy at the native rate and the cache's
+        codec; otherwise rewritten row group by row group, or resampled).
+
+        Returns
+        -------
+        dict
+            The summary.
+        """
+        table, summary = self.channels(path, options, database)
+        write_from_table(table, out, rate_hz=rate_hz, compression=compression)
+        return summary
+
+    # -- log data (metrics, report) -------------------------------------------------
+    def log_data(self, path: str | Path, channel: str | None = None):
+        """A log's :class:`~gtrac_id.analysis.logdata.LogData`, from the cache or by
+        :func:`~gtrac_id.analysis.logdata.read_log_data` (then cached)."""
+        from gtrac_id.analysis.logdata import read_log_data
+
+        path = self._check(path)
+        key = self.logdata_key(path, channel)
+        entry = self._entry("logdata", key, ".parquet")
+        if entry.is_file():
+            try:
+                data = _read_log_data(entry, path)
+            except Exception:  # noqa: BLE001 - a damaged entry is a miss
+                data = None
+            if data is not None:
+                self.hits += 1
+                return data
+        self.misses += 1
+        data = read_log_data(path, channel=channel)
+        self._prepare(entry.parent)
+        tmp = entry.with_name(f".{key}.{uuid.uuid4().hex}.parquet")
+        try:
+            _write_log_data(data, tmp)
+            os.replace(tmp, entry)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return data
+
+
+def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | None = None,
+                     compression: str = "lz4") -> None:
+    """Write a decode output (``.parquet`` or ``.csv``) from a decoded native-rate parquet
+    file, as :func:`gtrac_id.decoding.decode_to_file` would have written it from the log.
+
+    Raises
+    ------
+    UsageError
+        ``out`` is neither ``.parquet`` nor ``.csv``.
+    """
+    import pyarrow.parquet as pq
+
+    from gtrac_id.decoding import resampled_table
+    from gtrac_id.errors import UsageError
+    from gtrac_id.rows import TableWriter, rows_from_arrow
+
+    out = Path(out)
+    kind = out.suffix.lower()
+    if kind not in (".parquet", ".csv"):
+        raise UsageError(f"output must end in .parquet or .csv, not {out.suffix or 'nothing'}", out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    try:
+        if kind == ".parquet" and rate_hz is None and compression == CACHE_COMPRESSION:
+            shutil.copyfile(table, tmp)
+        else:
+            src = pq.ParquetFile(table)
+            epoch = _is_epoch_table(src)
+            writer = TableWriter(tmp, kind, compression=compression, epoch=epoch)
+            try:
+                if rate_hz is not None:
+                    rows = (rows_from_arrow(src.read_row_group(i)) for i in range(src.num_row_groups))
+                    writer.put(resampled_table(rows, rate_hz))
+                else:
+                    for i in range(src.num_row_groups):
+                        rg = src.read_row_group(i)
+                        writer.put(rg.drop_columns(["time"]) if kind == ".csv" else rg)
+            finally:
+                writer.close()
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _readable_parquet(path: Path) -> bool:
+    """Whether a cached table is there and whole (its footer reads: a few kB)."""
+    import pyarrow.parquet as pq
+
+    try:
+        pq.read_metadata(path)
+    except (OSError, ValueError, Exception):  # noqa: BLE001 - pyarrow raises ArrowInvalid for damage
+        return False
+    return True
+
+
+def _is_epoch_table(src) -> bool:
+    """Whether a decoded parquet file's ``time`` column holds times (an epoch clock)."""
+    if src.metadata.num_rows == 0 or "time" not in src.schema_arrow.names:
+        return False
+    first = src.read_row_group(0, columns=["time"]).column(0)
+    return first.null_count < len(first)
+
+
+# -- LogData as parquet: one row per message, every signal a list<float64> column -----
+
+_LOGDATA_SCHEMA = b"gtrac-id/logdata/1"
+
+
+def _list_column(values: list) -> Any:
+    """A list<float64> column, one row per message, null where a message lacks the key.
+
+    Built from buffers: ``pa.array`` would import pandas (0.2 s per worker process).
+    """
+    import pyarrow as pa
+
+    from gtrac_id.rows import arrow_from_numpy
+
+    lengths = np.array([0 if v is None else len(v) for v in values], np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    flat = np.concatenate([np.asarray(v, np.float64) for v in values if v is not None] or [np.empty(0)])
+    missing = np.array([v is None for v in values], bool)
+    mask = pa.Array.from_buffers(pa.bool_(), len(values), [None, pa.py_buffer(np.packbits(missing, bitorder="little"))])
+    return pa.ListArray.from_arrays(arrow_from_numpy(offsets, pa.int32()), arrow_from_numpy(flat, pa.float64()),
+                                    mask=mask)
+
+
+def _write_log_data(data: Any, path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from gtrac_id.rows import arrow_from_numpy
+
+    pgns = list(data.messages)
+    names: list[str] = []
+    for m in data.messages.values():
+        names.extend(k for k in m if k not in names)
+    cols = {"pgn": arrow_from_numpy(np.array(pgns, np.uint32), pa.uint32())}
+    for name in names:
+        cols[name] = _list_column([data.messages[p].get(name) for p in pgns])
+    frame = data.frame
+    meta = {
+        "keys": {str(p): list(data.messages[p]) for p in pgns},  # each message's own order
+        "frame": None if frame is None else [frame.lat0_deg, frame.lon0_deg, frame.height0_m],
+        "time_span_s": list(data.time_span_s),
+    }
+    table = pa.Table.from_arrays(list(cols.values()), names=list(cols))
+    table = table.replace_schema_metadata({b"schema": _LOGDATA_SCHEMA, b"logdata": json.dumps(meta).encode()})
+    pq.write_table(table, path, compression=CACHE_COMPRESSION)
+
+
+def _read_log_data(entry: Path, log: Path):
+    import pyarrow.parquet as pq
+
+    from gtrac_id.analysis.geo import LocalFrame
+    from gtrac_id.analysis.logdata import LogData
+    from gtrac_id.rows import numpy_of
+
+    table = pq.ParquetFile(entry).read()  # not pq.read_table: pyarrow.dataset imports pandas
+    md = table.schema.metadata or {}
+    if md.get(b"schema") != _LOGDATA_SCHEMA:
+        return None
+    meta = json.loads(md[b"logdata"])
+    pgns = table.column("pgn").to_pylist()
+    columns = {}
+    for name in table.column_names:
+        if name != "pgn":
+            col = table.column(name).combine_chunks()
+            columns[name] = (numpy_of(col.offsets, np.int32), numpy_of(col.values, np.float64))
+    messages: dict[int, dict[str, np.ndarray]] = {}
+    for row, pgn in enumerate(pgns):
+        msg = {}
+        for name in meta["keys"][str(pgn)]:
+            offsets, values = columns[name]
+            msg[name] = values[offsets[row]: offsets[row + 1]].copy()
+        messages[int(pgn)] = msg
+    f = meta["frame"]
+    frame = None if f is None else LocalFrame(float(f[0]), float(f[1]), float(f[2]))
+    span = meta["time_span_s"]
+    return LogData(path=log, messages=messages, frame=frame, time_span_s=(float(span[0]), float(span[1])))

@@ -1,0 +1,490 @@
+"""Per-log work over many logs: in this process, on a process pool, or on Dask.
+
+One function runs a command's per-log work over a list of logs, however many there are
+and wherever it runs::
+
+    from gtrac_id.parallel import map_logs
+    summaries = map_logs(decode_one, logs, jobs=4)                   # 4 local processes
+    summaries = map_logs(decode_one, logs, scheduler="dask://sched:8786")   # a cluster
+
+* One task per log: a log is the natural unit (it streams in bounded memory, see
+  README 'Speed and memory'), and a few milliseconds of scheduling per task are nothing
+  beside a decode of tenths of seconds or more.  The largest logs are handed out first,
+  so that the last worker to finish is not one that started a big log last.
+* Results come back in the order of ``paths``, whatever order the workers finish in,
+  so the outputs of a run do not depend on where or how parallel it ran.
+* Locally (``jobs`` > 1) the work runs on a :class:`concurrent.futures.ProcessPoolExecutor`
+  of ``jobs`` processes (started by ``forkserver`` where the platform has it, else
+  ``spawn``: never ``fork`` from a process that may hold threads).  Peak memory is that
+  of ``jobs`` workers each streaming one log.  With ``jobs=1``, or one log, it runs here
+  in this process, with no pool at all.
+* On Dask (``scheduler``), the same function runs on a ``dask.distributed`` cluster
+  (:class:`distributed.Client`), one task per log.  The workers must see the logs (and
+  the output and cache folders) under the same paths, as for any Dask file input.
+* A failure of one log is raised as the :class:`~gtrac_id.errors.GtracError` its work
+  raised (same class, message and file), also from another process; any other exception
+  becomes a :class:`LogTaskError` naming the log, with the worker's traceback kept as its
+  cause (``--debug`` shows it).  With ``keep_going`` the other logs still run, and a
+  failed log's result is a :class:`LogFailure`.
+* Progress: one tqdm bar over the bytes of the logs, with the logs done beside it,
+  shown only when stderr is a terminal.
+
+``func`` must be picklable for a pool or a cluster: a module-level function, or a
+:func:`functools.partial` of one with picklable arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import traceback
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from gtrac_id import errors
+from gtrac_id.errors import GtracError, UsageError
+
+__all__ = [
+    "LOCAL_DASK",
+    "Runner",
+    "LogTaskError",
+    "LogFailure",
+    "default_jobs",
+    "map_logs",
+    "dask_address",
+    "add_runner_arguments",
+    "runner_from_args",
+]
+
+#: The ``--dask`` / ``scheduler="dask"`` value: a LocalCluster started for the run.
+LOCAL_DASK = "dask"
+_ADDRESS_SCHEMES = ("tcp://", "tls://", "ucx://", "inproc://", "ws://", "wss://")
+
+
+def default_jobs() -> int:
+    """The cores this process may run on (the default of ``--jobs``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class LogTaskError(GtracError):
+    """The work on one log failed with an error that is not a GtracError (a bug), or its
+    worker died; the log is the error's file."""
+
+
+@dataclass(frozen=True)
+class LogFailure:
+    """A log whose work failed, as the result of ``map_logs(..., keep_going=True)``.
+
+    Attributes
+    ----------
+    path : str
+        The log, as given.
+    error : GtracError
+        Why (one line: ``str(error)``).
+    """
+
+    path: str
+    error: GtracError
+
+
+class _RemoteTraceback(Exception):
+    """The traceback of a worker, as the cause of the error raised here."""
+
+    def __init__(self, text: str) -> None:
+        super().__init__(text)
+        self.text = text
+
+    def __str__(self) -> str:
+        return f'\n"""\n{self.text}"""'
+
+
+@dataclass(frozen=True)
+class _Failed:
+    """An exception of a worker in a form that crosses processes: exceptions of our own
+    tree pickle without their ``path`` (``args`` holds only the message)."""
+
+    error_class: str  # a class of gtrac_id.errors, or "" for any other exception
+    message: str
+    path: str | None
+    traceback: str
+
+
+def _errors_class_name(exc: GtracError) -> str:
+    """The nearest class of gtrac_id.errors in the exception's MRO (others live in modules
+    a caller may not import)."""
+    for cls in type(exc).__mro__:
+        if getattr(errors, cls.__name__, None) is cls:
+            return cls.__name__
+    return "GtracError"
+
+
+def _call(func: Callable[[Any], Any], path: Any) -> Any:
+    """Run one log's work in a worker; exceptions come back as :class:`_Failed`."""
+    try:
+        return func(path)
+    except GtracError as exc:
+        return _Failed(_errors_class_name(exc), exc.message, exc.path, traceback.format_exc())
+    except Exception as exc:  # noqa: BLE001 - any bug of one log is reported with its name
+        return _Failed("", f"{type(exc).__name__}: {exc}", None, traceback.format_exc())
+
+
+def _rebuild(failed: _Failed, item: Any) -> GtracError:
+    path = _log_of(item)
+    if failed.error_class:
+        cls = getattr(errors, failed.error_class)
+        err = cls(failed.message, failed.path if failed.path is not None else str(path))
+    else:
+        err = LogTaskError(f"internal error: {failed.message} (run with --jobs 1 --debug for the traceback)", path)
+    err.__cause__ = _RemoteTraceback(failed.traceback)
+    return err
+
+
+def _died(exc: BaseException, item: Any) -> GtracError:
+    path = _log_of(item)
+    err = LogTaskError(f"the worker died ({type(exc).__name__}: {exc}); out of memory?", path)
+    err.__cause__ = exc
+    return err
+
+
+def _log_of(item: Any) -> Any:
+    """The log of an item: the item, or the first element of a tuple (log, arguments...)."""
+    return item[0] if isinstance(item, tuple) and item else item
+
+
+def _sizes(paths: Sequence[Any]) -> list[int]:
+    out = []
+    for p in paths:
+        try:
+            out.append(os.stat(_log_of(p)).st_size)
+        except (OSError, TypeError, ValueError):
+            out.append(0)
+    return out
+
+
+class _Progress:
+    """One tqdm bar over the bytes of the logs, with ``done/total logs`` beside it."""
+
+    def __init__(self, sizes: list[int], desc: str, show: bool) -> None:
+        from tqdm import tqdm
+
+        self.total = len(sizes)
+        self.done = 0
+        self.bar = tqdm(total=sum(sizes), unit="B", unit_scale=True, unit_divisor=1024, desc=desc,
+                        disable=not show, file=sys.stderr, dynamic_ncols=True)
+        self.bar.set_postfix_str(f"0/{self.total} logs", refresh=False)
+
+    def advance(self, size: int) -> None:
+        self.done += 1
+        self.bar.set_postfix_str(f"{self.done}/{self.total} logs", refresh=False)
+        self.bar.update(size)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def dask_address(scheduler: str) -> str | None:
+    """The Dask scheduler address of a ``--scheduler`` value, or None for a LocalCluster.
+
+    ``dask://HOST:PORT`` means the TCP address ``tcp://HOST:PORT``; ``tcp://``,
+    ``tls://``, ``ucx://``, ``ws://`` and ``inproc://`` addresses are taken as they are;
+    ``dask`` (``--dask``) starts a LocalCluster.
+
+    Raises
+    ------
+    UsageError
+        Anything else.
+    """
+    text = str(scheduler).strip()
+    if text == LOCAL_DASK:
+        return None
+    if text.startswith("dask://"):
+        rest = text[len("dask://"):].rstrip("/")
+        if not rest:
+            raise UsageError(f"--scheduler {scheduler!r}: expected dask://HOST:PORT")
+        return "tcp://" + rest
+    if text.startswith(_ADDRESS_SCHEMES):
+        return text
+    raise UsageError(f"--scheduler {scheduler!r}: expected dask://HOST:PORT (or a tcp://, tls:// Dask address)")
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise UsageError("running on Dask needs dask.distributed: pip install 'dask[distributed]'") from None
+    return distributed
+
+
+def _dask_client(scheduler: Any, jobs: int):
+    """(client, things to close) for a scheduler value."""
+    distributed = _distributed()
+    if isinstance(scheduler, distributed.Client):
+        return scheduler, []
+    address = dask_address(scheduler)
+    if address is None:
+        import logging
+
+        # One single-threaded worker process per job: the work holds the GIL in places,
+        # and a worker per core is what the local pool does too.
+        cluster = distributed.LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                                           dashboard_address=":0", silence_logs=logging.ERROR)
+        client = distributed.Client(cluster)
+        return client, [client, cluster]
+    try:
+        client = distributed.Client(address, timeout=30)
+    except (OSError, TimeoutError) as exc:
+        raise UsageError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    return client, [client]
+
+
+def _pool_context():
+    import multiprocessing as mp
+
+    methods = mp.get_all_start_methods()
+    if "forkserver" not in methods:
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    # The server imports these once; every worker forks from it with them loaded.
+    # ``__main__`` stays first so that functions of a user's script unpickle.
+    ctx.set_forkserver_preload(["__main__", "gtrac_id.decoding", "gtrac_id.analysis.logdata"])
+    return ctx
+
+
+def _finish(results: list, failures: dict[int, GtracError], paths: Sequence[Any], keep_going: bool) -> list:
+    if failures and not keep_going:
+        raise failures[min(failures)]
+    for i, err in failures.items():
+        results[i] = LogFailure(str(_log_of(paths[i])), err)
+    return results
+
+
+def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: int, sizes: list[int],
+                progress: _Progress, keep_going: bool) -> list:
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    results: list = [None] * len(paths)
+    failures: dict[int, GtracError] = {}
+    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context())
+    try:
+        pending = {ex.submit(call, paths[i]): i for i in order}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                try:
+                    value = fut.result()
+                except BrokenProcessPool as exc:
+                    failures[i] = _died(exc, paths[i])
+                else:
+                    if isinstance(value, _Failed):
+                        failures[i] = _rebuild(value, paths[i])
+                    else:
+                        results[i] = value
+                progress.advance(sizes[i])
+            if failures and not keep_going:
+                break
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+    return _finish(results, failures, paths, keep_going)
+
+
+def _dask(call: Callable, paths: Sequence[Any], order: list[int], scheduler: Any, jobs: int, sizes: list[int],
+          progress: _Progress, keep_going: bool) -> list:
+    distributed = _distributed()
+    client, owned = _dask_client(scheduler, jobs)
+    results: list = [None] * len(paths)
+    failures: dict[int, GtracError] = {}
+    futures = []
+    try:
+        futures = client.map(call, [paths[i] for i in order], pure=False)
+        index = {f.key: i for f, i in zip(futures, order)}
+        for fut in distributed.as_completed(futures):
+            i = index[fut.key]
+            try:
+                value = fut.result()
+            except Exception as exc:  # noqa: BLE001 - KilledWorker, lost connections
+                failures[i] = _died(exc, paths[i])
+            else:
+                if isinstance(value, _Failed):
+                    failures[i] = _rebuild(value, paths[i])
+                else:
+                    results[i] = value
+            fut.release()
+            progress.advance(sizes[i])
+            if failures and not keep_going:
+                break
+    finally:
+        if futures:
+            client.cancel([f for f in futures if not f.done()])
+        for thing in owned:
+            thing.close()
+    return _finish(results, failures, paths, keep_going)
+
+
+def map_logs(func: Callable[[Any], Any], paths: Sequence[str | Path], *, jobs: int | None = None,
+             scheduler: Any = None, desc: str = "logs", progress: bool | None = None,
+             keep_going: bool = False) -> list:
+    """Run ``func(path)`` for every log, in parallel, and return the results in order.
+
+    Parameters
+    ----------
+    func : callable
+        The work on one log; returns something picklable.  Must be picklable itself
+        for a pool or a cluster (a module-level function or a partial of one).
+    paths : sequence of str, Path or tuple
+        The logs, or tuples whose first element is the log and the rest its own arguments
+        (e.g. its output file), handed to ``func`` as they are.  The logs' sizes weigh the
+        progress bar and the order work is handed out in; errors name the log.
+    jobs : int, optional
+        Processes at once (default: :func:`default_jobs`).  1 runs everything in this
+        process; with ``scheduler="dask"`` it is the LocalCluster's number of workers.
+    scheduler : str or distributed.Client, optional
+        None for this machine; ``"dask"`` for a LocalCluster started for the call;
+        ``"dask://HOST:PORT"`` (or a ``tcp://`` address) for a running Dask scheduler; or
+        a connected :class:`distributed.Client`.
+    desc : str
+        The progress bar's label.
+    progress : bool, optional
+        Show the bar (default: when stderr is a terminal).
+    keep_going : bool
+        Run every log even when some fail; a failed log's result is a :class:`LogFailure`.
+        Otherwise the first failure (in the order of ``paths`` among those seen) is raised
+        once the logs already running are done, and the rest are not started.
+
+    Returns
+    -------
+    list
+        ``func(path)`` of each path, in the order of ``paths``.
+
+    Raises
+    ------
+    GtracError
+        The error of a log (see the module doc); UsageError for a bad scheduler.
+    """
+    paths = list(paths)
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise UsageError(f"--jobs {jobs}: expected at least 1")
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    sizes = _sizes(paths)
+    bar = _Progress(sizes, desc, show)
+    try:
+        if scheduler is None and (jobs == 1 or len(paths) <= 1):
+            return _in_process(func, paths, sizes, bar, keep_going)
+        order = sorted(range(len(paths)), key=lambda i: -sizes[i])  # largest first
+        call = partial(_call, func)
+        if scheduler is None:
+            return _local_pool(call, paths, order, min(jobs, len(paths)), sizes, bar, keep_going)
+        return _dask(call, paths, order, scheduler, jobs, sizes, bar, keep_going)
+    finally:
+        bar.close()
+
+
+def _in_process(func: Callable, paths: list, sizes: list[int], bar: _Progress, keep_going: bool) -> list:
+    results = []
+    for p, size in zip(paths, sizes):
+        try:
+            results.append(func(p))
+        except GtracError as exc:
+            if not keep_going:
+                raise
+            if exc.path is None:
+                exc.path = str(_log_of(p))
+            results.append(LogFailure(str(_log_of(p)), exc))
+        bar.advance(size)
+    return results
+
+
+@dataclass(frozen=True)
+class Runner:
+    """How a command runs its per-log work: the ``--jobs``, ``--scheduler``/``--dask``
+    and ``--cache`` options, for library functions that take one.
+
+    Attributes
+    ----------
+    jobs : int or None
+        See :func:`map_logs` (None: the core count).
+    scheduler : str, distributed.Client or None
+    cache : Path or None
+        The decode cache folder (:class:`gtrac_id.cache.DecodeCache`), opt-in.
+    progress : bool or None
+    keep_going : bool
+    """
+
+    jobs: int | None = None
+    scheduler: Any = None
+    cache: Path | None = None
+    progress: bool | None = None
+    keep_going: bool = False
+
+    def map(self, func: Callable[[Any], Any], paths: Sequence[str | Path], *, desc: str = "logs") -> list:
+        """:func:`map_logs` with this runner's settings."""
+        return map_logs(func, paths, jobs=self.jobs, scheduler=self.scheduler, desc=desc,
+                        progress=self.progress, keep_going=self.keep_going)
+
+    def decode_cache(self):
+        """The :class:`gtrac_id.cache.DecodeCache` of ``cache``, or None."""
+        if self.cache is None:
+            return None
+        from gtrac_id.cache import DecodeCache
+
+        return DecodeCache(self.cache)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, not {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, not {value}")
+    return value
+
+
+def add_runner_arguments(parser: argparse.ArgumentParser, *, cache: bool = True, keep_going: bool = False) -> None:
+    """Add ``--jobs``, ``--scheduler``, ``--dask`` (and ``--cache``, ``--keep-going``) to a
+    command's parser; :func:`runner_from_args` reads them."""
+    g = parser.add_argument_group("many logs")
+    g.add_argument("-j", "--jobs", type=_positive_int, metavar="N",
+                   help=f"logs processed at once, each by its own process (default: the cores, here {default_jobs()}); "
+                   "with --dask, the local Dask workers")
+    g.add_argument("--scheduler", metavar="dask://HOST:PORT",
+                   help="run the per-log work on this Dask scheduler (the workers must see the logs and outputs "
+                   "under the same paths)")
+    g.add_argument("--dask", action="store_true", help="run the per-log work on a local Dask cluster of --jobs workers")
+    if cache:
+        g.add_argument("--cache", type=Path, metavar="DIR",
+                       help="decode cache: decoded logs kept as parquet under DIR, keyed by content hash, tool "
+                       "version, DBC and options; a second run over the same logs reads them instead of decoding")
+    if keep_going:
+        g.add_argument("--keep-going", action="store_true",
+                       help="go on with the other logs when one fails; each failure is one 'error:' line, exit 2")
+
+
+def runner_from_args(args: argparse.Namespace, *, progress: bool | None = None) -> Runner:
+    """The :class:`Runner` of the options :func:`add_runner_arguments` added.
+
+    Raises
+    ------
+    UsageError
+        ``--scheduler`` and ``--dask`` together, or a scheduler that is not a Dask address.
+    """
+    scheduler = getattr(args, "scheduler", None)
+    if scheduler is not None and getattr(args, "dask", False):
+        raise UsageError("--scheduler and --dask exclude each other (--dask starts a local cluster)")
+    if scheduler is not None:
+        dask_address(scheduler)  # a bad address is a usage error before any work
+    elif getattr(args, "dask", False):
+        scheduler = LOCAL_DASK
+    cache = getattr(args, "cache", None)
+    if cache is not None:
+        cache = Path(os.path.abspath(cache))  # workers may run elsewhere
+    return Runner(jobs=getattr(args, "jobs", None), scheduler=scheduler, cache=cache, progress=progress,
+                  keep_going=bool(getattr(args, "keep_going", False)))
