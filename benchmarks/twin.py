@@ -2,13 +2,17 @@
 
     python benchmarks/twin.py                     # about 20 s
     python benchmarks/twin.py --seconds 30 --full-turn turn_20_0   # plus a whole turn test live
+    python benchmarks/twin.py --lead-ms 0 --spin-ms 0             # each message built at its deadline
+    python benchmarks/twin.py --rt-priority 50                    # the twin's thread under SCHED_FIFO (root)
 
 Everything runs in this one process (the virtual interface does not cross processes):
 the twin (:class:`gtrac_id.twin.Twin`), an automation computer and a listener, each on
 its own ``VirtualBus`` of one channel.
 
-1. **Send-period jitter at 50 Hz.**  The automation computer drives steady commands;
-   the listener takes the bus timestamp of every frame of the twin's 20 ms messages
+1. **Send-period jitter at 50 Hz.**  The automation computer drives steady commands
+   (its frames made before the run, so that this harness's own Python work, which holds
+   the interpreter lock the twin's thread needs, stays small); the listener takes the
+   bus timestamp of every frame of the twin's 20 ms messages
    (EEC1, VDC2, GTRAC_AxleSteerStatus, GTRAC_DriveStatus).  Jitter is
    ``|interval - 20 ms|`` between consecutive frames of one message, p50 / p99 / max over
    all four.  The twin's own figure beside it: each frame's lateness after its scheduled
@@ -17,16 +21,21 @@ its own ``VirtualBus`` of one channel.
    (at a random phase against the twin's schedule); the latency is the time from that
    command's bus timestamp to the first GTRAC_AxleSteerStatus whose front axle angle has
    moved.  By design it is the wait for the next 20 ms status slot (0..20 ms, the
-   command acting from the next 1 ms model step) plus the send lateness; the twin's
-   reception delay (bus timestamp to the command taken) is given beside it.
+   command acting from the next 1 ms model step, or up to 3 ms later when it comes
+   within the 2 ms that a message is built ahead) plus the send lateness.
 3. **Real-time factor.**  The twin's node (:class:`gtrac_id.twin.TwinNode`: the model at
    1 ms steps plus the encoding of every message) run in virtual time over a turn test's
    commands, simulated seconds per wall second; and the RK4 step of the model alone.
+   Beside it the cost of encoding one sample of a single-frame message: the array path
+   (:func:`gtrac_id.can.encode.encode_samples` of one row) and the one-row path the twin
+   uses (:meth:`gtrac_id.can.encode_channels.MessageEncoder.frames`), both from the same
+   signals, and the node's whole build of one message (model steps included).
 4. ``--full-turn NAME``: the whole turn test live (twin, driver, recorder), its log's
    metrics against ``gtrac-id simulate``'s log of the same scenario (``metrics``'s
    :func:`gtrac_id.analysis.metrics.log_metrics`).
 
-Figures depend on the machine's load; the results JSON records the load average.
+Figures depend on the machine's load; the results JSON records the load average before
+and after, and the twin's options (``--lead-ms``, ``--spin-ms``, ``--rt-priority``).
 """
 
 from __future__ import annotations
@@ -83,40 +92,42 @@ class Listener:
         return self.frames
 
 
-def live_figures(seconds: float, seed: int = 1) -> dict:
+def live_figures(seconds: float, seed: int = 1, twin_options: dict | None = None) -> dict:
     from twin_helpers import speed_cmd, steer_cmd
 
     ch = f"bench-{uuid.uuid4().hex[:8]}"
     tbus, abus = (can.Bus(interface="virtual", channel=ch) for _ in range(2))
     listener = Listener(ch)
     rng = np.random.default_rng(seed)
-    twin = Twin(tbus).start()
     steps: list[tuple[float, float]] = []  # (command bus time, new front angle)
+    # The automation computer's frames are made before the run: in one process its Python
+    # work holds the interpreter lock that the twin's thread needs at its deadlines (and a
+    # thread preempted while holding it stalls the twin), so the harness keeps it small.
+    n = int(seconds / 0.02 + 1e-9) + 1
+    plan, front, next_step = [], 0.0, 1.0
+    for k in range(n):
+        step = k * 0.02 >= next_step
+        if step:
+            front = 3.0 if front == 0.0 else 0.0
+            next_step += 0.5
+        msgs = [can.Message(arbitration_id=c, data=d, is_extended_id=True)
+                for c, d in (steer_cmd(k, front), speed_cmd(k, 0.0))]
+        plan.append((k * 0.02, front if step else None, msgs, rng.uniform(0.0, 0.019) if step else 0.0))
+    twin = Twin(tbus, **(twin_options or {})).start()
     try:
         time.sleep(0.3)
         start = time.monotonic()
-        k, front, next_step = 0, 0.0, 1.0
-        while True:
-            t_due = k * 0.02
-            if t_due > seconds:
-                break
+        for t_due, new, msgs, delay_s in plan:
             wait = start + t_due - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            new = None
-            if t_due >= next_step:
-                # a random phase against the twin's schedule: delay this command up to 19 ms
-                time.sleep(rng.uniform(0.0, 0.019))
-                front = 3.0 if front == 0.0 else 0.0
-                new = front
-                next_step += 0.5
-            cid, data = steer_cmd(k, front)
-            abus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=True))
+            if new is not None:
+                # a random phase against the twin's schedule: this command delayed up to 19 ms
+                time.sleep(delay_s)
+            abus.send(msgs[0])
             if new is not None:
                 steps.append((time.time(), new))
-            cid, data = speed_cmd(k, 0.0)
-            abus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=True))
-            k += 1
+            abus.send(msgs[1])
         stats = twin.stats()
     finally:
         twin.stop()
@@ -149,7 +160,32 @@ def live_figures(seconds: float, seed: int = 1) -> dict:
         "commands_rejected": stats["commands_rejected"],
         "slots_skipped": stats["slots_skipped"],
         "twin_busy_fraction": stats["busy_fraction"],
+        "messages_withdrawn": stats.get("messages_withdrawn", {}),
+        "twin_options": twin_options or {},
     }
+
+
+def encode_cost(n: int = 2000) -> dict:
+    """Microseconds per single-frame sample: encode_samples (one row) vs MessageEncoder.frames."""
+    from gtrac_id.can.dbc import load_database
+    from gtrac_id.can.encode import encode_samples
+    from gtrac_id.can.encode_channels import MessageEncoder
+
+    db = load_database()
+    out = {}
+    for pgn, sig in ((65296, {"FrontAxleAngle": 12.34, "RearAxleAngle": -3.21, "SteerMode": 3.0, "SteerState": 1.0}),
+                     (61449, {"YawRate": 0.2, "LateralAcceleration": 0.5, "LongitudinalAcceleration": -0.1})):
+        arrays = {k: np.array([v]) for k, v in sig.items()}
+        enc = MessageEncoder(db, pgn)
+        t0 = time.perf_counter()
+        for i in range(n):
+            encode_samples(db, pgn, np.array([0.01]), arrays, counter_start=i % 16)
+        t1 = time.perf_counter()
+        for i in range(n):
+            enc.frames(arrays, 0.01, index=i)
+        t2 = time.perf_counter()
+        out[str(pgn)] = {"encode_samples_us": (t1 - t0) / n * 1e6, "message_encoder_us": (t2 - t1) / n * 1e6}
+    return out
 
 
 def realtime_factor(seconds: float = 20.0) -> dict:
@@ -182,7 +218,8 @@ def realtime_factor(seconds: float = 20.0) -> dict:
         x[:] = xo
     step_s = (time.perf_counter() - t1) / n
     return {"node_simulated_s": seconds, "node_wall_s": wall, "node_realtime_factor": seconds / wall,
-            "frames": len(frames), "model_step_us": step_s * 1e6, "model_realtime_factor": 0.001 / step_s}
+            "frames": len(frames), "node_us_per_message": wall / sum(node.sent.values()) * 1e6,
+            "model_step_us": step_s * 1e6, "model_realtime_factor": 0.001 / step_s}
 
 
 def full_turn(name: str, workdir: Path) -> dict:
@@ -218,15 +255,39 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=15.0, help="length of the live run (default 15 s)")
     ap.add_argument("--full-turn", metavar="NAME", help="also drive this whole turn test live (86 s for turn_20_0)")
     ap.add_argument("--out", type=Path, default=OUT / "twin_results.json")
+    ap.add_argument("--lead-ms", type=float, default=None, help="Twin(lead_s=): build each message this early "
+                    "(default the twin's, 2 ms)")
+    ap.add_argument("--spin-ms", type=float, default=None, help="Twin(spin_s=): poll the clock for the last "
+                    "stretch (default the twin's, 0.2 ms)")
+    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="Twin(realtime_priority=N): the twin's thread under SCHED_FIFO (needs root or CAP_SYS_NICE)")
+    ap.add_argument("--live-only", action="store_true", help="only the live figures (1, 2)")
     args = ap.parse_args(argv)
+    opts = {}
+    if args.lead_ms is not None:
+        opts["lead_s"] = args.lead_ms * 1e-3
+    if args.spin_ms is not None:
+        opts["spin_s"] = args.spin_ms * 1e-3
+    if args.rt_priority is not None:
+        opts["realtime_priority"] = args.rt_priority
     res = {"load_average": os.getloadavg(), "cpus": os.cpu_count()}
-    res["realtime"] = realtime_factor()
-    print(f"real-time factor: node {res['realtime']['node_realtime_factor']:.1f}x, model step "
-          f"{res['realtime']['model_step_us']:.1f} us ({res['realtime']['model_realtime_factor']:.0f}x)", file=sys.stderr)
-    res["live"] = live_figures(args.seconds)
+    if not args.live_only:
+        res["realtime"] = realtime_factor()
+        print(f"real-time factor: node {res['realtime']['node_realtime_factor']:.1f}x "
+              f"({res['realtime']['node_us_per_message']:.0f} us per message, model included), model step "
+              f"{res['realtime']['model_step_us']:.1f} us ({res['realtime']['model_realtime_factor']:.0f}x)",
+              file=sys.stderr)
+        res["encode_one_sample"] = encode_cost()
+        for pgn, c in res["encode_one_sample"].items():
+            print(f"encode one sample of {pgn}: encode_samples {c['encode_samples_us']:.1f} us, "
+                  f"MessageEncoder.frames {c['message_encoder_us']:.1f} us", file=sys.stderr)
+    res["live"] = live_figures(args.seconds, twin_options=opts)
     j, c = res["live"]["send_period_jitter_50hz"], res["live"]["command_to_response"]
+    late = res["live"]["send_lateness_twin"]
     print(f"50 Hz send-period jitter: p50 {j['p50_ms']:.3f} ms, p99 {j['p99_ms']:.3f} ms, max {j['max_ms']:.3f} ms "
-          f"({j['n']} intervals)", file=sys.stderr)
+          f"({j['n']} intervals; load average {res['load_average'][0]:.2f})", file=sys.stderr)
+    print(f"send lateness: p50 {late['p50_ms']:.3f} ms, p99 {late['p99_ms']:.3f} ms, max {late['max_ms']:.3f} ms",
+          file=sys.stderr)
     print(f"command-to-response: p50 {c['p50_ms']:.1f} ms, p99 {c['p99_ms']:.1f} ms, max {c['max_ms']:.1f} ms "
           f"({c['n']} steps)", file=sys.stderr)
     if args.full_turn:

@@ -453,3 +453,123 @@ def test_encode_run_sends_phase_locked_messages_at_their_anchors(db, tmp_path):
     # messages without a phase keep the default schedule
     t = _rows(table, 61444)["time_s"].to_numpy() - START
     assert np.abs(t - sample_times(61444, 0.0, 6.0)).max() < 1e-6
+
+
+# ----------------------------------------------------------------------------- one sample at a time
+
+def _one_by_one(db, run, pgns, **kw):
+    """The frames MessageEncoder makes for every sample of every message, as (time, id, data)."""
+    from gtrac_id.can.encode_channels import ChannelRun, MessageEncoder
+
+    r = ChannelRun(run)
+    out = {}
+    for pgn in pgns:
+        enc = MessageEncoder(db, pgn, **kw)
+        rows = []
+        for i, s in enumerate(sample_times(pgn, float(r.t[0]), float(r.t[-1]))):
+            rows += enc.encode(r, s, index=i, start_s=START, rng=np.random.default_rng(i))
+        out[pgn] = rows
+    return out
+
+
+def test_message_encoder_gives_encode_runs_frames_sample_by_sample(db):
+    """Every message (single frames, the EC1 BAM, the 129029 fast packet, counters and
+    checksums), sample by sample: the same identifiers, bytes and times as encode_run."""
+    from gtrac_id.can.encode_channels import MESSAGE_CHANNEL_INPUTS
+
+    run = smooth_run(12.0)
+    run["steer_mode"] = np.where(run["time_s"] < 6.0, 3.0, 1.0)
+    run["steer_state"] = np.where(run["time_s"] < 8.0, 1.0, 2.0)
+    pgns = [p for p in BUS_SCHEDULE if p in MESSAGE_CHANNEL_INPUTS]
+    ref = encode_run(db, run, start_s=START, names={})
+    mine = _one_by_one(db, run, pgns)
+    pgn_of = j1939.pgn_of(ref.can_id)
+    # a BAM's TP.CM / TP.DT frames carry their own PGNs: group the reference by sender + time
+    total = 0
+    for pgn, rows in mine.items():
+        assert rows, pgn
+        t = np.array([r[0] for r in rows]) + START
+        ids = np.array([r[1] for r in rows], np.uint32)
+        if BUS_SCHEDULE[pgn].transport == "bam":
+            sel = np.isin(pgn_of, (60416, 60160)) & ((ref.can_id & 0xFF) == BUS_SCHEDULE[pgn].source_address)
+        else:
+            sel = pgn_of == pgn
+        assert sel.sum() == len(rows), pgn
+        np.testing.assert_array_equal(ids, ref.can_id[sel], err_msg=str(pgn))
+        np.testing.assert_allclose(t, ref.timestamp_s[sel], rtol=0, atol=1e-6, err_msg=str(pgn))
+        for (_t, _i, data), want, dlc in zip(rows, ref.data[sel], ref.dlc[sel]):
+            assert data == bytes(want[:dlc]), pgn
+        total += len(rows)
+    assert total == len(ref)
+
+
+def test_message_encoder_noise_and_run_distances(db):
+    """Noise as asked (VDC2 yaw rate, 0.05 deg/s, 500 samples: the sample std within 10 %,
+    the mean within 4 standard errors); a short run carrying distances integrated since an
+    earlier start sends those distances, not its own integral."""
+    from gtrac_id.can.encode_channels import ChannelNoise, ChannelRun, MessageEncoder
+
+    run = smooth_run(10.0)
+    r = ChannelRun(run)
+    enc = MessageEncoder(db, 61449, noise=ChannelNoise(yaw_rate_dps=0.05))
+    rng = np.random.default_rng(3)
+    ts = sample_times(61449, 0.0, 10.0)
+    data = np.array([list(enc.encode(r, s, index=i, rng=rng)[0][2]) for i, s in enumerate(ts)], np.uint8)
+    got = np.degrees(decode_message(db[61449], data)["YawRate"])
+    err = got - np.interp(ts, run["time_s"], run["yaw_rate_dps"])
+    assert err.size == 500
+    assert abs(err.std() / 0.05 - 1.0) < 0.1 and abs(err.mean()) < 4 * 0.05 / np.sqrt(err.size)
+    with pytest.raises(ValueError, match="rng"):
+        enc.encode(r, 1.0, index=0)
+    # distances: two grid points at 100.000 / 100.001 s, 1234.5 m travelled by then
+    t = np.array([100.0, 100.001])
+    cols = {"wheel_speed_mps": np.array([2.0, 2.0]), "ground_speed_mps": np.array([2.0, 2.0])}
+    short = ChannelRun.from_columns(t, cols, {"wheel_speed_mps": np.array([1234.5, 1234.502]),
+                                              "ground_speed_mps": np.array([1000.0, 1000.002])})
+    s = MessageEncoder(db, 65096).signals(short, 100.0005)
+    assert s["WheelBasedMachineDistance"][0] == pytest.approx(1234.501, abs=1e-9)
+    plain = ChannelRun.from_columns(t, cols)  # without: the integral from the run's start
+    assert MessageEncoder(db, 65096).signals(plain, 100.0005)["WheelBasedMachineDistance"][0] == pytest.approx(0.001)
+    with pytest.raises(KeyError):
+        MessageEncoder(db, 60928)
+
+
+def test_encode_message_row_equals_the_array_path(db):
+    """The one-row fast path gives the array path's bytes for every message of the DBC,
+    with values in and out of range, on and half-way between steps, NaN and infinite."""
+    from gtrac_id.can.decode import encode_message, encode_message_row
+
+    rng = np.random.default_rng(11)
+    n = 0
+    for pgn in db.pgns:
+        layout = db[pgn]
+        for _ in range(150):
+            values = {}
+            for sig in layout.signals:
+                kind = int(rng.integers(0, 7))
+                if kind == 0:
+                    continue  # not given: not available
+                span = 2.0**sig.length * sig.scale
+                v = {1: np.nan,
+                     2: float(rng.choice([np.inf, -np.inf, 1e300, -1e300])),
+                     3: sig.offset + sig.scale * (float(rng.integers(-2**min(sig.length, 60), 2**min(sig.length, 60)))
+                                                  + 0.5),
+                     }.get(kind, sig.offset + rng.uniform(-0.2, 1.2) * span)
+                values[sig.name] = np.array([v]) if kind % 2 else v
+            with np.errstate(all="ignore"):
+                want = encode_message(layout, values, 1)[0].tobytes()
+            assert encode_message_row(layout, values) == want, (layout.name, values)
+            n += 1
+    assert n == 150 * len(db.pgns)
+    with pytest.raises(KeyError, match="no signal"):
+        encode_message_row(db[65296], {"NoSuchSignal": 1.0})
+
+
+def test_the_old_private_names_still_import():
+    # the twin and others imported these before encode_signals was split off
+    from gtrac_id.can import encode_channels as ec
+    from gtrac_id.can import encode_signals as es
+
+    assert ec._Run is es.ChannelRun and ec._Sampler is es._Sampler and ec._message_signals is es._message_signals
+    assert ec._transport_span is ec.transport_span and ec.ChannelNoise is es.ChannelNoise
+    assert ec.STATUS_FIELDS is es.STATUS_FIELDS and ec.MESSAGE_CHANNEL_INPUTS is es.MESSAGE_CHANNEL_INPUTS

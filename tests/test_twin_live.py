@@ -26,6 +26,7 @@ from gtrac_id.cli import main
 from gtrac_id.errors import BusError
 from gtrac_id.simulation import write_scenario_log
 from gtrac_id.twin import Driver, Recorder, Twin
+from gtrac_id.twin.node import MAX_LEAD_S
 from twin_helpers import claim, short_turn, speed_cmd, steer_cmd
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -160,8 +161,30 @@ def test_a_turn_driven_live_and_recorded_gives_the_offline_simulations_metrics(t
     assert abs(m_off["front_deg"] - 19.8) < 0.1 and abs(m_off["radius_m"] - 7.0) < 1.0  # a real turn
     for key, tol in (("front_deg", 0.05), ("rear_deg", 0.02), ("speed_mps", 0.01)):
         assert m_live[key] == pytest.approx(m_off[key], abs=tol), key
-    for key in ("yaw_rate_dps", "heading_change_deg", "radius_m"):
+    for key in ("yaw_rate_dps", "heading_change_deg"):
         assert m_live[key] == pytest.approx(m_off[key], rel=0.01), key
+    # The circle fit over this 40 deg arc moves by -0.6..+1.2 % with the phase of the
+    # 10 Hz GNSS samples alone (1 cm position resolution; measured in virtual time, no
+    # clock involved), so the radius gets 2.5 %; the positions themselves are compared
+    # point by point below.
+    assert m_live["radius_m"] == pytest.approx(m_off["radius_m"], rel=0.025)
+    # every live 129025 position on the offline track at the same time after the first
+    # command: the live commands act up to 1 ms (grid) + the build lead + 1 step later
+    # than offline, and as late again as the driver's command lost its 20 ms phase on a
+    # loaded machine; at 2 m/s, plus twice the 1.1 cm resolution
+    tc = live.loc[live.pgn == 65297, "time_s"].to_numpy()
+    phase = np.mod(tc - tc[0] + 0.01, 0.02) - 0.01  # (a command skipped by a late driver is no slip)
+    slip_s = float(np.ptp(phase))
+
+    def track(df):
+        sel = (df.pgn == 129025).to_numpy()
+        return (df["time_s"].to_numpy()[sel] - first_cmd(df), df["x_m"].to_numpy()[sel], df["y_m"].to_numpy()[sel])
+
+    tl, xl, yl = track(live)
+    to, xo, yo = track(offline)
+    w = (tl > 0.0) & (tl < 5.9)
+    err = np.hypot(xl[w] - np.interp(tl[w], to, xo), yl[w] - np.interp(tl[w], to, yo))
+    assert w.sum() > 50 and err.max() < 2.0 * (MAX_LEAD_S + 0.002 + slip_s) + 2 * 0.011, (err.max(), slip_s)
     # status messages at their period (median over the run)
     t65296 = live.loc[live.pgn == 65296, "time_s"].to_numpy()
     assert np.median(np.diff(t65296)) == pytest.approx(0.020, abs=0.0005)
@@ -181,13 +204,14 @@ BAD = {
 }
 
 
-@pytest.mark.parametrize("misbehaviour", list(BAD))
-def test_a_misbehaving_automation_computer_is_ignored_and_stopped_by_the_watchdog(misbehaviour):
+@pytest.mark.parametrize(("misbehaviour", "lead_s"), [(m, MAX_LEAD_S) for m in BAD] + [("silent", 0.0)])
+def test_a_misbehaving_automation_computer_is_ignored_and_stopped_by_the_watchdog(misbehaviour, lead_s):
+    """(Each message built 2 ms ahead, the default, and once built at its time.)"""
     ch = _channel()
     tbus, abus = _bus(ch), _bus(ch)
     mon = Monitor(ch)
     try:
-        twin = Twin(tbus).start()
+        twin = Twin(tbus, lead_s=lead_s).start()
         time.sleep(0.05)
         _play(abus, 0.5, _valid)  # counters 0..24
         _play(abus, 0.6, BAD[misbehaviour], k0=25)
@@ -264,6 +288,56 @@ def test_address_claims_requests_and_a_contest_live():
 
 
 # ----------------------------------------------------------------------------- shutdown and errors
+
+def test_lead_and_spin_are_bounded():
+    from gtrac_id.errors import UsageError
+
+    bus = _bus(_channel())
+    try:
+        for bad in ({"lead_s": MAX_LEAD_S + 1e-4}, {"lead_s": -0.001}, {"spin_s": 0.003}, {"spin_s": -1e-4}):
+            with pytest.raises(UsageError, match="lead|spin"):
+                Twin(bus, **bad)
+    finally:
+        bus.shutdown()
+
+
+def test_the_loop_thread_under_real_time_priority(monkeypatch):
+    """realtime_priority puts the loop's thread (only it) under SCHED_FIFO where the
+    process may (here: root); where it may not, the loop ends and stop() says why in
+    one line."""
+    import gtrac_id.twin.twin as twin_module
+    from gtrac_id.errors import UsageError
+
+    ch = _channel()
+    bus = _bus(ch)
+    mon = Monitor(ch)
+    try:
+        with pytest.raises(UsageError, match="1..99"):
+            Twin(bus, realtime_priority=100)
+        if os.geteuid() == 0:
+            twin = Twin(bus, realtime_priority=10).start()
+            time.sleep(0.2)
+            assert twin.running
+            assert os.sched_getscheduler(twin._thread.native_id) == os.SCHED_FIFO
+            assert os.sched_getparam(twin._thread.native_id).sched_priority == 10
+            assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the caller's thread untouched
+            assert len(mon.of(65296)) >= 5 and twin.stats()["realtime_priority"] == 10
+            twin.stop()
+
+        def refuse(*args):
+            raise PermissionError(1, "Operation not permitted")
+
+        monkeypatch.setattr(twin_module.os, "sched_setscheduler", refuse)
+        twin = Twin(bus, realtime_priority=10).start()
+        assert twin.wait(1.0)
+        with pytest.raises(UsageError) as info:
+            twin.stop()
+        text = str(info.value)
+        assert text.startswith("real-time priority 10: ") and "not permitted" in text and "\n" not in text
+    finally:
+        mon.close()
+        bus.shutdown()
+
 
 def test_clean_shutdown_leaves_the_bus_to_its_owner():
     ch = _channel()
@@ -400,3 +474,37 @@ def test_cli_drive_with_twin_and_record(tmp_path, capsys):
     assert main(["record", "--interface", "virtual", "--channel", _channel(), "-o", str(tmp_path / "x.txt"),
                  "--duration", "0.1"]) == 2
     assert "cannot record to .txt" in capsys.readouterr().err
+
+
+def test_workers_keep_the_collector_off_the_process_objects_while_they_run():
+    """A full garbage collection walks every object of the process (tens of ms with the
+    model loaded): while a worker runs the objects are frozen out of it, and handed back
+    when the last one stops, but not when someone else had frozen them before."""
+    import gc
+
+    assert gc.get_freeze_count() == 0, "objects were left frozen before this test"
+    ch = _channel()
+    buses = [_bus(ch) for _ in range(3)]
+    try:
+        twin = Twin(buses[0]).start()
+        frozen = gc.get_freeze_count()
+        assert frozen > 10_000  # the model, pandas, numpy...: far more than the loop makes
+        driver = Driver(buses[2], short_turn(duration=3.0)).start()
+        twin.stop()
+        assert gc.get_freeze_count() > frozen // 2  # the driver still runs (a few frozen objects die)
+        driver.stop()
+        assert gc.get_freeze_count() == 0
+        gc.freeze()  # someone else's freeze is left alone
+        mine = gc.get_freeze_count()
+        with Twin(buses[0]):
+            pass
+        assert gc.get_freeze_count() > mine // 2
+        gc.unfreeze()
+        twin = Twin(buses[0])
+        twin.freeze_gc = False
+        with twin:
+            assert gc.get_freeze_count() == 0
+    finally:
+        gc.unfreeze()
+        for b in buses:
+            b.shutdown()

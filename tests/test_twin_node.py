@@ -22,7 +22,7 @@ from gtrac_id.model.simulate import limit_acceleration
 from gtrac_id.simulation import DEFAULT_ORIGIN, scenario_run
 from gtrac_id.twin.claims import AddressClaimer
 from gtrac_id.twin.driver import command_frames
-from gtrac_id.twin.node import TWIN_PGNS, TwinNode
+from gtrac_id.twin.node import MAX_LEAD_S, TWIN_PGNS, TwinNode
 from twin_helpers import (
     DB,
     claim,
@@ -349,3 +349,113 @@ def test_bus_timestamps_onto_the_run_clock():
     assert rel.to_run(100.5, 5.501, wall_s=1e9) == pytest.approx(5.501)  # a quicker frame sets the offset
     assert rel.to_run(101.0, 6.2, wall_s=1e9) == pytest.approx(6.001)  # a late frame keeps its own time
     assert rel.mode == "offset"
+
+
+# ----------------------------------------------------------------------------- building ahead
+
+LEAD_S = MAX_LEAD_S
+
+
+def _triggers(until_s: float) -> np.ndarray:
+    """Run times at which the twin's messages have their first frame due."""
+    from gtrac_id.can.encode_channels import sample_times, transport_span
+
+    return np.concatenate([sample_times(p, 0.0, until_s + 1.0) - transport_span(DB, p) for p in TWIN_PGNS])
+
+
+def _pairs(t0, t1, offset_s, front=10.0, speed=1.0, first_counter=0):
+    return commands_every_20ms(t0, t1, lambda k: (steer_cmd(k, front), speed_cmd(k, speed)), first_counter, offset_s)
+
+
+def test_building_ahead_sends_the_same_frames_when_no_command_comes_within_the_lead(node_factory):
+    """Every message built up to 2 ms before it is due: when no command arrives within the
+    lead (plus the model step) before a message's first frame, the frames are exactly
+    those of the node that builds each message at its time."""
+    inputs = _pairs(0.0, 1.0, 0.0025, front=0.0) + _pairs(1.0, 3.0, 0.0025, front=12.0, first_counter=50)
+    trig = _triggers(3.0)
+    tc = np.array([t for t, *_ in inputs])
+    gap = trig[None, :] - tc[:, None]
+    assert not np.any((gap >= -0.001) & (gap <= LEAD_S + 0.001))  # the precondition of this test
+    ahead = run_virtual(node_factory(), inputs, 3.0, lead_s=LEAD_S)
+    at_time = run_virtual(node_factory(), inputs, 3.0)
+    assert len(ahead) == len(at_time) > 700  # 3 s of the bus
+    assert [(f.time_s, f.can_id, f.data) for f in ahead] == [(f.time_s, f.can_id, f.data) for f in at_time]
+
+
+def test_a_command_within_the_lead_acts_at_most_the_lead_plus_a_step_later(node_factory):
+    """Commands that arrive 1.6 ms and 0.6 ms before a message is due, after it was built:
+    the front axle's response to a 10 deg step lies between the response of the node
+    that takes the commands at their times and that of one that takes them 3 ms (the
+    lead plus one step) later, and is not the first of them everywhere."""
+    make = lambda off: _pairs(0.0, 1.0, off, front=0.0) + _pairs(1.0, 2.5, off, front=10.0, first_counter=50)  # noqa: E731
+    inputs = make(0.0165)
+    trig = _triggers(2.5)
+    tc = np.array([t for t, *_ in inputs])
+    gap = trig[None, :] - tc[:, None]
+    assert np.any((gap > 0) & (gap < LEAD_S), axis=1).all()  # every command within a lead window
+
+    def front(frames):
+        t, s = decode_frames(frames, 65296)
+        return t, s["FrontAxleAngle"]
+
+    t, ahead = front(run_virtual(node_factory(), inputs, 2.5, lead_s=LEAD_S))
+    t0, on_time = front(run_virtual(node_factory(), inputs, 2.5))
+    t1, late = front(run_virtual(node_factory(), make(0.0165 + LEAD_S + 0.001), 2.5))
+    assert np.array_equal(t, t0) and np.array_equal(t, t1) and on_time.max() > 9.5
+    q = 0.01  # the field's resolution
+    assert np.all(ahead <= on_time + q) and np.all(ahead >= late - q)
+    assert np.any(ahead < on_time - q)  # the lead does delay these commands
+
+
+def test_the_watchdog_with_the_lead_never_fires_late_and_at_most_the_lead_early(node_factory):
+    """Built 2 ms ahead: a silent automation computer is stopped at exactly the same time
+    (200 ms less the 2 ms margin after its last valid command); a command pair that comes
+    4.5 ms before that expiry (more than the lead) keeps it in control."""
+    def run(inputs, until, lead):
+        node = node_factory()
+        frames = run_virtual(node, inputs, until, lead_s=lead)
+        return node, _first_fault(frames)[0]
+
+    good = _pairs(0.0, 1.0, 0.0025)
+    last_steer = max(t for t, cid, _ in good if j1939.pgn_of(cid) == 65297)
+    expiry = last_steer + WATCHDOG_S - WATCHDOG_MARGIN_S
+    (n0, f0), (n1, f1) = run(good, 1.6, 0.0), run(good, 1.6, LEAD_S)
+    assert n0.gate.fault_time_s == n1.gate.fault_time_s == pytest.approx(expiry, abs=1e-9)
+    assert f0 == f1 and expiry <= f1 <= last_steer + WATCHDOG_S + 0.020
+    # one more pair, 195.5 ms after the last: in time even with the lead; then steady again
+    k = len(good) // 2
+    late = [(last_steer + 0.1955, *steer_cmd(k, 10.0)), (last_steer + 0.1965, *speed_cmd(k, 1.0))]
+    more = _pairs(last_steer + 0.2155 - 0.0025, 1.6, 0.0025, first_counter=k + 1)
+    for lead in (0.0, LEAD_S):
+        node, fault = run(good + late + more, 1.6, lead)
+        assert fault is None and node.gate.fault_time_s is None and node.gate.steer_state == 1, lead
+    # 199 ms: too late, with or without the lead
+    late = [(last_steer + 0.199, *steer_cmd(k, 10.0)), (last_steer + 0.200, *speed_cmd(k, 1.0))]
+    for lead in (0.0, LEAD_S):
+        node, fault = run(good + late + more, 1.6, lead)
+        assert node.gate.fault_time_s == pytest.approx(expiry, abs=1e-9), lead
+
+
+def test_a_message_built_ahead_is_withdrawn_when_its_node_loses_its_address(node_factory):
+    """A lower NAME claims the steering node's 0x13 at 1.0175 s, after AxleSteerStatus of
+    1.0181 s was built: that message is never sent from 0x13, and the node's messages
+    come from its new address 250 ms after it claims it."""
+    names = default_node_names()
+    inputs = [(1.0175, *claim(0x13, names[0x13] - 1))]
+    node = node_factory()
+    frames = run_virtual(node, inputs, 1.6, lead_s=LEAD_S)
+    t, sa, _ = frames_of(frames, 65296)
+    assert np.all(t[sa == 0x13] < 1.0175) and t[sa == 0x13].max() == pytest.approx(0.9981)
+    assert node.stats()["messages_withdrawn"] == {65296: 1}
+    new = node.claimer.address("steering")
+    assert new != 0x13 and t[sa == new].min() >= 1.0175 + 0.25
+    node = node_factory()  # built at its time: nothing to withdraw, the same frames from 0x13
+    t0, sa0, _ = frames_of(run_virtual(node, inputs, 1.6), 65296)
+    assert node.stats()["messages_withdrawn"] == {} and np.array_equal(t0[sa0 == 0x13], t[sa == 0x13])
+
+
+def test_prepare_refuses_a_lead_beyond_its_bound(node_factory):
+    node = node_factory()
+    node.start(0.0)
+    with pytest.raises(ValueError, match="lead"):
+        node.prepare(0.0, MAX_LEAD_S * 2)

@@ -67,25 +67,33 @@ def commands_every_20ms(t0: float, t1: float, make, first_counter: int = 0, offs
     return out
 
 
-def run_virtual(node, inputs, until_s: float):
+def run_virtual(node, inputs, until_s: float, lead_s: float = 0.0):
     """Run a TwinNode in virtual time to ``until_s`` with ``inputs`` [(t, can_id, data)]
-    delivered at their times; returns the frames it sent, in time order."""
+    delivered at their times; returns the frames it sent, in time order.
+
+    With ``lead_s`` > 0 every message is built that long before it is due, as the
+    real-time loop of :class:`gtrac_id.twin.Twin` builds it (:meth:`TwinNode.prepare`
+    after every event); 0 builds each at its time."""
     inputs = sorted(inputs, key=lambda x: x[0])
     out = []
     i = 0
     if not node.started:
         node.start(0.0)
     while True:
-        tn = node.next_due()
+        tn = min(node.next_frame(), node.next_build() - lead_s)
         tc = inputs[i][0] if i < len(inputs) else np.inf
         if min(tn, tc) > until_s:
             break
         if tc <= tn:
+            t = tc
             out += node.advance(tc)
             node.handle(tc, tc, inputs[i][1], inputs[i][2])
             i += 1
         else:
+            t = tn
             out += node.advance(tn)
+        if lead_s > 0:
+            node.prepare(t, lead_s)
     out += node.advance(until_s)
     return out
 

@@ -9,13 +9,16 @@ runs per frame.
   The numbers equal cantools' ``decode_message(..., decode_choices=False,
   scaling=True)`` bit for bit wherever cantools can decode the frame.
 - :func:`encode_message` is the inverse: physical values to payload bytes, NaN (or a
-  signal not given) to the 'not available' raw value, unused bits set to 1.
+  signal not given) to the 'not available' raw value, unused bits set to 1;
+  :func:`encode_message_row` gives the same bytes for one row, in Python integers (a
+  real-time sender's fast path: no array set-up per message).
 - :func:`decode_reference_stations` parses the repeated part of NMEA 2000 PGN 129029
   (GNSS Position Data), which a DBC cannot express.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -25,6 +28,7 @@ from gtrac_id.can.dbc import MessageLayout, SignalLayout
 __all__ = [
     "decode_message",
     "encode_message",
+    "encode_message_row",
     "decode_reference_stations",
     "raw_values",
 ]
@@ -451,6 +455,79 @@ def encode_message(layout: MessageLayout, values: Mapping[str, object], n: int |
                 part = _shift(raw, -k) & _U64(bm)
                 out[:, j] = (out[:, j] & np.uint8(~bm & 0xFF)) | part.astype(np.uint8)
     return out
+
+
+def _raw_scalar(sig: SignalLayout, v: float, bounds: tuple[int, int]) -> int:
+    """:func:`_to_raw` of one value, in Python integers (the same bits)."""
+    if sig.is_float:
+        phys = 0.0 if v != v else v
+        if not (sig.scale == 1 and sig.offset == 0):
+            phys = (phys - float(sig.offset)) / float(sig.scale)
+        if sig.length == 32:
+            return int(np.float32(phys).view(np.uint32))
+        return int(np.float64(phys).view(_U64))
+    if v != v:
+        return sig.not_available_raw()
+    lo, hi = bounds
+    x = (v - float(sig.offset)) / float(sig.scale)
+    if x == math.inf:
+        r = hi
+    elif x == -math.inf:
+        r = lo
+    elif max(abs(lo), abs(hi)) < _TWO53:
+        r = min(max(round(x), lo), hi)  # round(): half to even, as np.round
+    else:
+        # as the array path: compared in float64 at the bounds, converted between them
+        rf = float(round(x))
+        r = lo if rf <= float(lo) else hi if rf >= float(hi) else int(rf)
+    return r & _mask(sig.length) if sig.is_signed else r
+
+
+_ROW_PLANS: dict[int, tuple] = {}
+
+
+def _row_plan(layout: MessageLayout):
+    """Per layout: (layout, names, [(sig, bounds, mask << start)] or None when the
+    layout needs the array path (a big-endian signal, or one beyond the payload))."""
+    plan = _ROW_PLANS.get(id(layout))
+    if plan is None or plan[0] is not layout:
+        Lb = layout.length_bytes
+        simple = all(s.byte_order == "little_endian" and s.bit_span()[1] < Lb for s in layout.signals)
+        sigs = [(s, _valid_raw_bounds(s), _mask(s.length) << s.start_bit) for s in layout.signals] if simple else None
+        plan = (layout, frozenset(s.name for s in layout.signals), sigs)
+        _ROW_PLANS[id(layout)] = plan  # keyed by id, checked by identity: layouts are immutable
+    return plan
+
+
+def encode_message_row(layout: MessageLayout, values: Mapping[str, object]) -> bytes:
+    """One payload: the bytes of ``encode_message(layout, values, 1)[0]``, faster.
+
+    Parameters
+    ----------
+    layout : MessageLayout
+    values : mapping of signal name to float (or an array of one element)
+        Physical values; NaN and signals not given are sent as 'not available'.
+
+    Returns
+    -------
+    bytes, of length ``layout.length_bytes``
+    """
+    _, names, sigs = _row_plan(layout)
+    unknown = set(values) - names
+    if unknown:
+        raise KeyError(f"{layout.name} has no signal(s) {sorted(unknown)}")
+    if sigs is None:
+        return encode_message(layout, values, 1)[0].tobytes()
+    Lb = layout.length_bytes
+    word = (1 << (8 * Lb)) - 1
+    for sig, bounds, m in sigs:
+        x = values.get(sig.name)
+        if x is None:
+            raw = sig.not_available_raw()
+        else:
+            raw = _raw_scalar(sig, x.item() if isinstance(x, np.ndarray) else float(x), bounds)
+        word = (word & ~m) | ((raw << sig.start_bit) & m)
+    return word.to_bytes(Lb, "little")
 
 
 # --------------------------------------------------------------------------- 129029

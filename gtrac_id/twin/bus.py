@@ -3,11 +3,21 @@ a background worker with clean start, stop and error handling.
 
 Every bus is a python-can bus (``can.BusABC``); the caller owns it and shuts it down.
 A worker never shuts down a bus it was given.
+
+Python's cyclic garbage collector walks every object of the process in a full
+collection: 40 ms measured here with CasADi, pandas and the model loaded, time in which
+no thread runs, and which came once every few seconds of the twin's loop.  While any
+worker runs, the objects that existed when the first one started are therefore
+collected once and then frozen out of the collector's reach (:func:`gc.freeze`), so
+that a collection walks only what was made since; when the last worker stops they are
+handed back (:func:`gc.unfreeze`), unless someone else had frozen objects before.
+``BusWorker.freeze_gc = False`` (or an instance's) leaves the collector alone.
 """
 
 from __future__ import annotations
 
 import contextlib
+import gc
 import signal
 import threading
 import time
@@ -20,6 +30,30 @@ from gtrac_id.twin.claims import Frame
 
 __all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error", "add_bus_options",
            "check_duration", "sigterm_as_interrupt", "wait_until"]
+
+
+_gc_lock = threading.Lock()
+_gc_users = 0
+_gc_frozen = False  # frozen by the workers (not by someone else)
+
+
+def _gc_hold() -> None:
+    global _gc_users, _gc_frozen
+    with _gc_lock:
+        if _gc_users == 0 and not _gc_frozen and gc.get_freeze_count() == 0:
+            gc.collect()
+            gc.freeze()
+            _gc_frozen = True
+        _gc_users += 1
+
+
+def _gc_release() -> None:
+    global _gc_users, _gc_frozen
+    with _gc_lock:
+        _gc_users -= 1
+        if _gc_users == 0 and _gc_frozen:
+            gc.unfreeze()
+            _gc_frozen = False
 
 
 def describe_bus(interface: str | None, channel: Any) -> str:
@@ -109,6 +143,9 @@ class BusWorker:
     """
 
     thread_name = "gtrac-id bus worker"
+    #: Keep the process's objects out of the garbage collector's full collections while
+    #: running (module docstring).
+    freeze_gc = True
 
     def __init__(self, bus: can.BusABC) -> None:
         if not isinstance(bus, can.BusABC):
@@ -123,6 +160,7 @@ class BusWorker:
         self._fail_since: float | None = None
         self.epoch_s = float("nan")
         self.monotonic0 = float("nan")
+        self._gc_held = False
 
     # -- lifecycle
 
@@ -131,6 +169,9 @@ class BusWorker:
         if self._thread is not None:
             raise GtracError(f"{type(self).__name__} already started")
         self._thread = threading.Thread(target=self._main, name=self.thread_name, daemon=True)
+        self._gc_held = bool(self.freeze_gc)
+        if self._gc_held:
+            _gc_hold()  # before the clock starts: the first collection takes its time
         self.monotonic0 = time.monotonic()
         self.epoch_s = time.time()
         self._thread.start()
@@ -151,6 +192,9 @@ class BusWorker:
             except BaseException as exc:  # writers closing a file
                 if self.error is None:
                     self.error = exc if not isinstance(exc, OSError) else BusError(one_line(exc))
+            if self._gc_held:
+                self._gc_held = False
+                _gc_release()
             self._done.set()
 
     def _run(self) -> None:  # pragma: no cover - abstract

@@ -26,7 +26,13 @@ the rules of ../shared/can-interface.md:
   when valid commands of both messages arrive again with CommandStatus 1 (intended to
   steer).  The watchdog fires :data:`WATCHDOG_MARGIN_S` early, so that the fault shows
   on AxleSteerStatus within 200 ms plus one period of the last valid command even when
-  a status frame leaves a little late.
+  a status frame leaves a little late.  The gate is clock-free: it decides at the times
+  it is told.  A twin that builds its messages ahead (:meth:`gtrac_id.twin.node.TwinNode.
+  prepare`) tells it times up to its lead (at most 2 ms) ahead of the clock, so the
+  watchdog then decides on the commands received up to 2 ms before the expiry: it
+  never fires later, and a command that arrives in those last 2 ms may come too late
+  to prevent the stop (the error is on the side of stopping).  Likewise a command whose
+  time the gate has passed takes effect at the next update.
 - **Guidance System Command** (ISO 11783-7 PGN 44288) steers instead of
   GTRAC_SteerCommand only while the automation computer has sent no GTRAC_SteerCommand
   at all (valid or not): then the front axle follows ``atan(curvature * wheelbase)``

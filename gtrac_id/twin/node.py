@@ -21,14 +21,26 @@ Time is the node's run time in seconds (0 at start); the bus's epoch is
   :func:`~gtrac_id.can.encode_channels.sample_times`), its channels linearly
   interpolated between the model's grid points as the encoder interpolates the
   simulator's run (GNSS at the antenna, compass angles modulo 360, distances the
-  trapezoidal integral of the speeds); then the encoder's own signal conversion
-  (``_message_signals``) and :func:`~gtrac_id.can.encode.encode_samples` (counters,
-  checksums, quantisation) make the frames.  The model is one step ahead of the clock
-  so that the next grid point exists; its outputs there use the command in force now.
+  trapezoidal integral of the speeds); then the encoder's public one-sample path,
+  :class:`~gtrac_id.can.encode_channels.MessageEncoder` (the signal conversion,
+  counters, checksums, quantisation of :func:`~gtrac_id.can.encode_channels.encode_run`),
+  makes the frames.  The model is one step ahead of the clock so that the next grid
+  point exists; its outputs there use the command in force now.
   A multi-frame message (EC1 by BAM, 129029 by fast packet) completes at its sample
   time, as the encoder places it, so its values are extrapolated from the last two grid
   points over the frames' span (6 ms for 129029);
 - Address Claimed of every node at time 0, 1 ms apart.
+
+Building ahead (:meth:`TwinNode.prepare`): a real-time loop builds each message up to
+``lead_s`` (at most :data:`MAX_LEAD_S`, 2 ms) before it is due and only sends it at its
+time, so that the encoding does not delay it.  The node then runs up to the lead ahead
+of the clock, with the commands received so far: a command whose bus time the model
+has already passed takes effect at the first step not yet taken (so at most the lead
+plus one step after its time), and the watchdog decides on the commands received up to
+the lead before its expiry (it fires no later, and at most the lead earlier; module
+:mod:`gtrac_id.twin.commands`).  A message already built is withdrawn, never sent, when
+its node loses or changes its address before the message is due.  Without ``prepare``
+(virtual time, :meth:`TwinNode.advance` alone) nothing runs ahead.
 
 Where the live node differs from the offline log, on purpose: SteerState is what the
 command gate says (0 before the automation computer's commands arrive, 2 after the
@@ -40,7 +52,6 @@ receiver sees the loss).
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import itertools
 import math
@@ -51,24 +62,24 @@ import numpy as np
 
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import Database, load_database
-from gtrac_id.can.decode import encode_message
-from gtrac_id.can.encode import BUS_SCHEDULE, encode_samples
+from gtrac_id.can.encode import BUS_SCHEDULE
 from gtrac_id.can.encode_channels import (
     DEFAULT_ENGINE_CONFIG,
     DEFAULT_START_S,
     MESSAGE_OFFSETS_S,
     ChannelNoise,
-    _message_signals,
-    _Run,
-    _Sampler,
-    _transport_span,
+    ChannelRun,
+    MessageEncoder,
     default_node_names,
 )
-from gtrac_id.can.fastpacket import fast_packet_frames
 from gtrac_id.twin.claims import AddressClaimer, Frame
 from gtrac_id.twin.commands import COMMAND_PGNS, CommandGate
 
-__all__ = ["NODE_KEYS", "TWIN_PGNS", "TwinNode"]
+__all__ = ["NODE_KEYS", "TWIN_PGNS", "MAX_LEAD_S", "TwinNode"]
+
+#: The most a message may be built ahead of its time, s (:meth:`TwinNode.prepare`): the
+#: bound of the extra delay of a command and of the watchdog's early decision.
+MAX_LEAD_S = 0.002
 
 #: The tractor's nodes the twin plays, by preferred address.
 NODE_KEYS: dict[int, str] = {0x00: "engine", 0x03: "transmission", 0x13: "steering", 0x1C: "gnss", 0xF0: "tecu"}
@@ -83,23 +94,6 @@ _MODEL_CHANNELS = (
 _DISTANCES = ("wheel_speed_mps", "ground_speed_mps")
 #: Messages whose status fields come from the command gate.
 _STATUS_PGNS = frozenset({65296, 44032})
-
-
-class _WindowRun(_Run):
-    """The encoder's run over the few grid points around a sample, with the distances
-    integrated since the node's start (the encoder integrates from the run's start).
-
-    Built from columns this module makes (float arrays of one length, increasing
-    times, only channels the encoder reads), so ``_Run``'s checks of arbitrary user
-    runs are skipped: they cost more than the rest of a sample."""
-
-    def __init__(self, cols: dict, dist: dict) -> None:
-        self.t = cols.pop("time_s")
-        self.cols = cols
-        self._dist = dist
-
-    def distance(self, name: str, t: np.ndarray) -> np.ndarray:
-        return np.interp(t, self.t, self._dist[name])
 
 
 @dataclass
@@ -216,16 +210,21 @@ class TwinNode:
                                 stop_decel_mps2=stop_decel_mps2)
         entropy = np.random.SeedSequence(seed).entropy
         self._rng = {p: np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(p, 0))) for p in TWIN_PGNS}
+        self._encoders = {p: MessageEncoder(self.db, p, origin=self.origin, noise=noise,
+                                            engine_config=DEFAULT_ENGINE_CONFIG) for p in TWIN_PGNS}
         self._slots = [
             _Slot(p, NODE_KEYS[BUS_SCHEDULE[p].source_address], BUS_SCHEDULE[p].period_s, MESSAGE_OFFSETS_S[p],
-                  _transport_span(self.db, p))
+                  self._encoders[p].span_s)
             for p in TWIN_PGNS
         ]
-        self._queue: list[tuple[float, int, Frame]] = []
+        # (time, order, frame, owner): owner (node, pgn, message number) of a status frame,
+        # None for claims and answers, which are never withdrawn
+        self._queue: list[tuple[float, int, Frame, tuple | None]] = []
         self._seq = itertools.count()
         self.started = False
         self.sent: dict[int, int] = {}
         self.skipped: dict[int, int] = {}
+        self.withdrawn: dict[int, int] = {}
         self._warm_up()
 
     @staticmethod
@@ -265,7 +264,7 @@ class TwinNode:
             self.steps += 1
             self._pred_valid = False
 
-    def _window(self, s: float) -> _WindowRun:
+    def _window(self, s: float) -> ChannelRun:
         """The run around sample time ``s``: grid points t_{k-1}, t_k (predicted), and ``s``
         itself, linearly extrapolated, when it lies beyond t_k."""
         if not self._pred_valid:
@@ -302,7 +301,8 @@ class TwinNode:
             from gtrac_id.model.powertrain import GEAR_RATIOS, gear_of_ratio
 
             cols["current_gear"] = np.asarray(gear_of_ratio(cols["drive_speed_ratio"], GEAR_RATIOS), np.float64)
-        return _WindowRun(cols, {n: np.array(v) for n, v in dist.items()})
+        # only columns the encoder reads, float arrays of one length: no checks needed
+        return ChannelRun.from_columns(cols.pop("time_s"), cols, {n: np.array(v) for n, v in dist.items()})
 
     # ------------------------------------------------------------------ messages
 
@@ -312,10 +312,11 @@ class TwinNode:
         s = slot.sample_time()
         if warm:
             s = 0.0 + slot.span_s
-            run = _WindowRun({"time_s": np.array([0.0, self.dt_s]),
-                              **{n: np.zeros(2) for n in _MODEL_CHANNELS},
-                              "x_m": np.zeros(2), "y_m": np.zeros(2), "engine_reference_torque_nm": np.ones(2)},
-                             {n: np.zeros(2) for n in _DISTANCES})
+            zeros = np.zeros(2)
+            run = ChannelRun.from_columns(np.array([0.0, self.dt_s]),
+                                          {**{n: zeros for n in _MODEL_CHANNELS}, "x_m": zeros, "y_m": zeros,
+                                           "engine_reference_torque_nm": np.ones(2)},
+                                          {n: zeros for n in _DISTANCES})
             rng = np.random.default_rng(0)
         else:
             self._advance_model(slot.trigger_time())
@@ -323,27 +324,51 @@ class TwinNode:
                 self.gate.update(s)
             run = self._window(s)
             rng = self._rng[pgn]
-        sampler = _Sampler(run, np.array([s]), self.noise, rng)
-        t_abs = np.array([self.start_epoch_s + s])
-        signals = _message_signals(pgn, sampler, t_abs, self.origin, DEFAULT_ENGINE_CONFIG)
-        sched = BUS_SCHEDULE[pgn]
         address = self.claimer.address(slot.node)
-        if address is not None and address != sched.source_address:
-            sched = dataclasses.replace(sched, source_address=address)
-        t_first = s - slot.span_s
-        if sched.transport == "fast_packet":
-            payload = encode_message(self.db[pgn], signals, 1)[0]
-            ids, data, ts = fast_packet_frames(pgn, payload.tobytes(), sched.source_address, sched.priority,
-                                               slot.index % 8, t_first)
-            return [Frame(float(t), int(i), bytes(d)) for t, i, d in zip(ts, ids, data)]
-        chunk = encode_samples(self.db, pgn, np.array([t_first]), signals, schedule=sched,
-                               counter_start=slot.index % 16)
-        return [Frame(float(chunk.timestamp_s[j]), int(chunk.can_id[j]), bytes(chunk.data[j, :chunk.dlc[j]]))
-                for j in range(len(chunk))]
+        frames = self._encoders[pgn].encode(run, s, index=slot.index, start_s=self.start_epoch_s, rng=rng,
+                                            source_address=address)
+        return [Frame(t, i, d) for t, i, d in frames]
 
-    def _push(self, frames: list[Frame]) -> None:
+    def _push(self, frames: list[Frame], owner: tuple | None = None) -> None:
         for f in frames:
-            heapq.heappush(self._queue, (f.time_s, next(self._seq), f))
+            heapq.heappush(self._queue, (f.time_s, next(self._seq), f, owner))
+
+    def _build(self, now_s: float, until_s: float, limit: int | None = None) -> None:
+        """Encode and queue every slot (at most ``limit``) whose first frame is due by
+        ``until_s``; at ``now_s``, a slot more than one period late, or of a node that may
+        not send, is skipped."""
+        built = 0
+        while limit is None or built < limit:
+            slot = min(self._slots, key=lambda s: s.trigger_s)
+            trig = slot.trigger_s
+            if trig > until_s + 1e-9:
+                break
+            if now_s - trig > slot.period_s or not self.claimer.may_send(slot.node, trig):
+                self.skipped[slot.pgn] = self.skipped.get(slot.pgn, 0) + 1
+            else:
+                frames = self._encode(slot)
+                self.sent[slot.pgn] = self.sent.get(slot.pgn, 0) + 1
+                self._push(frames, (slot.node, slot.pgn, slot.index))
+                built += 1
+            slot.next()
+
+    def _withdraw(self) -> None:
+        """Drop the queued frames of nodes that no longer hold the address they carry (or
+        may not send then): a node that lost its address falls silent on it at once."""
+        keep, gone = [], set()
+        for item in self._queue:
+            owner = item[3]
+            if owner is not None and (self.claimer.address(owner[0]) != item[2].can_id & 0xFF
+                                      or not self.claimer.may_send(owner[0], item[0])):
+                gone.add(owner)
+            else:
+                keep.append(item)
+        if gone:
+            heapq.heapify(keep)
+            self._queue = keep
+            for _node, pgn, _index in gone:
+                self.withdrawn[pgn] = self.withdrawn.get(pgn, 0) + 1
+                self.sent[pgn] -= 1
 
     # ------------------------------------------------------------------ the interface
 
@@ -363,48 +388,68 @@ class TwinNode:
         self._push(self.claimer.handle(received_s, can_id, data))
         if pgn == j1939.PGN_ADDRESS_CLAIMED:
             self.gate.claims_changed()  # the gate reads the claimer's table
+            if self._queue:
+                self._withdraw()
         return None
 
     def next_due(self) -> float:
-        """Run time of the next frame to send, s."""
-        due = min(s.trigger_s for s in self._slots)
-        if self._queue:
-            due = min(due, self._queue[0][0])
-        return due
+        """Run time of the next frame to send or slot to encode, s."""
+        return min(self.next_build(), self.next_frame())
+
+    def next_build(self) -> float:
+        """Run time at which the next slot not yet built has its first frame due, s."""
+        return min(s.trigger_s for s in self._slots)
+
+    def next_frame(self) -> float:
+        """Run time of the next frame already built (queued), s; inf when none."""
+        return self._queue[0][0] if self._queue else math.inf
 
     def advance(self, time_s: float) -> list[Frame]:
         """Every frame due at or before ``time_s``, in time order (each with its own time).
 
-        A slot reached more than one period late is skipped, as is a slot of a node
-        that may not send (no address, or within 250 ms of claiming 128..247).
+        Slots due by then that :meth:`prepare` has not built are built now.  A slot
+        reached more than one period late is skipped, as is a slot of a node that may
+        not send (no address, or within 250 ms of claiming 128..247).
         """
-        out: list[Frame] = []
         t = float(time_s)
-        while True:
-            slot = min(self._slots, key=lambda s: s.trigger_s)
-            trig = slot.trigger_s
-            if self._queue and self._queue[0][0] <= min(trig, t + 1e-9):
-                out.append(heapq.heappop(self._queue)[2])
-                continue
-            if trig > t + 1e-9:
-                break
-            if t - trig > slot.period_s or not self.claimer.may_send(slot.node, trig):
-                self.skipped[slot.pgn] = self.skipped.get(slot.pgn, 0) + 1
-            else:
-                frames = self._encode(slot)
-                self.sent[slot.pgn] = self.sent.get(slot.pgn, 0) + 1
-                self._push(frames)
-            slot.next()
+        self._build(t, t)
+        out: list[Frame] = []
+        while self._queue and self._queue[0][0] <= t + 1e-9:
+            out.append(heapq.heappop(self._queue)[2])
         self._advance_model(t)
         return out
 
+    def take_due(self, time_s: float) -> list[Frame]:
+        """The frames already built (queued) that are due at or before ``time_s``, in time
+        order, and nothing else: a real-time loop's deadline does only this and sends."""
+        t = float(time_s) + 1e-9
+        out: list[Frame] = []
+        while self._queue and self._queue[0][0] <= t:
+            out.append(heapq.heappop(self._queue)[2])
+        return out
+
+    def prepare(self, time_s: float, lead_s: float, limit: int | None = None) -> None:
+        """At run time ``time_s``, build every message (at most ``limit``) whose first
+        frame is due within ``lead_s`` (0..:data:`MAX_LEAD_S`), for :meth:`take_due` or
+        :meth:`advance` to hand out at its time.
+
+        The model and the command gate are taken up to the last built message's time
+        (see the module docstring for what that means for late commands).  A message
+        more than one period late is skipped, as in :meth:`advance`."""
+        if not 0.0 <= lead_s <= MAX_LEAD_S + 1e-12:
+            raise ValueError(f"lead {lead_s} s must be within 0..{MAX_LEAD_S} s")
+        t = float(time_s)
+        self._build(t, t + lead_s, limit)
+
     def stats(self) -> dict:
-        """Counts so far: messages sent and skipped per PGN, commands accepted and rejected
+        """Counts so far: messages sent, skipped and withdrawn (built, then not or not
+        completely sent: the node lost its address) per PGN, commands accepted and rejected
         by reason, the gate's events (time, 'active' | 'manual' | 'fault' | 'cleared'),
         claim contests, model steps."""
         return {
             "messages_sent": dict(self.sent),
             "slots_skipped": dict(self.skipped),
+            "messages_withdrawn": dict(self.withdrawn),
             "commands_accepted": {str(k): v for k, v in self.gate.accepted.items()},
             "commands_rejected": dict(self.gate.rejected),
             "events": list(self.gate.events),

@@ -8,12 +8,30 @@
         ...                                    # drive it as the automation computer would
     # stop(): the loop ends, the bus stays open (it is the caller's)
 
-The loop runs :class:`gtrac_id.twin.node.TwinNode` in real time in a background thread:
-it waits for the next frame's deadline (computed from the start on the monotonic clock,
-never by adding up sleeps) in ``bus.recv(timeout)``, so a frame that arrives wakes it at
-once; it hands every received frame to the node with its bus timestamp, and sends what
-the node says is due.  Received bus timestamps are mapped onto the run's clock by
-:class:`gtrac_id.twin.bus.BusClock`.
+The loop runs :class:`gtrac_id.twin.node.TwinNode` in real time in a background thread.
+Every deadline is computed from the start on the monotonic clock (never by adding up
+sleeps).  The work comes before the deadline, so that the deadline itself only sends:
+
+1. each message is built ``lead_s`` (default 2 ms, at most
+   :data:`~gtrac_id.twin.node.MAX_LEAD_S`) before its first frame is due
+   (:meth:`TwinNode.prepare`: the model stepped to the message's time, the frames
+   encoded and queued);
+2. the loop waits in ``bus.recv(timeout)`` until ``spin_s`` (default 0.2 ms) before the
+   next queued frame's time, so a frame that arrives wakes it at once; it hands every
+   received frame to the node with its bus timestamp (mapped onto the run's clock by
+   :class:`gtrac_id.twin.bus.BusClock`).  Within :data:`GUARD_S` (0.5 ms) of a frame's
+   time nothing else starts (no build, no received frame taken: about 0.25 ms and
+   0.15 ms of work); one message is built at a time, then the deadlines are looked at
+   again;
+3. the last ``spin_s`` is waited out by polling the monotonic clock (a sleep wakes up
+   later than its timeout by the scheduler's latency, 0.13 ms typical here), and the
+   queued frames go out with ``bus.send``.
+
+What building ahead means for the commands and the watchdog (a command stamped after a
+message was built acts from the model's next step, at most the lead plus one step after
+its bus time; the watchdog may decide up to the lead before its expiry, never after it):
+:mod:`gtrac_id.twin.node`.  ``lead_s=0`` builds each message at its deadline, as the
+twin did before.
 
 Errors: a frame that cannot be sent is dropped and counted; when sending has failed for
 :data:`TX_FAILURE_LIMIT_S` without a success in between, or receiving fails, the loop
@@ -33,15 +51,22 @@ import can
 import numpy as np
 
 from gtrac_id.errors import ParamsError
-from gtrac_id.twin.bus import BusClock, BusWorker
+from gtrac_id.twin.bus import BusClock, BusWorker, one_line
 from gtrac_id.twin.claims import Frame
-from gtrac_id.twin.node import TwinNode
+from gtrac_id.twin.node import MAX_LEAD_S, TwinNode
 
-__all__ = ["Twin", "TX_FAILURE_LIMIT_S", "resolve_params"]
+__all__ = ["Twin", "TX_FAILURE_LIMIT_S", "DEFAULT_LEAD_S", "DEFAULT_SPIN_S", "GUARD_S", "resolve_params"]
 
 #: Sending may fail this long (s) before the twin gives up with a BusError.
 TX_FAILURE_LIMIT_S = BusWorker.tx_failure_limit_s
-_MAX_DRAIN = 64  # frames taken off the bus before the next deadline is looked at
+#: How long before its time each message is built, s.
+DEFAULT_LEAD_S = MAX_LEAD_S
+#: The last stretch before a frame's time that the loop polls the clock instead of sleeping, s.
+DEFAULT_SPIN_S = 0.0002
+#: Nothing else (building, taking received frames) starts this close before a frame's time, s.
+GUARD_S = 0.0005
+_MAX_SPIN_S = 0.002
+_MAX_DRAIN = 64  # frames taken off the bus before the next deadline is looked at again
 
 
 def resolve_params(params, model: str | None = None, transmission: str | None = None):
@@ -89,19 +114,38 @@ class Twin(BusWorker):
         Deceleration of the controlled stop after the command watchdog, m/s^2.
     send_timeout_s : float
         How long one ``bus.send`` may wait for room in the transmit queue, s.
+    lead_s : float
+        How long before its time each message is built, s (0 to
+        :data:`~gtrac_id.twin.node.MAX_LEAD_S`; 0 builds it at its time, and it leaves
+        late by the encoding).
+    spin_s : float
+        The last stretch before a frame's time waited out by polling the clock, s
+        (0 to 2 ms; 0 sleeps to the deadline).
+    realtime_priority : int, optional
+        Run the loop's thread (only it) under the real-time FIFO scheduler at this
+        priority (1..99; Linux, with root or CAP_SYS_NICE), as ``chrt -f`` does for a
+        whole process: other processes then cannot delay its deadlines.  Not permitted,
+        the loop ends at once and :meth:`stop` raises a one-line UsageError.
     """
 
     thread_name = "gtrac-id twin"
 
     def __init__(self, bus: can.BusABC, params=None, *, model: str | None = None, transmission: str | None = None,
                  rate_hz: float = 1000.0, seed: int | None = None, noise=False, origin=None,
-                 stop_decel_mps2: float = 1.5, send_timeout_s: float = 0.005) -> None:
+                 stop_decel_mps2: float = 1.5, send_timeout_s: float = 0.005, lead_s: float = DEFAULT_LEAD_S,
+                 spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None) -> None:
         super().__init__(bus)
         from gtrac_id.can.encode_channels import ChannelNoise
         from gtrac_id.errors import UsageError
 
         if not 1.0 <= float(rate_hz) <= 100_000.0:
             raise UsageError(f"rate {rate_hz} Hz: the model step rate must be within 1..100000 Hz")
+        if not 0.0 <= float(lead_s) <= MAX_LEAD_S:
+            raise UsageError(f"lead {lead_s} s: must be within 0..{MAX_LEAD_S} s")
+        if not 0.0 <= float(spin_s) <= _MAX_SPIN_S:
+            raise UsageError(f"spin {spin_s} s: must be within 0..{_MAX_SPIN_S} s")
+        if realtime_priority is not None and not 1 <= int(realtime_priority) <= 99:
+            raise UsageError(f"real-time priority {realtime_priority}: must be within 1..99")
         p, model, transmission = resolve_params(params, model, transmission)
         if noise is True:
             noise = ChannelNoise()
@@ -109,6 +153,9 @@ class Twin(BusWorker):
                              noise=noise or None, seed=seed, origin=origin, stop_decel_mps2=stop_decel_mps2)
         self.model = model
         self.send_timeout_s = float(send_timeout_s)
+        self.lead_s = float(lead_s)
+        self.spin_s = float(spin_s)
+        self.realtime_priority = None if realtime_priority is None else int(realtime_priority)
         self.frames_sent = 0
         self.frames_received = 0
         self.error_frames = 0
@@ -134,34 +181,68 @@ class Twin(BusWorker):
         self.node.handle(clock.to_run(msg.timestamp, now), now, msg.arbitration_id, bytes(msg.data),
                          msg.is_extended_id)
 
+    def _set_priority(self) -> None:
+        from gtrac_id.errors import UsageError
+
+        p = self.realtime_priority
+        try:  # thread 0: the calling thread, the loop's
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))
+        except (OSError, AttributeError) as exc:
+            raise UsageError(f"real-time priority {p}: {one_line(exc)} (it needs Linux and root or CAP_SYS_NICE)") \
+                from None
+
     def _run(self) -> None:
+        if self.realtime_priority is not None:
+            self._set_priority()
         node = self.node
         node.start_epoch_s = self.epoch_s
         clock = BusClock()
-        node.start(0.0)
+        lead, spin = self.lead_s, self.spin_s
+        held: deque[can.Message] = deque()  # received while a deadline was near
+        with self._lock:
+            node.start(0.0)
         while not self._stopping.is_set():
-            msg = self._sleep_recv(node.next_due())
-            drained = 0
-            while msg is not None:
+            now = self.now()
+            t_frame = node.next_frame()
+            if t_frame <= now + spin:
+                # the deadline: the frames are built, only sending is left; the last stretch polled
+                while self.now() < t_frame:
+                    pass
+                t0 = time.perf_counter()
                 with self._lock:
-                    self._take(msg, clock)
-                drained += 1
-                if drained >= _MAX_DRAIN:
+                    due = node.take_due(self.now())
+                for frame in due:
+                    self._send(frame)
+                self._busy_s += time.perf_counter() - t0
+                continue
+            free = t_frame - now > GUARD_S  # time for other work before the next frame
+            if free and held:
+                with self._lock:
+                    self._take(held.popleft(), clock)
+                continue
+            t_build = node.next_build() - lead
+            if free and t_build <= now:
+                t0 = time.perf_counter()
+                with self._lock:
+                    node.prepare(now, lead, limit=1)  # then the deadlines are looked at again
+                self._busy_s += time.perf_counter() - t0
+                continue
+            # wait for the next frame (less the polled stretch) or build, woken by the bus
+            msg = self._sleep_recv(min(t_frame - spin, t_build) if free else t_frame - spin)
+            while msg is not None:
+                held.append(msg)
+                if len(held) >= _MAX_DRAIN:
                     break
                 msg = self._sleep_recv(0.0)
-            t0 = time.perf_counter()
-            with self._lock:
-                due = node.advance(self.now())
-            for frame in due:
-                self._send(frame)
-            self._busy_s += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ figures
 
     def stats(self) -> dict:
         """What the twin did so far: the node's counts (:meth:`TwinNode.stats`), frames
-        sent and received, send failures, and the send lateness (s after each frame's
-        scheduled time: ``lateness_p50_s``, ``lateness_p99_s``, ``lateness_max_s``)."""
+        sent and received, send failures, the send lateness (s after each frame's
+        scheduled time: ``lateness_p50_s``, ``lateness_p99_s``, ``lateness_max_s``), the
+        fraction of the run spent building and sending (``busy_fraction``, without the
+        polled stretch) and the ``lead_s`` and ``spin_s`` it runs with."""
         with self._lock:
             out = self.node.stats()
             late = np.array(self._lateness) if self._lateness else np.zeros(1)
@@ -176,6 +257,9 @@ class Twin(BusWorker):
             lateness_p99_s=float(np.percentile(late, 99)),
             lateness_max_s=float(late.max()),
             busy_fraction=self._busy_s / run_s if run_s > 0 else 0.0,
+            lead_s=self.lead_s,
+            spin_s=self.spin_s,
+            realtime_priority=self.realtime_priority,
         )
         return out
 
