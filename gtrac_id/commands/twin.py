@@ -30,6 +30,12 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--stop-decel", type=float, default=1.5, metavar="M/S2",
                    help="deceleration of the controlled stop after the command watchdog (default 1.5 m/s^2)")
+    p.add_argument("--lead-ms", type=float, default=2.0, metavar="MS",
+                   help="build each message this long before it is due, at most 2 ms (default 2)")
+    p.add_argument("--spin-ms", type=float, default=0.2, metavar="MS",
+                   help="poll the clock for this last stretch before a deadline (default 0.2)")
+    p.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                   help="run the twin's thread under SCHED_FIFO at priority N (needs the permission)")
     p.add_argument("--stats-json", type=Path, metavar="S.json", help="write the twin's counts and timing here at the end")
     return p
 
@@ -62,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(args.interface, args.channel, bitrate=args.bitrate)
     try:
         twin = Twin(bus, params, model=model, transmission=transmission, rate_hz=args.rate_hz, seed=args.seed,
-                    noise=args.noise, stop_decel_mps2=args.stop_decel)
+                    noise=args.noise, stop_decel_mps2=args.stop_decel, lead_s=args.lead_ms / 1000.0,
+                    spin_s=args.spin_ms / 1000.0, realtime_priority=args.realtime_priority)
         with sigterm_as_interrupt():
             twin.start()
             print(f"twin: on {describe_bus(args.interface, args.channel)} as engine 0x00, transmission 0x03, "
