@@ -32,6 +32,16 @@ __all__ = [
     "DecodeOptions",
     "read_log",
     "load_database",
+    "load_manifest",
+    "smooth_run",
+    "log_metrics",
+    "metrics_document",
+    "compare_logs",
+    "simulate_scenario",
+    "write_replay_log",
+    "build_report",
+    "export_params",
+    "Twin",
 ]
 
 _LAZY = {
@@ -40,6 +50,16 @@ _LAZY = {
     "DecodeOptions": "gtrac_id.decoding",
     "read_log": "gtrac_id.can.io",
     "load_database": "gtrac_id.can.dbc",
+    "load_manifest": "gtrac_id.manifest",
+    "smooth_run": "gtrac_id.analysis.estimate",
+    "log_metrics": "gtrac_id.analysis.metrics",
+    "metrics_document": "gtrac_id.analysis.metrics",
+    "compare_logs": "gtrac_id.analysis.comparison",
+    "simulate_scenario": "gtrac_id.simulation",
+    "write_replay_log": "gtrac_id.simulation",
+    "build_report": "gtrac_id.report",
+    "export_params": "gtrac_id.export",
+    "Twin": "gtrac_id.twin",
 }
 
 
