@@ -42,6 +42,9 @@ __all__ = [
     "build_report",
     "export_params",
     "Twin",
+    "fit",
+    "FitOptions",
+    "FitResult",
 ]
 
 _LAZY = {
@@ -60,6 +63,9 @@ _LAZY = {
     "build_report": "gtrac_id.report",
     "export_params": "gtrac_id.export",
     "Twin": "gtrac_id.twin",
+    "fit": "gtrac_id.ident",
+    "FitOptions": "gtrac_id.ident",
+    "FitResult": "gtrac_id.ident",
 }
 
 

@@ -1,0 +1,115 @@
+"""``gtrac-id fit``: identify the model's parameters from logs (a thin layer over :func:`gtrac_id.ident.fit`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from gtrac_id.errors import UsageError
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Fit the built-in model's parameters to CAN logs (CasADi multiple shooting, IPOPT) and write "
+        "them with their uncertainty to a gtrac-id/params/1 file. With a manifest, only its 'real' logs are fitted.",
+    )
+    p.add_argument("paths", nargs="+", metavar="PATH", help="log files or folders (searched recursively)")
+    p.add_argument("-o", "--output", type=Path, default=Path("params.json"), metavar="params.json",
+                   help="the parameters file to write (default params.json; .yaml/.yml for YAML)")
+    p.add_argument("--model", default="dynamic-linear", choices=("kinematic", "dynamic-linear", "dynamic-lugre"),
+                   help="model level (default dynamic-linear)")
+    p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
+                   help="hold a parameter at a value (repeatable); it comes back exactly so, marked fixed")
+    p.add_argument("--prior", action="append", default=[], metavar="NAME=MEAN:STD",
+                   help="a Gaussian prior on a parameter (repeatable)")
+    p.add_argument("--free", action="extend", nargs="+", default=[], metavar="NAME",
+                   help="fit only these parameters (default: every parameter the model uses)")
+    p.add_argument("--params", type=Path, metavar="P.json", help="start values from a parameters file")
+    p.add_argument("--validate", action="extend", nargs="+", default=[], metavar="PATH",
+                   help="held-out logs: simulate them with the fitted parameters and report their RMSE")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="processes for reading the logs (default 1)")
+    p.add_argument("--threads", type=int, default=1, metavar="N", help="threads for the model evaluations (default 1)")
+    p.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact", "limited-memory"),
+                   help="IPOPT's Hessian: structured Gauss-Newton (default), CasADi's exact one, or L-BFGS")
+    p.add_argument("--stages", default="steering,joint", metavar="LIST",
+                   help="stages, comma-separated, of steering,longitudinal,lateral,joint (default steering,joint)")
+    p.add_argument("--max-iter", type=int, default=100, metavar="N", help="IPOPT iterations per solve (default 100)")
+    p.add_argument("--verbose", action="store_true", help="show IPOPT's output")
+    p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
+    return p
+
+
+def _select_logs(paths: list[str]) -> tuple[list[Path], dict | None]:
+    """The logs to fit: with a manifest, those of kind 'real' (and those it does not list)."""
+    from gtrac_id.can.discover import find_logs
+    from gtrac_id.manifest import find_manifest, load_manifest
+
+    logs = find_logs(paths)
+    mpath = find_manifest(paths)
+    if mpath is None:
+        return logs, None
+    manifest = load_manifest(mpath)
+    chosen = []
+    for log in logs:
+        entry = manifest.entry_for(log)
+        if entry is None or entry.kind == "real":
+            chosen.append(log)
+    if not chosen:
+        raise UsageError("the manifest lists no log of kind 'real' among these", mpath)
+    return chosen, {"path": mpath, "true": manifest.true_parameters}
+
+
+def run(args: argparse.Namespace) -> int:
+    from gtrac_id.ident import FitOptions, fit
+    from gtrac_id.model.params import PARAM_INFO, load_params, parse_fix, parse_prior
+
+    if args.jobs < 1 or args.threads < 1:
+        raise UsageError("--jobs and --threads must be at least 1")
+    suffix = args.output.suffix.lower()
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise UsageError(f"-o must end in .json, .yaml or .yml, not '{args.output.suffix or args.output.name}'", args.output)
+    fixed = dict(parse_fix(f) for f in args.fix)
+    priors = {}
+    for text in args.prior:
+        name, mean, std = parse_prior(text)
+        priors[name] = (mean, std)
+    for name in args.free:
+        if name not in PARAM_INFO:
+            raise UsageError(f"--free: unknown parameter '{name}'")
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    for s in stages:
+        if s not in ("steering", "longitudinal", "lateral", "joint"):
+            raise UsageError(f"--stages: unknown stage '{s}' (expected steering, longitudinal, lateral, joint)")
+    initial = load_params(args.params).params if args.params is not None else None
+    logs, manifest = _select_logs(args.paths)
+    options = FitOptions(model=args.model, initial=initial, fixed=fixed, priors=priors,
+                         free=tuple(args.free) or None, stages=stages, hessian=args.hessian, max_iter=args.max_iter,
+                         jobs=args.jobs, threads=args.threads, verbose=args.verbose)
+    validate = []
+    if args.validate:
+        from gtrac_id.can.discover import find_logs
+
+        validate = find_logs(args.validate)
+    result = fit(logs, options, validate_on=validate)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    result.save(args.output)
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        print(result.table())
+        if manifest is not None and manifest["true"]:
+            print(f"\nagainst the true parameters of {manifest['path']}:")
+            for name, true in manifest["true"].items():
+                if name in PARAM_INFO:
+                    v, s = getattr(result.params, name), result.std.get(name)
+                    z = "" if not s else f"  ({(v - true) / s:+.1f} std)"
+                    print(f"  {name:<38} {v:>12.6g} true {true:>12.6g}  {100 * (v - true) / true:+7.2f} %{z}")
+        if result.validation:
+            print("\nvalidation (simulated with the fitted parameters, RMSE):")
+            for log, v in result.validation.items():
+                print(f"  {log}: " + ", ".join(f"{k} {x:.3g}" for k, x in v["rmse"].items()))
+    sv = result.solver
+    print(f"{args.output}: {len(result.logs)} logs, {sv['iterations']} iterations, {sv['seconds']:.1f} s", file=sys.stderr)
+    return 0

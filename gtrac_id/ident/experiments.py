@@ -1,0 +1,433 @@
+"""A decoded log as an identification experiment: inputs, measurements, noise, initial state.
+
+An :class:`Experiment` holds what one log tells the fit:
+
+- the **inputs**: the automation computer's commands (GTRAC_SteerCommand and
+  GTRAC_SpeedCommand, :func:`gtrac_id.simulation.replay_commands`) on a uniform grid of
+  the command period (a dropped message holds the previous command, as the tractor
+  does), the speed command ramped by its MaxAcceleration
+  (:func:`gtrac_id.model.simulate.limit_acceleration`), since the model's input is the
+  speed controller's setpoint;
+- the **measurements**: every canonical channel the fit compares, at the times the
+  messages carried them (no resampling: the model is interpolated to the sample times
+  instead), in the model's conventions (heading and course unwrapped, engine torque in
+  percent of the model's reference torque through the EC1 engine reference torque,
+  GNSS in the local East-North frame at the antenna);
+- each channel's **noise**, estimated from the data (:func:`noise_std`);
+- an **initial state** for any time (:meth:`Experiment.state_guess`), from the
+  measurements, which the multiple-shooting nodes start from.
+
+Times are seconds from the first command message (as ``simulate --replay`` counts them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from gtrac_id.errors import UsageError
+
+__all__ = [
+    "CHANNEL_RESOLUTION",
+    "FIT_CHANNELS",
+    "Channel",
+    "Experiment",
+    "load_experiment",
+    "experiment_from_run",
+    "noise_std",
+]
+
+#: Channels the fit can compare with model outputs (:data:`gtrac_id.model.OUTPUT_NAMES`).
+#: ``ax_mps2`` is left out on purpose: VDC2 sends it in 0.1 m/s^2 steps, far coarser than
+#: what the speed channels say about the same acceleration; ``curvature_per_m`` is the
+#: tractor's own yaw rate over speed, no new information.
+FIT_CHANNELS: tuple[str, ...] = (
+    "front_axle_angle_deg",
+    "rear_axle_angle_deg",
+    "yaw_rate_dps",
+    "ay_mps2",
+    "ground_speed_mps",
+    "wheel_speed_mps",
+    "front_wheel_speed_radps",
+    "rear_wheel_speed_radps",
+    "engine_speed_rpm",
+    "engine_torque_pct",
+    "drive_speed_ratio",
+    "x_m",
+    "y_m",
+    "heading_deg",
+    "course_deg",
+    "sog_mps",
+)
+
+#: Resolution (one bit) of each channel on the G-trac bus (dbc/gtrac_isobus.dbc), in
+#: channel units: the floor of its noise is one bit / sqrt(12).  Positions: 1e-7 deg of
+#: 129025/65267 is about 1.1 cm.
+CHANNEL_RESOLUTION: dict[str, float] = {
+    "front_axle_angle_deg": 0.01,
+    "rear_axle_angle_deg": 0.01,
+    "yaw_rate_dps": float(np.degrees(0.0001220703125)),
+    "ay_mps2": 0.00048828125,
+    "ax_mps2": 0.1,
+    "ground_speed_mps": 0.001,
+    "wheel_speed_mps": 0.001,
+    "front_wheel_speed_radps": 0.00390625,
+    "rear_wheel_speed_radps": 0.00390625,
+    "engine_speed_rpm": 0.125,
+    "engine_torque_pct": 1.0,
+    "drive_speed_ratio": 1e-5,
+    "x_m": 0.0111,
+    "y_m": 0.0111,
+    "heading_deg": float(np.degrees(1e-4)),
+    "course_deg": float(np.degrees(1e-4)),
+    "sog_mps": 0.01,
+}
+
+#: Course over ground is compared only above this speed (m/s): below it the direction
+#: of a slow antenna is mostly noise.
+COURSE_MIN_SPEED_MPS = 0.5
+
+
+@dataclass
+class Channel:
+    """One measured channel of an experiment.
+
+    Attributes
+    ----------
+    name : str
+        Canonical channel (and model output) name.
+    t : ndarray, shape (n,)
+        Sample times, s from the experiment's time origin, increasing.
+    y : ndarray, shape (n,)
+        Values in the model's convention (channel units).
+    sigma : float
+        Noise standard deviation, channel units (estimated, floored at the resolution).
+    """
+
+    name: str
+    t: np.ndarray
+    y: np.ndarray
+    sigma: float
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """Linear interpolation at times ``t`` (s), shape like ``t``; held at the ends."""
+        return np.interp(t, self.t, self.y)
+
+
+@dataclass
+class Experiment:
+    """One log as the fit sees it.
+
+    Attributes
+    ----------
+    name : str
+        A label (the log's path as given).
+    t_cmd : ndarray, shape (n,)
+        Uniform command grid, s (the command period apart), starting at 0.
+    u : ndarray, shape (n, 3)
+        Inputs held on ``[t_cmd[k], t_cmd[k+1])``: front and rear axle angle commands
+        (deg) and the ramped, signed speed command (m/s), :data:`gtrac_id.model.INPUT_NAMES`.
+    channels : dict of str to Channel
+        The measured channels (a subset of :data:`FIT_CHANNELS`).
+    t0_epoch_s : float
+        The log's timestamp of time 0 (the first command message).
+    test : str or None
+        Test name from a manifest, if known.
+    warnings : list of str
+        What was missing or left out, one line each.
+    """
+
+    name: str
+    t_cmd: np.ndarray
+    u: np.ndarray
+    channels: dict[str, Channel]
+    t0_epoch_s: float = 0.0
+    test: str | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def period_s(self) -> float:
+        """The command period, s."""
+        return float(self.t_cmd[1] - self.t_cmd[0]) if self.t_cmd.size > 1 else 0.02
+
+    @property
+    def duration_s(self) -> float:
+        """End of the last command period, s."""
+        return float(self.t_cmd[-1] + self.period_s)
+
+    def speed_at(self, t: np.ndarray) -> np.ndarray:
+        """Measured longitudinal speed, m/s, at times ``t``: radar, else wheel speed, else SOG."""
+        for name in ("ground_speed_mps", "wheel_speed_mps", "sog_mps"):
+            if name in self.channels:
+                return self.channels[name].at(t)
+        raise UsageError("the log has no speed channel (ground, wheel or GNSS speed)", self.name)
+
+    def moving_windows(self, min_speed_mps: float, min_duration_s: float) -> list[tuple[float, float]]:
+        """Time windows (s) where the measured speed stays above ``min_speed_mps``.
+
+        The speed is smoothed over 0.5 s first so that noise does not cut windows; a
+        window shorter than ``min_duration_s`` is dropped.
+        """
+        t = self.t_cmd
+        v = np.abs(self.speed_at(t))
+        k = max(1, int(round(0.5 / self.period_s)))
+        v = np.convolve(v, np.ones(k) / k, mode="same")
+        moving = v >= min_speed_mps
+        out = []
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], moving.astype(int), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            t_a, t_b = t[a], t[b - 1] + self.period_s
+            if t_b - t_a >= min_duration_s:
+                out.append((float(t_a), float(t_b)))
+        return out
+
+    def state_guess(self, state_names: tuple[str, ...], t: np.ndarray, params) -> np.ndarray:
+        """The model state the measurements show at times ``t``, shape (n_x, len(t)).
+
+        Positions are the rear-axle centre (the antenna's lever arm of ``params``
+        removed), the yaw from the heading, velocities from the speed, course and yaw
+        rate; states no channel shows (LuGre bristles) are 0.
+        """
+        t = np.asarray(t, float)
+        ch = self.channels
+        deg = np.pi / 180.0
+
+        def get(name: str, default: float = 0.0) -> np.ndarray:
+            return ch[name].at(t) if name in ch else np.full(t.shape, default)
+
+        # the heading, else the course (no sideslip), else the GNSS track's direction
+        if "heading_deg" in ch:
+            heading = get("heading_deg")
+        elif "course_deg" in ch:
+            heading = get("course_deg")
+        elif "x_m" in ch and "y_m" in ch and ch["x_m"].t.size > 2:
+            cx, cy = ch["x_m"], ch["y_m"]
+            track = np.degrees(np.unwrap(np.arctan2(np.gradient(cx.y), np.gradient(np.interp(cx.t, cy.t, cy.y)))))
+            heading = np.interp(t, cx.t, track)
+        else:
+            heading = np.full(t.shape, 90.0)
+        yaw = (90.0 - heading) * deg
+        r = get("yaw_rate_dps") * deg
+        vx = self.speed_at(t)
+        ax, ay = params.antenna_x_m, params.antenna_y_m
+        if "x_m" in ch and "y_m" in ch:
+            c, s = np.cos(yaw), np.sin(yaw)
+            x = get("x_m") - (c * ax - s * ay)
+            y = get("y_m") - (s * ax + c * ay)
+        else:
+            x = y = np.zeros(t.shape)
+        if "course_deg" in ch and "heading_deg" in ch:
+            beta_a = np.clip((heading - get("course_deg")) * deg, -0.5, 0.5)
+            v_a = vx * np.tan(beta_a)
+        else:
+            v_a = np.zeros(t.shape)
+        lr = params.wheelbase_m - params.cog_to_front_axle_m
+        vy = v_a - r * ax + lr * r
+        we = get("engine_speed_rpm", 850.0) * (2 * np.pi / 60.0)
+        if "drive_speed_ratio" in ch:
+            rho = get("drive_speed_ratio")
+        else:
+            rho = vx / (params.rolling_radius_m * np.maximum(we, 1.0))
+        values = {
+            "x_m": x, "y_m": y, "yaw_rad": yaw, "vx_mps": vx, "vy_mps": vy, "yaw_rate_radps": r,
+            "front_axle_angle_rad": get("front_axle_angle_deg") * deg,
+            "rear_axle_angle_rad": get("rear_axle_angle_deg") * deg,
+            "engine_speed_radps": we, "drive_speed_ratio": rho,
+        }
+        return np.vstack([values.get(n, np.zeros(t.shape)) for n in state_names])
+
+
+def noise_std(t: np.ndarray, y: np.ndarray, resolution: float = 0.0) -> float:
+    """White-noise standard deviation of a sampled signal, from its second differences.
+
+    ``y[i+1] - 2 y[i] + y[i-1]`` of white noise has variance ``6 sigma^2`` while a smooth
+    signal contributes only ``h^2 y''``; the median absolute deviation keeps transients
+    and outliers from inflating the estimate.  Only triples of evenly spaced samples (the
+    message period, not a gap) count.  The result is floored at ``resolution /
+    sqrt(12)``, the quantisation noise of one bit.
+
+    Parameters
+    ----------
+    t, y : ndarray, shape (n,)
+        Times (s, increasing) and values.
+    resolution : float
+        One bit of the channel, channel units.
+
+    Returns
+    -------
+    float
+        The noise standard deviation, channel units.
+    """
+    floor = resolution / np.sqrt(12.0)
+    if y.size < 5:
+        return float(max(floor, 1e-12))
+    dt = np.diff(t)
+    h = np.median(dt)
+    even = (np.abs(dt[1:] - h) < 0.25 * h) & (np.abs(dt[:-1] - h) < 0.25 * h)
+    d2 = (y[2:] - 2 * y[1:-1] + y[:-2])[even]
+    if d2.size < 3:
+        return float(max(floor, 1e-12))
+    mad = np.median(np.abs(d2 - np.median(d2)))
+    sigma = 1.4826 * mad / np.sqrt(6.0)
+    if resolution > 0 and sigma < 0.5 * resolution:
+        # noise well under one bit does not dither the quantiser: the rounding error is
+        # then a slowly varying, correlated error of up to half a bit, not white noise
+        # of bit/sqrt(12); count a whole bit
+        return float(resolution)
+    return float(max(sigma, floor, 1e-12))
+
+
+def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path) -> tuple[np.ndarray, np.ndarray]:
+    """Commands on a uniform grid of the command period (zero-order hold)."""
+    from gtrac_id.model.simulate import limit_acceleration
+
+    t = np.asarray(cmd["time_s"], float)
+    if t.size < 10:
+        raise UsageError(f"only {t.size} steer commands in the log: too short to fit", path)
+    period = round(float(np.median(np.diff(t))), 6)  # logs stamp in microseconds at best
+    if not period > 0:
+        raise UsageError("the steer commands have no period (equal timestamps)", path)
+    n = int(np.floor(t[-1] / period + 1e-6)) + 1
+    grid = period * np.arange(n)
+    # the last message at or before each grid time (with half a period of jitter allowed)
+    idx = np.clip(np.searchsorted(t, grid + 0.5 * period, side="right") - 1, 0, t.size - 1)
+    front = np.asarray(cmd["front_axle_angle_cmd_deg"], float)[idx]
+    rear = np.asarray(cmd["rear_axle_angle_cmd_deg"], float)[idx]
+    speed = np.asarray(cmd["speed_cmd_mps"], float)[idx]
+    accel = np.asarray(cmd["max_accel_mps2"], float)[idx]
+    ramped = limit_acceleration(grid, speed, np.where(np.isfinite(accel), accel, np.inf), v0=start_speed)
+    return grid, np.column_stack([front, rear, ramped])
+
+
+def _series(table, name: str, t0: float) -> tuple[np.ndarray, np.ndarray]:
+    t = table["time_s"].to_numpy(np.float64)
+    v = table[name].to_numpy(np.float64) if name in table.columns else np.full(t.shape, np.nan)
+    ok = np.isfinite(v) & np.isfinite(t)
+    t, v = t[ok] - t0, v[ok]
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+
+
+def experiment_from_run(
+    name: str,
+    run: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    cmd: Mapping[str, np.ndarray],
+    *,
+    start_speed_mps: float = 0.0,
+    reference_torque_nm: float | None = None,
+    t0_epoch_s: float = 0.0,
+    test: str | None = None,
+) -> Experiment:
+    """Build an experiment from channel samples and commands (no log file involved).
+
+    Parameters
+    ----------
+    name : str
+        Label of the experiment (used in messages).
+    run : mapping of str to (t, values)
+        Canonical channels, each as sample times (s, from the first command) and values
+        (compass degrees for heading and course; ``engine_torque_pct`` in percent of
+        ``reference_torque_nm``).
+    cmd : mapping of str to ndarray
+        ``time_s`` and the commands as :func:`gtrac_id.simulation.replay_commands`
+        returns them.
+    start_speed_mps : float
+        Setpoint of the speed ramp before the first command, m/s.
+    reference_torque_nm : float or None
+        EC1 engine reference torque; None: ``engine_torque_pct`` is not used.
+    t0_epoch_s : float
+        The log's timestamp of time 0.
+    test : str, optional
+        Test name.
+
+    Returns
+    -------
+    Experiment
+    """
+    from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
+
+    t_cmd, u = _uniform_commands(cmd, start_speed_mps, name)
+    exp = Experiment(name=name, t_cmd=t_cmd, u=u, channels={}, t0_epoch_s=t0_epoch_s, test=test)
+    raw = {k: (np.asarray(t, float), np.asarray(v, float)) for k, (t, v) in run.items()}
+    for ch in FIT_CHANNELS:
+        if ch not in raw or raw[ch][0].size < 5:
+            continue
+        t, v = raw[ch]
+        if ch == "engine_torque_pct":
+            if reference_torque_nm is None or not np.isfinite(reference_torque_nm):
+                exp.warnings.append(
+                    "no EC1 engine reference torque: engine torque is not compared (mass and the "
+                    "engine's torque scale lose their best information)")
+                continue
+            # percent of the log's engine -> percent of the model's reference torque (Nm ratio)
+            v = v * reference_torque_nm / ENGINE_REFERENCE_TORQUE_NM
+        exp.channels[ch] = Channel(ch, t, v, noise_std(t, v, CHANNEL_RESOLUTION.get(ch, 0.0)))
+    # compass angles -> continuous, in the model's unwrapped convention
+    if "heading_deg" in exp.channels:
+        h = exp.channels["heading_deg"]
+        h.y = np.unwrap(h.y, period=360.0)
+        h.sigma = noise_std(h.t, h.y, CHANNEL_RESOLUTION["heading_deg"])
+        if "course_deg" in exp.channels:
+            c = exp.channels["course_deg"]
+            speed = np.abs(exp.speed_at(c.t))
+            keep = speed >= COURSE_MIN_SPEED_MPS
+            href = h.at(c.t)
+            y = href + (np.mod(c.y - href + 180.0, 360.0) - 180.0)
+            if keep.sum() >= 5:
+                exp.channels["course_deg"] = Channel("course_deg", c.t[keep], y[keep],
+                                                     noise_std(c.t[keep], y[keep], CHANNEL_RESOLUTION["course_deg"]))
+            else:
+                del exp.channels["course_deg"]
+    elif "course_deg" in exp.channels:
+        c = exp.channels["course_deg"]
+        keep = np.abs(exp.speed_at(c.t)) >= COURSE_MIN_SPEED_MPS
+        if keep.sum() >= 5:
+            y = np.unwrap(c.y[keep], period=360.0)
+            exp.channels["course_deg"] = Channel("course_deg", c.t[keep], y,
+                                                 noise_std(c.t[keep], y, CHANNEL_RESOLUTION["course_deg"]))
+        else:
+            del exp.channels["course_deg"]
+    if "x_m" not in exp.channels or "y_m" not in exp.channels:
+        exp.channels.pop("x_m", None)
+        exp.channels.pop("y_m", None)
+    return exp
+
+
+def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
+    """Decode a log into an :class:`Experiment`.
+
+    Parameters
+    ----------
+    path : str or Path
+        A CAN log in any format the decoder reads.
+    test : str, optional
+        Test name (from a manifest).
+
+    Returns
+    -------
+    Experiment
+
+    Raises
+    ------
+    GtracError
+        The log cannot be read, has no commands to replay, or is too short.
+    """
+    from gtrac_id.decoding import decode
+    from gtrac_id.simulation import replay_commands
+
+    path = Path(path)
+    cmd, start = replay_commands(path)
+    table, _ = decode(path)
+    t0 = float(start["t0_s"])
+    run = {ch: _series(table, ch, t0) for ch in FIT_CHANNELS if ch in table.columns}
+    ref = table["engine_reference_torque_nm"].to_numpy(np.float64) if "engine_reference_torque_nm" in table else []
+    ref = np.asarray(ref)[np.isfinite(ref)] if len(ref) else np.empty(0)
+    exp = experiment_from_run(
+        str(path), run, cmd, start_speed_mps=float(start["speed_mps"]),
+        reference_torque_nm=float(np.median(ref)) if ref.size else None, t0_epoch_s=t0, test=test)
+    if not exp.channels:
+        raise UsageError("the log has none of the measured channels the fit compares", path)
+    return exp

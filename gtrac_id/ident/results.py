@@ -1,0 +1,211 @@
+"""Settings and results of a fit, and the ``gtrac-id/params/1`` document they make."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES, Params, params_document, save_params
+
+__all__ = ["FitOptions", "FitResult", "write_params"]
+
+
+@dataclass
+class FitOptions:
+    """Settings of :func:`gtrac_id.ident.fit` (defaults: what ``gtrac-id fit`` does).
+
+    Attributes
+    ----------
+    model : str
+        ``kinematic``, ``dynamic-linear`` or ``dynamic-lugre``.
+    initial : Params or None
+        Start values (and the priors' means where no prior is given); default the
+        model's defaults.
+    fixed : dict of str to float
+        Parameters held at these values (they come back exactly so, marked fixed).
+    free : tuple of str or None
+        The parameters to fit; default every parameter the model uses, less ``fixed``.
+    priors : dict of str to (mean, std)
+        Gaussian priors, added to the objective as penalties.
+    stages : tuple of str
+        Of ``steering``, ``longitudinal``, ``lateral``, ``joint`` (in this order).
+    hessian : str
+        ``gauss-newton`` (structured, one Jacobian sweep per iterate), ``exact``
+        (CasADi's automatic Hessian: small problems only) or ``limited-memory`` (L-BFGS).
+    max_iter, tol : int, float
+        IPOPT's iteration limit (per solve) and tolerance.
+    ipopt : dict
+        Further IPOPT options, passed through (``{"linear_solver": "ma27"}``).
+    huber_k : float or None
+        Pseudo-Huber threshold in noise standard deviations; None for least squares.
+    interval_periods : int
+        Command periods per shooting interval.
+    steps_per_period : int
+        RK4 steps per command period (the steering stage takes twice as many).
+    min_speed_mps : float
+        The vehicle stages leave out stretches slower than this (m/s).
+    command_delay_s : float or None
+        Command delay (s); None estimates it in the steering stage.
+    identifiability_threshold : float
+        Largest relative standard deviation a parameter combination may have before
+        its dominant parameter is held at its prior.
+    threads : int
+        Threads for the mapped interval functions.
+    jobs : int
+        Processes for decoding and preparing the logs.
+    verbose : bool
+        Show IPOPT's output.
+    progress : bool
+        Show progress bars on a terminal.
+    """
+
+    model: str = "dynamic-linear"
+    initial: Params | None = None
+    fixed: dict[str, float] = field(default_factory=dict)
+    free: tuple[str, ...] | None = None
+    priors: dict[str, tuple[float, float]] = field(default_factory=dict)
+    stages: tuple[str, ...] = ("steering", "joint")
+    hessian: str = "gauss-newton"
+    max_iter: int = 100
+    tol: float = 1e-5
+    ipopt: dict[str, Any] = field(default_factory=dict)
+    huber_k: float | None = 3.0
+    interval_periods: int = 10
+    steps_per_period: int = 1
+    min_speed_mps: float = 0.8
+    command_delay_s: float | None = None
+    identifiability_threshold: float = 0.2
+    threads: int = 1
+    jobs: int = 1
+    verbose: bool = False
+    progress: bool = True
+
+
+@dataclass
+class FitResult:
+    """What a fit found.
+
+    Attributes
+    ----------
+    params : Params
+        Every parameter: fitted, fixed, held or unused (at its start value).
+    std : dict of str to float or None
+        Standard deviation of each fitted parameter (None for the others).
+    fixed : dict of str to bool
+        True for parameters the fit did not estimate (fixed, held, or unused by the model).
+    names : tuple of str
+        The estimated parameters, in the order of ``covariance``.
+    covariance, correlation : ndarray, shape (n, n)
+        Of the estimated parameters (physical units).
+    identifiability : dict
+        ``held`` (parameters held at their priors), ``directions`` (the combinations the
+        data cannot separate), ``singular_values`` of the scaled sensitivity, ``unused``
+        (parameters the model level does not use).
+    rmse : dict of str to float
+        Residual RMSE per channel over all fitted logs (channel units).
+    per_log : dict of str to dict
+        Per log: ``rmse`` per channel.
+    solver : dict
+        ``solver``, ``hessian``, ``iterations``, ``seconds``, ``stages`` (per stage:
+        iterations, status, seconds), ``command_delay_s``, ``residual_variance``.
+    model : str
+    logs : list of str
+    warnings : list of str
+    validation : dict or None
+        Per held-out log: RMSE per channel of a simulation with the fitted parameters.
+    """
+
+    params: Params
+    std: dict[str, float | None]
+    fixed: dict[str, bool]
+    names: tuple[str, ...]
+    covariance: np.ndarray
+    correlation: np.ndarray
+    identifiability: dict[str, Any]
+    rmse: dict[str, float]
+    per_log: dict[str, dict[str, Any]]
+    solver: dict[str, Any]
+    model: str
+    logs: list[str]
+    warnings: list[str] = field(default_factory=list)
+    validation: dict[str, Any] | None = None
+
+    def document(self) -> dict[str, Any]:
+        """The ``gtrac-id/params/1`` document of this result."""
+        return params_document(self.params, **self._doc_kwargs())
+
+    def _doc_kwargs(self) -> dict[str, Any]:
+        fit: dict[str, Any] = {
+            "logs": list(self.logs),
+            "rmse": {k: float(v) for k, v in self.rmse.items()},
+            "solver": self.solver.get("solver", "ipopt"),
+            "iterations": int(self.solver.get("iterations", 0)),
+            "seconds": float(self.solver.get("seconds", 0.0)),
+            "hessian": self.solver.get("hessian"),
+            "stages": self.solver.get("stages", []),
+            "command_delay_s": self.solver.get("command_delay_s"),
+            "command_delay_std_s": self.solver.get("command_delay_std_s"),
+            "residual_variance": self.solver.get("residual_variance"),
+            "per_log": self.per_log,
+            "identifiability": _jsonable(self.identifiability),
+            "warnings": list(self.warnings),
+        }
+        if self.validation is not None:
+            fit["validation"] = _jsonable(self.validation)
+        corr = {"names": list(self.names), "matrix": [[float(x) for x in row] for row in self.correlation]}
+        return {"std": self.std, "fixed": self.fixed, "model": self.model, "correlation": corr, "fit": fit}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the ``gtrac-id/params/1`` file (JSON, or YAML by suffix)."""
+        return save_params(path, self.params, **self._doc_kwargs())
+
+    def table(self) -> str:
+        """A plain-text table of the parameters: value, std, unit, status."""
+        from gtrac_id.model.params import PARAM_INFO
+
+        held = set(self.identifiability.get("held", ()))
+        unused = set(self.identifiability.get("unused", ()))
+        lines = [f"{'parameter':<38} {'value':>12} {'std':>10}  {'unit':<7} status"]
+        for n in PARAM_NAMES:
+            if n in unused:
+                continue
+            v = getattr(self.params, n)
+            s = self.std.get(n)
+            status = "held (not identifiable)" if n in held else ("fixed" if self.fixed.get(n) else "fitted")
+            lines.append(f"{n:<38} {v:>12.6g} {('' if s is None else f'{s:.3g}'):>10}  {PARAM_INFO[n].unit:<7} {status}")
+        return "\n".join(lines)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [_jsonable(v) for v in x.tolist()]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+def write_params(path: str | Path, result: FitResult) -> Path:
+    """Write a fit's ``gtrac-id/params/1`` file (:meth:`FitResult.save`); returns the path."""
+    return result.save(path)
+
+
+def check_model(model: str) -> str:
+    if model not in MODEL_NAMES.values():
+        from gtrac_id.errors import UsageError
+
+        raise UsageError(f"unknown model '{model}' (expected {', '.join(MODEL_NAMES.values())})")
+    return model
+
+
+def merged_priors(options: FitOptions, start: Params) -> Mapping[str, tuple[float, float]]:
+    """The priors of the options (means and stds, physical units)."""
+    return {k: (float(m), float(s)) for k, (m, s) in options.priors.items()}

@@ -1,0 +1,293 @@
+"""The stages of the fit, where the physics allows them.
+
+1. **steering**: the axle actuators (time constants, rate limits, deadband, stops) and
+   the command delay from the commanded vs measured axle angles, with the two-state
+   steering sub-model over every log, standstill included.  The model's steering is a
+   cascade (nothing of the vehicle feeds back into it), so this stage is exact, not an
+   approximation: the vehicle channels add nothing the axle angle sensors do not say far
+   better.
+2. **longitudinal**: mass, rolling resistance, CVT ratio rate, engine torque scale and
+   inertia (driveline efficiency, rolling radius, drive torque split) from the speeds,
+   engine speed, engine torque in Nm (EEC1 percent x EC1 reference) and the drive ratio.
+3. **lateral**: yaw inertia, cornering stiffnesses, centre of gravity, antenna (and
+   wheelbase) from yaw rate, lateral acceleration and GNSS (position, heading, course).
+4. **joint**: every free parameter together (the steering ones too, so that their
+   estimation error is part of the vehicle parameters' covariance) on every channel.
+
+Stages 2-4 integrate the vehicle model driven by the fitted steering trajectory
+(:class:`SteeringTrajectory`: the steering model's output, not the noisy measured angles)
+over the windows where the tractor moves (:func:`vehicle_segments`); each stage starts
+from the previous one's node states and parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from gtrac_id.ident.experiments import Experiment
+from gtrac_id.ident.shooting import STEERING_STATES, ParamSpace, Segment, ShootingProblem, SolveResult, submodel_function
+from gtrac_id.model.params import PARAM_NAMES, Params
+
+__all__ = [
+    "STAGE_PARAMS",
+    "STAGE_CHANNELS",
+    "SteeringTrajectory",
+    "steering_stage",
+    "vehicle_segments",
+    "vehicle_problem",
+]
+
+STEERING_PARAMS: tuple[str, ...] = (
+    "steer_time_constant_front_s", "steer_time_constant_rear_s", "steer_rate_limit_front_deg_s",
+    "steer_rate_limit_rear_deg_s", "steer_deadband_deg", "steer_limit_front_deg", "steer_limit_rear_deg",
+)
+
+#: The parameters each stage may free (intersected with the fit's free set).
+STAGE_PARAMS: dict[str, tuple[str, ...]] = {
+    "steering": STEERING_PARAMS,
+    "longitudinal": ("mass_kg", "rolling_radius_m", "rolling_resistance_coeff", "driveline_efficiency",
+                     "cvt_ratio_rate_per_s", "engine_torque_scale", "engine_inertia_kgm2",
+                     "front_drive_torque_share"),
+    "lateral": ("yaw_inertia_kgm2", "wheelbase_m", "cog_to_front_axle_m", "cornering_stiffness_front_n_per_rad",
+                "cornering_stiffness_rear_n_per_rad", "antenna_x_m", "antenna_y_m"),
+    "joint": PARAM_NAMES,
+}
+
+_LONGITUDINAL_CH = ("ground_speed_mps", "wheel_speed_mps", "front_wheel_speed_radps", "rear_wheel_speed_radps",
+                    "engine_speed_rpm", "engine_torque_pct", "drive_speed_ratio", "sog_mps")
+_LATERAL_CH = ("yaw_rate_dps", "ay_mps2", "x_m", "y_m", "heading_deg", "course_deg")
+
+#: The channels each stage compares.
+STAGE_CHANNELS: dict[str, tuple[str, ...]] = {
+    "steering": ("front_axle_angle_deg", "rear_axle_angle_deg"),
+    "longitudinal": _LONGITUDINAL_CH,
+    "lateral": _LATERAL_CH,
+    "joint": _LONGITUDINAL_CH + _LATERAL_CH,
+}
+
+
+@dataclass
+class SteeringResult:
+    """The steering stage's outcome: the solve, its problem, the delay, each log's start angles."""
+
+    solve: SolveResult | None
+    problem: ShootingProblem | None
+    delay_s: float
+    x0: dict[int, np.ndarray]  # per experiment: the steering state at t_cmd[0] + delay (rad)
+    rounds: int = 0
+
+
+def steering_stage(
+    experiments: Sequence[Experiment],
+    params: Params,
+    free: Sequence[str],
+    *,
+    level: int | str,
+    delay_s: float | None,
+    M: int,
+    n_sub: int,
+    huber_k: float | None,
+    priors: Mapping[str, tuple[float, float]],
+    solve_options: Mapping[str, Any],
+    threads: int = 1,
+    max_rounds: int = 4,
+) -> SteeringResult:
+    """Fit the steering parameters (and the command delay when ``delay_s`` is None).
+
+    The delay enters the interpolation linearly within one step of the value the
+    problem is built around, so the problem is rebuilt around the found delay until it
+    moves less than half a step (at most ``max_rounds`` times).
+    """
+    names = tuple(n for n in PARAM_NAMES if n in STEERING_PARAMS and n in free)
+    usable = [i for i, e in enumerate(experiments)
+              if "front_axle_angle_deg" in e.channels or "rear_axle_angle_deg" in e.channels]
+    x0 = {i: _first_angles(e) for i, e in enumerate(experiments)}
+    if not usable or (not names and delay_s is not None):
+        return SteeringResult(None, None, float(delay_s or 0.0), x0)
+    segs = [Segment(i, 0, (experiments[i].t_cmd.size - 1) // M) for i in usable]
+    d0 = 0.0 if delay_s is None else float(delay_s)
+    w = None
+    base = _rate_limit_start(experiments, params, names).to_vector()
+    result = problem = None
+    rounds = 0
+    for rounds in range(1, max_rounds + 1):
+        problem = ShootingProblem(
+            experiments, segs, level, ParamSpace(names, base), STAGE_CHANNELS["steering"], M=M, n_sub=n_sub,
+            delay_s=d0, free_delay=delay_s is None, huber_k=huber_k, priors=priors, states=STEERING_STATES,
+            threads=threads)
+        if w is not None:
+            w = w.copy()
+            w[-1] = 0.0  # the delay is now relative to the new d0
+        result = problem.solve(w, **solve_options)
+        w = result.w
+        base = Params.from_vector(base).replace(**result.theta).to_vector()
+        moved = result.delay_s - d0
+        d0 = result.delay_s
+        if delay_s is not None or abs(moved) < 0.5 * problem.h:
+            break
+    S, _, _ = problem.split(result.w)
+    for si, s in enumerate(problem.segments):
+        x0[s.exp] = S[:, problem.seg_first[si]]
+    return SteeringResult(result, problem, float(result.delay_s), x0, rounds)
+
+
+def observed_rate_deg_s(experiments: Sequence[Experiment], channel: str) -> float | None:
+    """The fastest an axle was seen to turn, deg/s (99.5th percentile over 0.1 s differences)."""
+    rates = []
+    for e in experiments:
+        ch = e.channels.get(channel)
+        if ch is None or ch.t.size < 10:
+            continue
+        t = np.arange(ch.t[0], ch.t[-1], 0.1)
+        y = np.interp(t, ch.t, ch.y)
+        rates.append(np.abs(np.diff(y)) / 0.1)
+    if not rates:
+        return None
+    r = np.concatenate(rates)
+    return float(np.percentile(r, 99.5)) if r.size else None
+
+
+def _rate_limit_start(experiments: Sequence[Experiment], params: Params, names: Sequence[str]) -> Params:
+    """A rate limit far above any rate the axles reached is never active, so the data say
+    nothing about it there (no gradient): start such a free rate limit at the fastest rate
+    the measured angles show instead."""
+    changes = {}
+    for name, ch in (("steer_rate_limit_front_deg_s", "front_axle_angle_deg"),
+                     ("steer_rate_limit_rear_deg_s", "rear_axle_angle_deg")):
+        if name not in names:
+            continue
+        seen = observed_rate_deg_s(experiments, ch)
+        if seen is not None and seen > 1.0 and getattr(params, name) > 2.0 * seen:
+            changes[name] = 1.2 * seen
+    return params.replace(**changes) if changes else params
+
+
+def _first_angles(e: Experiment) -> np.ndarray:
+    deg = np.pi / 180.0
+    out = []
+    for name in ("front_axle_angle_deg", "rear_axle_angle_deg"):
+        ch = e.channels.get(name)
+        out.append(float(ch.y[0]) * deg if ch is not None else 0.0)
+    return np.array(out)
+
+
+class SteeringTrajectory:
+    """The fitted steering actuators' angles over each experiment (the driven states).
+
+    ``__call__(exp, t)`` returns the two axle angles (rad) at times ``t`` (s) by linear
+    interpolation of a fine grid: the steering stage's own trajectory when there is one
+    (:meth:`from_stage`: its grid holds every half step of the vehicle problems, so the
+    values are exact there), else the steering sub-model integrated with RK4 from each
+    log's first measured angles (:meth:`integrate`).
+    """
+
+    names = STEERING_STATES
+
+    def __init__(self, t: Mapping[int, np.ndarray], x: Mapping[int, np.ndarray]) -> None:
+        self.t, self.x = dict(t), dict(x)
+
+    @classmethod
+    def from_stage(cls, problem: ShootingProblem, w: np.ndarray, experiments: Sequence[Experiment], params: Params,
+                   delay_s: float, *, level: int | str, step_s: float) -> "SteeringTrajectory":
+        """From the steering stage's solution (logs it did not cover: :meth:`integrate`)."""
+        deg = np.pi / 180.0
+        t, x = {}, {}
+        rows = [problem.channel_names.index(n) if n in problem.channel_names else None
+                for n in ("front_axle_angle_deg", "rear_axle_angle_deg")]
+        for s, (tt, Y, xend) in zip(problem.segments, problem.grid_outputs(w)):
+            ang = np.vstack([Y[r] * deg if r is not None else np.zeros(tt.size) for r in rows])
+            t[s.exp] = np.concatenate([tt, [tt[-1] + problem.h]])
+            x[s.exp] = np.hstack([ang, np.asarray(xend, float).reshape(2, 1)])
+        missing = [i for i in range(len(experiments)) if i not in t]
+        if missing:
+            rest = cls.integrate(experiments, params, delay_s, {i: _first_angles(experiments[i]) for i in missing},
+                                 level=level, step_s=step_s, only=missing)
+            t.update(rest.t)
+            x.update(rest.x)
+        return cls(t, x)
+
+    @classmethod
+    def integrate(cls, experiments: Sequence[Experiment], params: Params, delay_s: float,
+                  x0: Mapping[int, np.ndarray], *, level: int | str, step_s: float,
+                  only: Sequence[int] | None = None) -> "SteeringTrajectory":
+        """Integrate the steering sub-model over each log from start angles ``x0`` (rad)."""
+        f, _ = submodel_function(level, states=STEERING_STATES)
+        x = ca.SX.sym("x", 2)
+        u = ca.SX.sym("u", 3)
+        p = ca.SX.sym("p", len(PARAM_NAMES))
+        xd = ca.SX(0, 1)
+        h = float(step_s)
+        k1, _ = f(x, u, xd, p)
+        k2, _ = f(x + h / 2 * k1, u, xd, p)
+        k3, _ = f(x + h / 2 * k2, u, xd, p)
+        k4, _ = f(x + h * k3, u, xd, p)
+        step = ca.Function("steer_step", [x, u, p], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        t, xs = {}, {}
+        pv = params.to_vector()
+        for i, e in enumerate(experiments):
+            if only is not None and i not in only:
+                continue
+            per = max(1, int(round(e.period_s / h)))
+            n = e.t_cmd.size * per
+            U = np.repeat(e.u, per, axis=0).T  # (3, n): commands held over each period
+            X = np.asarray(step.mapaccum("steer_run", n)(x0[i], U, pv))
+            t[i] = e.t_cmd[0] + delay_s + h * np.arange(n + 1)
+            xs[i] = np.hstack([np.asarray(x0[i], float).reshape(2, 1), X])
+        return cls(t, xs)
+
+    def __call__(self, exp: int, t: np.ndarray) -> np.ndarray:
+        tt, xx = self.t[exp], self.x[exp]
+        return np.vstack([np.interp(t, tt, xx[j]) for j in range(2)])
+
+
+def vehicle_segments(experiments: Sequence[Experiment], M: int, min_speed_mps: float,
+                     min_duration_s: float = 2.0) -> list[Segment]:
+    """The shooting segments of the vehicle stages: the windows where each log moves.
+
+    Below ``min_speed_mps`` the tyres' low-speed damping makes the model stiff (and a
+    standing tractor tells nothing about its dynamics), so those stretches are left out;
+    each window is a chain with its own free initial state.
+    """
+    segs = []
+    for i, e in enumerate(experiments):
+        for a, b in e.moving_windows(min_speed_mps, min_duration_s):
+            k0 = int(np.ceil(a / e.period_s - 1e-9))
+            k1 = min(int(np.floor(b / e.period_s + 1e-9)), e.t_cmd.size - 1)
+            n_int = (k1 - k0) // M
+            if n_int >= 2:
+                segs.append(Segment(i, k0, n_int))
+    return segs
+
+
+def vehicle_problem(
+    experiments: Sequence[Experiment],
+    segments: Sequence[Segment],
+    params: Params,
+    names: Sequence[str],
+    channels: Sequence[str],
+    trajectory: SteeringTrajectory,
+    *,
+    level: int | str,
+    delay_s: float,
+    M: int,
+    n_sub: int,
+    huber_k: float | None,
+    priors: Mapping[str, tuple[float, float]],
+    threads: int = 1,
+) -> ShootingProblem:
+    """The shooting problem of a vehicle stage: the whole model, steering states included.
+
+    The steering states stay decision variables (started on ``trajectory`` by the
+    caller) rather than being driven by the fitted trajectory: inside the deadband an
+    axle holds whatever angle it stopped at, and a thousandth of a degree there bends a
+    long straight run by decimetres, which the GNSS sees far better than the axle
+    angle sensor.
+    """
+    names = tuple(n for n in PARAM_NAMES if n in names)
+    return ShootingProblem(
+        experiments, segments, level, ParamSpace(names, params.to_vector()), channels, M=M, n_sub=n_sub,
+        delay_s=delay_s, huber_k=huber_k, priors=priors, threads=threads)

@@ -1,0 +1,300 @@
+"""Parameter covariance, correlation and identifiability at a multiple-shooting optimum.
+
+Covariance: the Gauss-Newton information of the weighted residuals, ``H = J^T W J``
+(:class:`gtrac_id.ident.gauss_newton.StructuredDerivatives`), constrained by the
+linearised continuity conditions ``A dw = 0``: the parameter block of the inverse of the
+KKT matrix ``[[H, A^T], [A, 0]]`` is the covariance of the estimate with every node
+state (each segment's free initial state among them) eliminated, exactly as a
+single-shooting sensitivity analysis would give it, without its ill-conditioning.  It
+is scaled by the residual variance ``s^2 = sum(r^2) / (n - p)`` of the standardised
+residuals (``s`` is 1 when the noise levels were estimated right; a larger ``s`` means the
+model or the noise model misses something, and the covariance grows with it).  Priors
+enter ``H`` as information.  Parameters at an active bound are conditioned on (std 0
+is not claimed: they are reported with the bound as their value and no std).
+
+Identifiability: the eigen-decomposition of the covariance of the *relative*
+parameters (``dtheta / |theta|``), i.e. the singular value decomposition of the scaled
+sensitivity matrix (``sigma_k = 1 / sqrt(lambda_k)``).  A direction whose relative
+standard deviation exceeds the threshold is a combination of parameters the data
+cannot separate; it is named by its largest components, and the parameter that
+dominates it is held at its prior (greedily, one at a time, re-examining the rest
+conditioned on it) until every remaining direction is determined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gtrac_id.ident.shooting import ShootingProblem
+
+__all__ = ["Covariance", "Identifiability", "covariance", "correlation", "identifiability", "information"]
+
+
+@dataclass
+class Covariance:
+    """Covariance of the free parameters (physical units) at an optimum.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Parameters, in the order of the matrix.
+    matrix : ndarray, shape (n, n)
+        Covariance, physical units, scaled by ``s2``.
+    s2 : float
+        Residual variance of the standardised residuals (1 when the noise is as estimated).
+    dof : int
+        Residuals minus estimated quantities (parameters and free initial states).
+    at_bound : tuple of str
+        Parameters at an active bound (their rows and columns are zero).
+    delay_std_s : float or None
+        Standard deviation of the command delay, when it was estimated.
+    """
+
+    names: tuple[str, ...]
+    matrix: np.ndarray
+    s2: float
+    dof: int
+    at_bound: tuple[str, ...] = ()
+    delay_std_s: float | None = None
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.matrix), 0.0))
+
+
+def information(pb: "ShootingProblem", w: np.ndarray) -> tuple[np.ndarray, float]:
+    """Gauss-Newton information of the free parameters (and the delay), initial states eliminated.
+
+    Forward sensitivities of every node state with respect to its segment's initial
+    state and the parameters are propagated through the mapped interval Jacobians
+    (``S_{n+1} = J_x S_n + J_theta``); the outputs' sensitivities, interpolated and
+    weighted like the residuals, give each segment's information matrix, whose initial
+    state block is eliminated (Schur complement), and the segments' parameter blocks add.
+
+    Returns
+    -------
+    ndarray, shape (p, p)
+        The information matrix in the scaled parameters (``theta / scale``, the delay in
+        units of 10 ms), priors included.
+    """
+    from gtrac_id.ident.gauss_newton import StructuredDerivatives
+
+    sd = getattr(pb, "derivatives", None) or StructuredDerivatives(pb)
+    pb.derivatives = sd
+    sd._point(np.asarray(w, float))
+    nx, N, Mn = pb.nx, pb.n_int, pb.steps_per_int
+    n_th = len(pb.space.names)
+    nz = nx + n_th
+    nd = 1 if pb.free_delay else 0
+    nq = nx + n_th + nd
+    # node sensitivities, scaled node units: Sn (N, nx, nx + n_th)
+    JX = sd.JX / pb.x_scale[None, :, None]
+    Sn = np.zeros((N, nx, nx + n_th))
+    for si, seg in enumerate(pb.segments):
+        a = pb.seg_first[si]
+        S = np.hstack([np.eye(nx), np.zeros((nx, n_th))])
+        for n in range(a, a + seg.n_int):
+            Sn[n] = S
+            S = JX[n, :, :nx] @ S
+            S[:, nx:] += JX[n, :, nx:]
+    JY = sd.JY.reshape(N, Mn * sd.JY.shape[2], nz)
+    G = np.matmul(JY[:, :, :nx], Sn)
+    G[:, :, nx:] += JY[:, :, nx:]
+    G = G.reshape(N, Mn, sd.JY.shape[2], nx + n_th)
+    Fd = np.zeros((N, nq, nq))  # per interval (summed per segment below)
+    Fc = np.zeros((max(N - 1, 0), nq, nq))
+    for c, A, _, om, gd in sd.terms:
+        W = (A.T @ sp.diags(om) @ A).tocsr()
+        d0 = W.diagonal().reshape(N, Mn)
+        d1 = np.concatenate([W.diagonal(1), [0.0]]).reshape(N, Mn)
+        J = G[:, :, c.row, :]
+        if nd:
+            J = np.concatenate([J, np.zeros(J.shape[:2] + (1,))], axis=2)
+        WJ = d0[..., None] * J
+        WJ[:, :-1] += d1[:, :-1, None] * J[:, 1:]
+        WJ[:, 1:] += d1[:, :-1, None] * J[:, :-1]
+        Fd += np.matmul(J.transpose(0, 2, 1), WJ)
+        if N > 1:
+            Fc += d1[:-1, -1][:, None, None] * (J[:-1, -1, :, None] * J[1:, 0, None, :])
+        if nd:
+            u = (A.T @ (om * gd)).reshape(N, Mn)
+            cross = np.einsum("nk,nkz->nz", u, J[:, :, :nq - 1])
+            Fd[:, :nq - 1, -1] += cross
+            Fd[:, -1, :nq - 1] += cross
+            Fd[0, -1, -1] += float(om @ (gd * gd))
+    F = np.zeros((n_th + nd, n_th + nd))
+    for si, seg in enumerate(pb.segments):
+        a, b = pb.seg_first[si], pb.seg_first[si] + seg.n_int
+        Fs = Fd[a:b].sum(axis=0)
+        if b - a > 1:
+            C = Fc[a:b - 1].sum(axis=0)
+            Fs += C + C.T
+        F += _schur(Fs[:nx, :nx], Fs[:nx, nx:], Fs[nx:, nx:])
+    scale = pb.space.scale
+    for name, (_, std) in pb.priors.items():
+        j = pb.space.names.index(name)
+        F[j, j] += (scale[j] / std) ** 2
+    return 0.5 * (F + F.T)
+
+
+def _schur(Fxx: np.ndarray, Fxq: np.ndarray, Fqq: np.ndarray) -> np.ndarray:
+    """``Fqq - Fxq^T Fxx^+ Fxq``: the initial state eliminated.
+
+    Equilibrated first (positions carry far more information than a yaw rate), so that
+    only a truly unobservable state direction is dropped, not a well-measured one.
+    """
+    if not (np.all(np.isfinite(Fxx)) and np.all(np.isfinite(Fxq)) and np.all(np.isfinite(Fqq))):
+        return np.zeros_like(Fqq)  # a diverged trajectory (far from an optimum) carries no information
+    d = np.sqrt(np.maximum(np.diag(Fxx), 0.0))
+    d = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    A = Fxx * np.outer(d, d)
+    B = Fxq * d[:, None]
+    lam, V = np.linalg.eigh(A)
+    ok = lam > 1e-13 * max(float(lam.max()), 1e-300)
+    VB = V[:, ok].T @ B
+    return Fqq - VB.T @ (VB / lam[ok, None])
+
+
+def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6) -> Covariance:
+    """The parameter covariance of problem ``pb`` at ``w`` (see the module docstring)."""
+    w = np.asarray(w, float)
+    F = information(pb, w)
+    names = pb.space.names
+    n_s, n_th = pb.nx * pb.n_int, len(names)
+    lo, hi = pb.space.bounds_scaled()
+    th_s = w[n_s:n_s + n_th]
+    at_bound = np.flatnonzero((th_s - lo <= bound_tol * np.maximum(1.0, np.abs(lo)))
+                              | (hi - th_s <= bound_tol * np.maximum(1.0, np.abs(hi))))
+    free = np.setdiff1d(np.arange(F.shape[0]), at_bound)  # a parameter at its bound is conditioned on
+    C = np.zeros_like(F)
+    if free.size:
+        lam, V = np.linalg.eigh(np.nan_to_num(F[np.ix_(free, free)], nan=0.0, posinf=0.0, neginf=0.0))
+        # an unidentifiable direction keeps an enormous (not an infinite) variance
+        lam = np.maximum(lam, 1e-14 * max(float(lam.max()), 1e-300))
+        C[np.ix_(free, free)] = (V / lam) @ V.T
+    res = pb.residuals(w)
+    chi2 = sum(float(np.sum((res[c.name][0] / c.sigma) ** 2)) for c in pb.chan)
+    n_seg_states = pb.nx * len(pb.segments)
+    dof = max(1, pb.n_res - F.shape[0] - n_seg_states)
+    s2 = chi2 / dof
+    scale = np.concatenate([pb.space.scale, [0.01] if pb.free_delay else []])
+    Cp = C * s2 * np.outer(scale, scale)
+    delay_std = float(np.sqrt(max(Cp[-1, -1], 0.0))) if pb.free_delay else None
+    Cp = Cp[:n_th, :n_th]
+    return Covariance(tuple(names), Cp, float(s2), int(dof), tuple(names[j] for j in at_bound if j < n_th), delay_std)
+
+
+def correlation(C: np.ndarray) -> np.ndarray:
+    """Correlation matrix of a covariance matrix (0 rows and columns where the std is 0)."""
+    s = np.sqrt(np.maximum(np.diag(C), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        R = C / np.outer(s, s)
+    R[~np.isfinite(R)] = 0.0
+    np.fill_diagonal(R, np.where(s > 0, 1.0, 0.0))
+    return np.clip(R, -1.0, 1.0)
+
+
+@dataclass
+class Identifiability:
+    """What the data determine.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The parameters examined.
+    singular_values : ndarray
+        Singular values of the scaled sensitivity (relative parameters), largest first.
+    directions : list of dict
+        Poorly determined combinations: ``{"relative_std": float, "parameters": {name: component}}``.
+    held : tuple of str
+        Parameters to hold at their priors (the data cannot determine them).
+    """
+
+    names: tuple[str, ...]
+    singular_values: np.ndarray
+    directions: list[dict] = field(default_factory=list)
+    held: tuple[str, ...] = ()
+
+    def messages(self) -> list[str]:
+        """One warning line per held parameter and unresolved combination."""
+        out = []
+        for d in self.directions:
+            combo = " ".join(f"{v:+.2f} {k}" for k, v in d["parameters"].items())
+            out.append(f"the logs cannot separate the combination [{combo}] (relative std {d['relative_std']:.3g})")
+        for name in self.held:
+            out.append(f"{name} is not identifiable from these logs: held at its prior")
+        return out
+
+
+#: When a direction involves several parameters about equally, the first of these found
+#: in it is held (quantities a data sheet or an assumption usually gives), before the
+#: parameters the tests are there to measure.
+HOLD_PREFERENCE: tuple[str, ...] = (
+    "tyre_friction_coeff", "driveline_efficiency", "front_drive_torque_share", "rolling_radius_m", "wheelbase_m",
+    "antenna_x_m", "antenna_y_m", "engine_torque_scale", "engine_inertia_kgm2", "lugre_mu_s", "lugre_mu_c",
+    "lugre_vs_mps", "lugre_sigma2_s_per_m", "lugre_sigma1_per_m", "lugre_sigma0_per_m",
+)
+
+
+def _relative(cov: Covariance, values: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    # relative to the value, but never to less than the parameter's typical magnitude: a
+    # lever arm or a deadband near zero is not "unknown" because it is small
+    ref = np.maximum(np.abs(values), scales)
+    return cov.matrix / np.outer(ref, ref)
+
+
+def identifiability(cov: Covariance, values: Sequence[float], scales: Sequence[float], *,
+                    threshold: float = 0.2, component: float = 0.25) -> Identifiability:
+    """Name the poorly determined combinations and choose the parameters to hold.
+
+    Parameters
+    ----------
+    cov : Covariance
+    values, scales : sequence of float
+        Each parameter's value and typical magnitude; deviations are relative to the
+        larger of the two.
+    threshold : float
+        Largest acceptable relative standard deviation of any parameter combination.
+    component : float
+        Components of a direction's unit vector above this are named.
+    """
+    names = list(cov.names)
+    values = np.asarray(values, float)
+    scales = np.asarray(scales, float)
+    keep = [i for i, n in enumerate(names) if n not in cov.at_bound]
+    Cr = _relative(cov, values, scales)[np.ix_(keep, keep)]
+    lam, V = np.linalg.eigh(Cr) if keep else (np.empty(0), np.empty((0, 0)))
+    sv = np.sort(1.0 / np.sqrt(np.maximum(lam, 1e-300)))[::-1]
+    directions = []
+    for k in np.argsort(lam)[::-1]:
+        if np.sqrt(max(lam[k], 0.0)) <= threshold:
+            break
+        v = V[:, k] * np.sign(V[np.argmax(np.abs(V[:, k])), k])
+        comp = {names[keep[j]]: float(v[j]) for j in np.argsort(-np.abs(v)) if abs(v[j]) >= component}
+        directions.append({"relative_std": float(np.sqrt(lam[k])), "parameters": comp})
+    held: list[int] = []
+    active = list(range(len(keep)))
+    C = Cr.copy()
+    while active:
+        sub = C[np.ix_(active, active)]
+        lam_s, V_s = np.linalg.eigh(sub)
+        k = int(np.argmax(lam_s))
+        if np.sqrt(max(lam_s[k], 0.0)) <= threshold:
+            break
+        comp = np.abs(V_s[:, k])
+        # of the parameters that share the direction about equally, hold the one that is
+        # usually taken from a data sheet or assumed (an efficiency rather than a mass)
+        near = [active[i] for i in np.flatnonzero(comp >= 0.9 * comp.max())]
+        pref = [j for j in near if names[keep[j]] in HOLD_PREFERENCE]
+        j = min(pref, key=lambda j: HOLD_PREFERENCE.index(names[keep[j]])) if pref else active[int(np.argmax(comp))]
+        held.append(j)
+        # condition the rest on the held parameter (Schur complement of the covariance)
+        cj = C[:, j:j + 1]
+        C = C - cj @ cj.T / max(C[j, j], 1e-300)
+        active.remove(j)
+    return Identifiability(tuple(names[i] for i in keep), sv, directions, tuple(names[keep[j]] for j in held))

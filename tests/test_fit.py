@@ -1,0 +1,300 @@
+"""``gtrac-id fit`` against ground truth the tests make themselves.
+
+Two short identification runs (about 100 s: steer steps and chirps, steady turns at
+speed, a turn at the stops, a full-throttle acceleration) are simulated with known
+parameters that differ from the defaults:
+
+- *direct*: the model's outputs sampled at the bus's message rates with the encoder's
+  white sensor noise (no CAN in between): the estimator alone, so the truth must lie
+  within about 3 reported standard deviations, and the issue's accuracy goals hold;
+- *log*: the same run written as a candump log by ``write_scenario_log`` (noise,
+  quantisation, the encoder's timing) and fitted through the command line exactly as
+  the acceptance benchmark calls it: the accuracy goals hold and the fixed parameters
+  come back exactly, marked fixed.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from gtrac_id.cli import main
+from gtrac_id.model import Params
+from gtrac_id.model.scenarios import Scenario, Setpoints, chirp, commands, hold, ramp
+
+F, R, S, A, C = ("front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg", "speed_cmd_mps", "max_accel_mps2",
+                 "command_status")
+
+#: The tractor the tests identify: every fitted parameter off its default.
+TRUE = Params().replace(
+    mass_kg=5450.0, yaw_inertia_kgm2=8100.0, cog_to_front_axle_m=1.38, cornering_stiffness_front_n_per_rad=72000.0,
+    cornering_stiffness_rear_n_per_rad=140000.0, steer_time_constant_front_s=0.24, steer_time_constant_rear_s=0.30,
+    steer_rate_limit_front_deg_s=23.0, steer_rate_limit_rear_deg_s=17.0, steer_deadband_deg=0.25,
+    rolling_resistance_coeff=0.05, cvt_ratio_rate_per_s=0.009)
+
+#: What the acceptance benchmark fixes (the defaults, which the truth shares).
+FIXES = {"wheelbase_m": 2.5, "driveline_efficiency": 0.85, "rolling_radius_m": 0.74, "antenna_x_m": 1.2}
+
+#: The issue's accuracy goals: (relative tolerance, absolute tolerance) per parameter.
+GOALS = {
+    "mass_kg": (0.02, None),
+    "yaw_inertia_kgm2": (0.10, None),
+    "cornering_stiffness_front_n_per_rad": (0.10, None),
+    "cornering_stiffness_rear_n_per_rad": (0.10, None),
+    "steer_time_constant_front_s": (0.05, None),
+    "steer_time_constant_rear_s": (0.05, None),
+    "steer_rate_limit_front_deg_s": (0.05, None),
+    "steer_rate_limit_rear_deg_s": (0.05, None),
+    "steer_deadband_deg": (None, 0.05),
+    "rolling_resistance_coeff": (0.10, None),
+    "cog_to_front_axle_m": (None, 0.05),
+}
+
+
+def scenario() -> Scenario:
+    """About 100 s that excite every parameter the goals name.
+
+    Steering changes are fast ramps (0.3-0.5 s, beyond the rate limits) and chirps, not
+    steps: the encoder sends each command as the run interpolated at the message time,
+    which on a smooth command is a pure 2 ms lead (the fit estimates it with the
+    delay) but puts 10 % of a step into the message before it.  MaxAcceleration values
+    are ones the bus carries exactly (0.5 and 1.0 m/s^2, or no limit).
+    """
+    segs = [
+        hold(C, 0, 98, 1),
+        hold(S, 0, 1, 0.0), hold(A, 0, 1, 1.0),
+        hold(S, 1, 30, 2.0), hold(A, 1, 30, 1.0),
+        hold(S, 30, 50, 3.5), hold(A, 30, 50, None),
+        hold(S, 50, 62, 3.0), hold(A, 50, 62, 0.5),
+        hold(S, 62, 76, 1.5), hold(A, 62, 76, 0.5),
+        hold(S, 76, 90, 8.0), hold(A, 76, 90, None),
+        hold(S, 90, 98, 0.0), hold(A, 90, 98, 1.0),
+        ramp(F, 4, 4.3, 10.0), ramp(F, 6.7, 7, 0.0), ramp(R, 8, 8.3, 6.0), ramp(R, 10.7, 11, 0.0),
+        chirp(F, 12, 22, 5.0, 0.1, 1.5, centre=0.0), chirp(R, 23, 29, 4.0, 0.1, 1.5, centre=0.0),
+        ramp(F, 32, 32.3, -8.0), ramp(F, 34.7, 35, 0.0),
+        chirp(F, 36, 43, 4.0, 0.2, 1.2, centre=0.0), chirp(R, 36, 43, -3.0, 0.2, 1.2, centre=0.0),
+        ramp(F, 44, 44.5, 15.0), ramp(F, 49.5, 51, -12.0), ramp(R, 50, 51, 4.0),
+        ramp(F, 61, 63, 0.0), ramp(R, 61, 63, 0.0), ramp(F, 63, 64, 45.0), ramp(R, 63, 64, -45.0),
+        ramp(F, 73, 75, 0.0), ramp(R, 73, 75, 0.0),
+    ]
+    return Scenario("fit_test", "short identification run of the fit tests", "identification", Setpoints(), 98.0,
+                    tuple(segs))
+
+
+#: Message periods of the channels (s): the bus's (can-interface.md).
+PERIODS = {"ground_speed_mps": 0.1, "wheel_speed_mps": 0.1, "x_m": 0.1, "y_m": 0.1, "heading_deg": 0.1,
+           "course_deg": 0.1, "sog_mps": 0.1}
+
+
+def direct_experiment(params: Params, seed: int):
+    """The scenario simulated with ``params``, its outputs sampled at the message rates
+    with the encoder's sensor noise, commands exact: an experiment without CAN."""
+    from gtrac_id.can.encode_channels import ChannelNoise
+    from gtrac_id.ident.experiments import FIT_CHANNELS, experiment_from_run
+    from gtrac_id.simulation import simulate_scenario
+
+    sc = scenario()
+    run = simulate_scenario(sc, params)
+    cmd = commands(sc)
+    rng = np.random.default_rng(seed)
+    noise = ChannelNoise()
+    chans = {}
+    t = run["time_s"]
+    for i, name in enumerate(FIT_CHANNELS):
+        ts = np.arange(0.0103 + 0.001 * i, t[-1], PERIODS.get(name, 0.02))
+        v = run[name]
+        if name in ("heading_deg", "course_deg"):
+            v = np.unwrap(v, period=360.0)
+        y = np.interp(ts, t, v) + rng.normal(0.0, noise.std(name), ts.size)
+        chans[name] = (ts, np.mod(y, 360.0) if name in ("heading_deg", "course_deg") else y)
+    cmds = {k: cmd[k] for k in ("time_s", F, R, S, A)}
+    return experiment_from_run("direct", chans, cmds, reference_torque_nm=540.0)
+
+
+def _check_goals(values: dict, tag: str) -> None:
+    for name, (rel, ab) in GOALS.items():
+        v, t = values[name], getattr(TRUE, name)
+        if rel is not None:
+            assert abs(v - t) <= rel * abs(t), f"{tag}: {name} = {v:.6g}, true {t:.6g} (goal {100 * rel:g} %)"
+        else:
+            assert abs(v - t) <= ab, f"{tag}: {name} = {v:.6g}, true {t:.6g} (goal {ab:g})"
+
+
+@pytest.fixture(scope="module")
+def direct_fit():
+    from gtrac_id.ident import FitOptions, fit
+
+    exp = direct_experiment(TRUE, seed=11)
+    return fit([exp], FitOptions(fixed=dict(FIXES), progress=False))
+
+
+def test_direct_fit_meets_the_accuracy_goals(direct_fit):
+    _check_goals({n: getattr(direct_fit.params, n) for n in GOALS}, "direct")
+
+
+def test_direct_fit_truth_lies_within_about_three_std(direct_fit):
+    r = direct_fit
+    z = {}
+    for n in r.names:
+        s = r.std[n]
+        if s:
+            z[n] = (getattr(r.params, n) - getattr(TRUE, n)) / s
+    assert len(z) >= 14, z
+    bad = {n: round(v, 1) for n, v in z.items() if abs(v) > 3.5}
+    assert not bad, f"truth outside 3.5 std: {bad}"
+    # and the uncertainty is not inflated either: most deviations are within 2 std
+    assert np.mean(np.abs(list(z.values())) < 2.0) >= 0.6, z
+    assert 0.7 < r.solver["residual_variance"] < 1.3
+
+
+def test_direct_fit_estimates_no_command_delay(direct_fit):
+    # the direct run applies each command at its own timestamp
+    assert abs(direct_fit.solver["command_delay_s"]) < 0.002
+
+
+def test_friction_coefficient_is_reported_unidentifiable_and_held(direct_fit):
+    r = direct_fit
+    assert "tyre_friction_coeff" in r.identifiability["held"]
+    assert r.std["tyre_friction_coeff"] is None and r.fixed["tyre_friction_coeff"]
+    assert r.params.tyre_friction_coeff == Params().tyre_friction_coeff
+    assert any("tyre_friction_coeff" in w and "not identifiable" in w for w in r.warnings)
+    doc = r.document()
+    assert doc["parameters"]["tyre_friction_coeff"]["std"] is None
+    assert "tyre_friction_coeff" not in doc["correlation"]["names"]
+
+
+def test_mass_scale_without_the_efficiency_is_named_and_held():
+    """With the driveline efficiency free, mass, inertia, stiffnesses and efficiency can be
+    scaled together without changing a single output: the fit must say so, hold one
+    (the efficiency) at its prior and still return the rest consistently."""
+    from gtrac_id.ident import FitOptions, fit
+
+    exp = direct_experiment(TRUE, seed=5)
+    free = ("mass_kg", "yaw_inertia_kgm2", "cornering_stiffness_front_n_per_rad", "cornering_stiffness_rear_n_per_rad",
+            "driveline_efficiency", "engine_torque_scale", "rolling_resistance_coeff")
+    r = fit([exp], FitOptions(free=free, initial=TRUE.replace(mass_kg=5000.0), stages=("joint",), progress=False))
+    assert r.identifiability["held"] == ["driveline_efficiency"]
+    combo = r.identifiability["directions"][0]["parameters"]
+    assert {"mass_kg", "driveline_efficiency", "yaw_inertia_kgm2"} <= set(combo)
+    assert r.std["driveline_efficiency"] is None and r.fixed["driveline_efficiency"]
+    assert abs(r.params.mass_kg - TRUE.mass_kg) < 0.005 * TRUE.mass_kg  # the efficiency's prior is the truth here
+
+
+def test_identifiability_names_a_null_direction():
+    from gtrac_id.ident.uncertainty import Covariance, identifiability
+
+    # a and b only as a sum: huge variance along (1, -1), c well determined
+    v = np.array([[1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) / np.sqrt([2.0, 2.0, 1.0])[:, None]
+    C = v.T @ np.diag([1e4, 1e-6, 1e-6]) @ v
+    cov = Covariance(("mass_kg", "driveline_efficiency", "engine_inertia_kgm2"), C, 1.0, 100)
+    idf = identifiability(cov, [1.0, 1.0, 1.0], [1.0, 1.0, 1.0])
+    assert idf.held == ("driveline_efficiency",)
+    assert set(idf.directions[0]["parameters"]) == {"mass_kg", "driveline_efficiency"}
+    assert idf.singular_values[-1] < 0.02
+
+
+# --- through the command line, on a simulated log ---------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def log_fit(tmp_path_factory):
+    from gtrac_id.simulation import write_scenario_log
+
+    d = tmp_path_factory.mktemp("fitlogs")
+    write_scenario_log(d / "logs" / "run.log.gz", scenario(), TRUE, noise=True, seed=3, drop_fraction=0.002)
+    out = d / "params.json"
+    argv = ["fit", str(d / "logs"), "-o", str(out), "-q"]
+    for k, v in FIXES.items():
+        argv += ["--fix", f"{k}={v!r}"]
+    assert main(argv) == 0
+    return json.loads(out.read_text())
+
+
+def test_cli_contract_writes_every_parameter_with_fixed_values_exact(log_fit):
+    from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, parse_params_document
+
+    doc = log_fit
+    assert doc["schema"] == "gtrac-id/params/1" and doc["model"] == "dynamic-linear"
+    assert list(doc["parameters"]) == list(PARAM_NAMES)
+    for name, entry in doc["parameters"].items():
+        assert set(entry) == {"value", "std", "unit", "fixed"} and entry["unit"] == PARAM_INFO[name].unit
+    for name, value in FIXES.items():
+        assert doc["parameters"][name]["value"] == value and doc["parameters"][name]["fixed"] is True
+        assert doc["parameters"][name]["std"] is None
+    parse_params_document(doc)  # the file reads back through the project's own reader
+    fitted = [n for n, e in doc["parameters"].items() if not e["fixed"]]
+    assert all(doc["parameters"][n]["std"] > 0 for n in fitted)
+    corr = np.array(doc["correlation"]["matrix"])
+    assert doc["correlation"]["names"] and corr.shape == (len(doc["correlation"]["names"]),) * 2
+    assert np.allclose(corr, corr.T) and np.allclose(np.diag(corr), 1.0) and np.all(np.abs(corr) <= 1.0)
+    fit = doc["fit"]
+    assert fit["solver"] == "ipopt" and fit["iterations"] > 0 and fit["seconds"] > 0
+    assert len(fit["logs"]) == 1 and set(fit["per_log"]) == set(fit["logs"])
+
+
+def test_log_fit_meets_the_accuracy_goals(log_fit):
+    _check_goals({n: e["value"] for n, e in log_fit["parameters"].items()}, "log")
+
+
+def test_log_fit_residuals_are_at_the_noise_level(log_fit):
+    from gtrac_id.can.encode_channels import ChannelNoise
+
+    noise = ChannelNoise()
+    rmse = log_fit["fit"]["rmse"]
+    for name in ("yaw_rate_dps", "ay_mps2", "engine_speed_rpm", "front_axle_angle_deg", "ground_speed_mps"):
+        assert rmse[name] < 1.3 * noise.std(name), (name, rmse[name])
+    # the encoder stamps each command ~19 ms after the model applied it: the fit finds it
+    assert -0.025 < log_fit["fit"]["command_delay_s"] < -0.012
+
+
+# --- bad input ------------------------------------------------------------------------------------
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    return err[0]
+
+
+def test_missing_path_is_one_line(tmp_path, capsys):
+    assert main(["fit", str(tmp_path / "nope.log")]) == 2
+    assert "nope.log" in _one_line_error(capsys)
+
+
+def test_folder_without_logs_is_one_line(tmp_path, capsys):
+    assert main(["fit", str(tmp_path)]) == 2
+    assert "holds no log" in _one_line_error(capsys)
+
+
+def test_log_without_commands_is_one_line(tmp_path, capsys):
+    log = tmp_path / "engine_only.log"
+    log.write_text("".join(f"({1.0 + 0.02 * i:.6f}) can0 0CF00400#F07D7D2028000F7D\n" for i in range(200)))
+    assert main(["fit", str(log), "-o", str(tmp_path / "p.json")]) == 2
+    line = _one_line_error(capsys)
+    assert "engine_only.log" in line and "SteerCommand" in line
+    assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["--fix", "mass=5000"], "unknown parameter 'mass'"),
+    (["--fix", "mass_kg=abc"], "not a number"),
+    (["--fix", "mass_kg=1e9"], "outside"),
+    (["--prior", "mass_kg=5000"], "MEAN:STD"),
+    (["--free", "nonsense"], "unknown parameter 'nonsense'"),
+    (["-o", "out.txt"], ".json"),
+    (["--stages", "steering,wobble"], "unknown stage"),
+])
+def test_bad_options_are_one_line(tmp_path, capsys, args, expect):
+    log = tmp_path / "x.log"
+    log.write_text("(1.000000) can0 0CF00400#F07D7D2028000F7D\n")
+    assert main(["fit", str(log), *args]) == 2
+    assert expect in _one_line_error(capsys)
+
+
+def test_manifest_without_real_logs_is_one_line(tmp_path, capsys):
+    (tmp_path / "a.log").write_text("(1.000000) can0 0CF00400#F07D7D2028000F7D\n")
+    (tmp_path / "manifest.yaml").write_text("schema: gtrac-id/manifest/1\nlogs:\n- {log: a.log, kind: twin}\n")
+    assert main(["fit", str(tmp_path)]) == 2
+    assert "no log of kind 'real'" in _one_line_error(capsys)
