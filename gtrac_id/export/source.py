@@ -10,13 +10,12 @@ any of them, unless the caller allows the defaults explicitly.
 from __future__ import annotations
 
 import difflib
-import json
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 from gtrac_id.errors import ParamsError
-from gtrac_id.model.params import PARAM_NAMES, ParamsFile, parse_params_document
+from gtrac_id.model.params import PARAM_NAMES, ParamsFile, parse_params_document, read_params_document
 
 __all__ = [
     "GEOMETRY_PARAMETERS",
@@ -42,26 +41,6 @@ GEOMETRY_PARAMETERS: tuple[str, ...] = (
     "antenna_x_m",
     "antenna_y_m",
 )
-
-
-def _read(path: Path) -> Any:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParamsError(f"cannot read: {exc.strerror or exc}", path) from None
-    if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
-
-        try:
-            return yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" at line {mark.line + 1}" if mark is not None else ""
-            raise ParamsError(f"not valid YAML{where}", path) from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ParamsError(f"not valid JSON at line {exc.lineno} column {exc.colno}", path) from None
 
 
 def _check_unknown(doc: Any, path: Path) -> None:
@@ -96,7 +75,7 @@ def load_source(source: str | Path | ParamsFile) -> tuple[ParamsFile, Path | Non
     if isinstance(source, ParamsFile):
         return source, None
     path = Path(source)
-    doc = _read(path)
+    doc = read_params_document(path)
     _check_unknown(doc, path)
     return parse_params_document(doc, path), path
 

@@ -34,6 +34,7 @@ __all__ = [
     "Params",
     "ParamsFile",
     "load_params",
+    "read_params_document",
     "parse_fix",
     "parse_prior",
     "save_params",
@@ -275,7 +276,9 @@ _TOP_KEYS = {"schema", "model", "transmission", "parameters", "correlation", "fi
 _ENTRY_KEYS = {"value", "std", "unit", "fixed"}
 
 
-def _read_document(path: Path) -> Any:
+def read_params_document(path: Path) -> Any:
+    """Parse a params file (JSON, or YAML by its suffix) into plain data; one-line
+    :class:`ParamsError` naming the file when it cannot be read or parsed."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -378,7 +381,7 @@ def load_params(path: str | Path) -> ParamsFile:
         malformed entry, value out of bounds, wrong unit.
     """
     path = Path(path)
-    return parse_params_document(_read_document(path), path)
+    return parse_params_document(read_params_document(path), path)
 
 
 def params_document(
