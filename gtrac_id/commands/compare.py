@@ -9,9 +9,9 @@ The work is :mod:`gtrac_id.analysis.comparison`.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
+
+from gtrac_id.commands._output import write_json_document
 
 __all__ = ["build_parser", "run", "format_comparison"]
 
@@ -83,14 +83,7 @@ def run(args: argparse.Namespace) -> int:
         c = compare_logs(args.real, args.twin, manifest=manifest, params=args.params, track_m=track)
         doc = {"schema": COMPARE_SCHEMA, "comparisons": [c], "unmatched": {"real": [], "twin": []}}
     if args.json is not None:
-        text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
-        if args.json == "-":
-            sys.stdout.write(text)
-        else:
-            out = Path(args.json)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text, encoding="utf-8")
-            print(f"{out}: {len(doc['comparisons'])} comparisons", file=sys.stderr)
+        write_json_document(doc, args.json, f"{len(doc['comparisons'])} comparisons")
         return 0
     blocks = [format_comparison(c) for c in doc["comparisons"]]
     for side in ("real", "twin"):

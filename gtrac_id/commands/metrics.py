@@ -7,11 +7,10 @@ Writes the ``gtrac-id/metrics/1`` document (``--json``), or prints a table.  The
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
 from pathlib import Path
 
+from gtrac_id.commands._output import write_json_document
 from gtrac_id.parallel import add_runner_arguments, runner_from_args
 
 __all__ = ["build_parser", "run", "format_table"]
@@ -83,14 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json is None:
         print(format_table(doc))
         return 0
-    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
-    if args.json == "-":
-        sys.stdout.write(text)
-    else:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
-        print(f"{out}: {len(doc['tests'])} logs", file=sys.stderr)
+    write_json_document(doc, args.json, f"{len(doc['tests'])} logs")
     return 0
 
 

@@ -1,0 +1,24 @@
+"""Output shared by the subcommands that write a JSON document."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["write_json_document"]
+
+
+def write_json_document(doc: dict, dest: str, summary: str) -> None:
+    """Write ``doc`` as indented JSON (no NaN) to ``dest``, or to stdout for ``-``.
+
+    For a file, ``summary`` (e.g. ``"8 logs"``) is printed after its name on stderr.
+    """
+    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    if dest == "-":
+        sys.stdout.write(text)
+        return
+    out = Path(dest)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    print(f"{out}: {summary}", file=sys.stderr)
