@@ -28,10 +28,17 @@ __all__ = [
     "replay_inputs",
     "write_replay_log",
     "with_fixes",
+    "bus_quantised_commands",
+    "applied_commands",
 ]
 
 #: Where simulated tractors drive: Lindner's works at Kundl, Tyrol (ellipsoidal height).
 DEFAULT_ORIGIN = LocalFrame(47.4700, 11.9900, 520.0)
+
+
+#: The replay's start speed and axle angles are the mean of the log's samples while the
+#: commands are still those of the start, over at most this many seconds.
+START_SETTLE_S = 2.0
 
 
 def _hold(t_cmd: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -63,15 +70,107 @@ def simulate_scenario(
     """
     from gtrac_id.model import ModelOptions, Params, simulate
     from gtrac_id.model.scenarios import commands
-    from gtrac_id.model.simulate import limit_acceleration
 
     params = params or Params()
-    cmd = commands(scenario)
-    t_cmd = cmd["time_s"]
-    speed = limit_acceleration(t_cmd, cmd["speed_cmd_mps"], cmd["max_accel_mps2"])
-    u = np.column_stack([cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], speed])
-    sim = simulate(model, params, t_cmd, u, dt=dt_s, options=ModelOptions(transmission=transmission))
+    cmd = bus_quantised_commands(commands(scenario))
+    t_u, u = applied_commands(cmd)
+    sim = simulate(model, params, t_u, u, dt=dt_s, options=ModelOptions(transmission=transmission))
     return scenario_run(sim, cmd, params, transmission=transmission)
+
+
+def bus_quantised_commands(cmd: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The commands rounded to what GTRAC_SteerCommand and GTRAC_SpeedCommand can carry.
+
+    The tractor acts on the bus's values, so a simulated tractor must too: a scenario's
+    MaxAcceleration of 0.25 m/s^2 goes on the bus as the nearest raw step, and a fit of
+    the log would otherwise see a command the model never had.
+
+    Parameters
+    ----------
+    cmd : mapping
+        :func:`gtrac_id.model.scenarios.commands` output: ``time_s``,
+        ``front_axle_angle_cmd_deg``, ``rear_axle_angle_cmd_deg`` (deg),
+        ``speed_cmd_mps`` (signed, m/s), ``max_accel_mps2`` (NaN: no limit), ...
+
+    Returns
+    -------
+    dict of str to ndarray
+        The same keys; the four commanded values as the DBC's encoding rounds them.
+    """
+    from gtrac_id.can.dbc import load_database
+    from gtrac_id.can.decode import decode_message, encode_message
+
+    db = load_database()
+    out = dict(cmd)
+    n = np.asarray(cmd["time_s"]).size
+    steer = decode_message(db[65297], encode_message(db[65297], {
+        "FrontAxleAngleCmd": np.asarray(cmd["front_axle_angle_cmd_deg"], np.float64),
+        "RearAxleAngleCmd": np.asarray(cmd["rear_axle_angle_cmd_deg"], np.float64)}, n))
+    v = np.asarray(cmd["speed_cmd_mps"], np.float64)
+    speed = decode_message(db[65298], encode_message(db[65298], {
+        "TargetSpeed": np.abs(v), "MaxAcceleration": np.asarray(cmd["max_accel_mps2"], np.float64)}, n))
+    out["front_axle_angle_cmd_deg"] = steer["FrontAxleAngleCmd"]
+    out["rear_axle_angle_cmd_deg"] = steer["RearAxleAngleCmd"]
+    out["speed_cmd_mps"] = np.copysign(speed["TargetSpeed"], v)
+    out["max_accel_mps2"] = speed["MaxAcceleration"]
+    return out
+
+
+def applied_commands(cmd: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The model's input as the simulated tractor gets it: each command from its message.
+
+    The automation computer computes command ``k`` at ``time_s[k]``; GTRAC_SteerCommand
+    and GTRAC_SpeedCommand carry it at their next send (:func:`~gtrac_id.can.
+    encode_channels.sample_times`, the times the log will show) and the tractor acts on
+    it from then.  So a fit that holds each logged command from its timestamp finds a
+    command delay of zero, up to the integrator's step (the model's input changes on
+    its ``dt`` grid, so a command acts from the next step: under 1 ms at 1 ms steps).
+    The speed command is ramped by MaxAcceleration at the SpeedCommand times, as the
+    tractor's speed controller does.
+
+    Parameters
+    ----------
+    cmd : mapping
+        As for :func:`bus_quantised_commands`, ``time_s`` from 0 (s).
+
+    Returns
+    -------
+    t_s : ndarray, shape (m,)
+        Input sample times, s: the start, the end and every command message's time.
+    u : ndarray, shape (m, 3)
+        Front and rear axle angle commands (deg) and the ramped speed setpoint (m/s),
+        held from each time to the next.
+    """
+    from gtrac_id.can.encode_channels import sample_times
+    from gtrac_id.model.simulate import limit_acceleration
+
+    t_cmd = np.asarray(cmd["time_s"], np.float64)
+    t0, t1 = float(t_cmd[0]), float(t_cmd[-1])
+    t_steer = sample_times(65297, t0, t1)
+    t_speed = sample_times(65298, t0, t1)
+    front = _hold(t_cmd, np.asarray(cmd["front_axle_angle_cmd_deg"], np.float64), t_steer)
+    rear = _hold(t_cmd, np.asarray(cmd["rear_axle_angle_cmd_deg"], np.float64), t_steer)
+    speed = limit_acceleration(t_speed, _hold(t_cmd, np.asarray(cmd["speed_cmd_mps"], np.float64), t_speed),
+                               _hold(t_cmd, np.asarray(cmd["max_accel_mps2"], np.float64), t_speed))
+    return _input_grid(t_steer, front, rear, t_speed, speed, span=(t0, t1),
+                       front0=float(cmd["front_axle_angle_cmd_deg"][0]),
+                       rear0=float(cmd["rear_axle_angle_cmd_deg"][0]), speed0=float(speed[0]))
+
+
+def _input_grid(t_steer, front, rear, t_speed, speed, *, span=None, front0=None, rear0=None, speed0=None):
+    """The three model inputs on the union of the steer and speed message times, each held
+    from its own messages (before its first message: the given start value, else its first)."""
+    times = [np.asarray(t_steer, np.float64), np.asarray(t_speed, np.float64)]
+    if span is not None:
+        times.append(np.asarray(span, np.float64))
+    t_u = np.unique(np.concatenate(times))
+
+    def held(t_msg, v, v0):
+        v = np.asarray(v, np.float64)
+        return np.where(t_u < t_msg[0] - 1e-9, v[0] if v0 is None else v0, _hold(t_msg, v, t_u))
+
+    u = np.column_stack([held(times[0], front, front0), held(times[0], rear, rear0), held(times[1], speed, speed0)])
+    return t_u, u
 
 
 def scenario_run(sim: Mapping[str, np.ndarray], cmd: Mapping[str, np.ndarray], params, transmission: str = "cvt") -> dict:
@@ -266,14 +365,19 @@ def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
     Returns
     -------
     commands : dict of str to ndarray, each shape (n,)
-        At the GTRAC_SteerCommand timestamps (epoch s, ``time_s``): the axle angle
-        commands, the speed command (GTRAC_SpeedCommand held at its last value, signed by
-        Direction), ``max_accel_mps2`` (NaN: no limit), ``steer_mode_cmd``,
-        ``command_status``, plus ``time_s`` relative to the first command.
+        At the GTRAC_SteerCommand timestamps (epoch s, ``time_abs_s``): the axle angle
+        commands, the speed command of the same control cycle (the last GTRAC_SpeedCommand
+        before the middle of the next steer period, signed by Direction),
+        ``max_accel_mps2`` (NaN: no limit), ``steer_mode_cmd``, ``command_status``, plus
+        ``time_s`` relative to the first command.
     start : dict of str to float
         ``t0_s`` (epoch of the first command), ``speed_mps``, ``front_deg``, ``rear_deg``,
         ``heading_deg``, ``lat_deg``, ``lon_deg``, ``height_m`` (129029's altitude),
-        ``engine_speed_rpm`` (EEC1; NaN without it): the first values the log shows.
+        ``engine_speed_rpm`` (EEC1; NaN without it): the first values the log shows (the
+        speed and axle angles: their mean while the commands are those of the start,
+        over at most :data:`START_SETTLE_S`);
+        ``speed_cmd_offset_s``: the median time from each SteerCommand to its cycle's
+        SpeedCommand, s (the replay applies the speed command from then).
     """
     return _replay_commands(Path(path))
 
@@ -294,29 +398,61 @@ def _replay_commands(path: Path, timing: dict[int, list] | None = None
         "rear_axle_angle_cmd_deg": np.nan_to_num(steer["RearAxleAngleCmd"]),
         "steer_mode_cmd": steer["SteerModeCmd"],
         "command_status": steer["CommandStatus"],
-        "speed_cmd_mps": _hold(speed["time_s"], np.nan_to_num(speed["TargetSpeed"]) * sign, t),
-        "max_accel_mps2": _hold(speed["time_s"], speed["MaxAcceleration"], t),
     }
+    # the SpeedCommand of each control cycle: the last one before the middle of the next
+    # steer period (the two messages of a cycle are sent close together, in either order)
+    half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    k = np.clip(np.searchsorted(speed["time_s"], t + half, side="right") - 1, 0, speed["time_s"].size - 1)
+    cmd["speed_cmd_mps"] = (np.nan_to_num(speed["TargetSpeed"]) * sign)[k]
+    cmd["max_accel_mps2"] = speed["MaxAcceleration"][k]
     cmd["time_s"] = t - t[0]
 
-    def first(pgn: int, name: str, default: float = 0.0) -> float:
+    def changed(values: list[np.ndarray], times: np.ndarray) -> float:
+        """Time of the first command that differs from the first one (inf: none does)."""
+        moved = np.zeros(times.shape, bool)
+        for v in values:
+            v = np.nan_to_num(np.asarray(v, np.float64))
+            moved |= v != v[0]
+        return float(times[np.argmax(moved)]) if moved.any() else np.inf
+
+    def first(pgn: int, name: str, default: float = 0.0, steady_until: float | None = None) -> float:
+        """The first valid value; with ``steady_until`` (a time the commands are steady
+        until), the trimmed mean of the valid values before it, over at most
+        :data:`START_SETTLE_S`: a measured start state without its sensor noise (an axle
+        that starts inside its deadband stays where it starts, noise and all)."""
         v = s.get(pgn, {}).get(name)
         if v is None:
             return default
         ok = np.flatnonzero(np.isfinite(v))
-        return float(v[ok[0]]) if ok.size else default
+        if not ok.size:
+            return default
+        if steady_until is not None:
+            tt = s[pgn]["time_s"][ok]
+            keep = (tt <= tt[0] + START_SETTLE_S) & (tt < steady_until)
+            if not keep.any():
+                return float(v[ok[0]])
+            x = np.sort(v[ok][keep])
+            cut = x.size // 10  # a 10 % trimmed mean: noise averaged, a stray sample ignored
+            return float(np.mean(x[cut:x.size - cut]))
+        return float(v[ok[0]])
+
+    steer_steady = changed([steer["FrontAxleAngleCmd"], steer["RearAxleAngleCmd"]], t)
+    speed_steady = changed([cmd["speed_cmd_mps"]], t)
 
     pos = 129029 if 129029 in s else 129025
     start = {
         "t0_s": float(t[0]),
-        "speed_mps": first(65097, "GroundBasedMachineSpeed", first(129026, "SOG")),
-        "front_deg": first(65296, "FrontAxleAngle"),
-        "rear_deg": first(65296, "RearAxleAngle"),
+        "speed_mps": first(65097, "GroundBasedMachineSpeed", first(129026, "SOG", steady_until=speed_steady),
+                           steady_until=speed_steady),
+        "front_deg": first(65296, "FrontAxleAngle", steady_until=steer_steady),
+        "rear_deg": first(65296, "RearAxleAngle", steady_until=steer_steady),
         "heading_deg": float(np.degrees(first(127250, "Heading"))),
         "lat_deg": first(pos, "Latitude", DEFAULT_ORIGIN.lat0_deg),
         "lon_deg": first(pos, "Longitude", DEFAULT_ORIGIN.lon0_deg),
         "height_m": first(129029, "Altitude", DEFAULT_ORIGIN.height0_m),
         "engine_speed_rpm": first(61444, "EngSpeed", float("nan")),
+        # when each cycle's SpeedCommand came relative to its SteerCommand (s, median)
+        "speed_cmd_offset_s": float(np.median(speed["time_s"][k] - t)) if t.size else 0.0,
     }
     return cmd, start
 
@@ -359,9 +495,12 @@ def write_replay_log(
         engine_speed_rpm=start.get("engine_speed_rpm"),
     )
     t = cmd["time_s"]
-    speed = limit_acceleration(t, cmd["speed_cmd_mps"], cmd["max_accel_mps2"], v0=start["speed_mps"])
-    u = np.column_stack([cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], speed])
-    sim = simulate(model, params, t, u, x0, dt=dt_s, options=ModelOptions(transmission=transmission))
+    # each command acts from its own message: the speed command from the SpeedCommand's time
+    t_speed = np.maximum(t + start.get("speed_cmd_offset_s", 0.0), t[0])
+    speed = limit_acceleration(t_speed, cmd["speed_cmd_mps"], cmd["max_accel_mps2"], v0=start["speed_mps"])
+    t_u, u = _input_grid(t, cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], t_speed, speed,
+                         speed0=start["speed_mps"])
+    sim = simulate(model, params, t_u, u, x0, dt=dt_s, options=ModelOptions(transmission=transmission))
     run = scenario_run(sim, cmd, params, transmission=transmission)
     origin = LocalFrame(start["lat_deg"], start["lon_deg"], start.get("height_m", DEFAULT_ORIGIN.height0_m))
     frames = encode_run(

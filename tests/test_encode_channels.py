@@ -108,7 +108,12 @@ def clean(db, tmp_path_factory):
 
 
 def _truth(run, channel, t_rel):
+    from gtrac_id.can.encode_signals import HELD_CHANNELS
+
     v = run[channel]
+    if channel in HELD_CHANNELS:  # a command holds until the next: its last value at or before t
+        k = np.clip(np.searchsorted(run["time_s"], t_rel + 1e-9, side="right") - 1, 0, v.size - 1)
+        return v[k]
     if channel in ("heading_deg", "course_deg"):
         return np.mod(np.interp(t_rel, run["time_s"], np.unwrap(v, period=360.0)), 360.0)
     return np.interp(t_rel, run["time_s"], v)

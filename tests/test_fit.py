@@ -56,11 +56,9 @@ GOALS = {
 def scenario() -> Scenario:
     """About 100 s that excite every parameter the goals name.
 
-    Steering changes are fast ramps (0.3-0.5 s, beyond the rate limits) and chirps, not
-    steps: the encoder sends each command as the run interpolated at the message time,
-    which on a smooth command is a pure 2 ms lead (the fit estimates it with the
-    delay) but puts 10 % of a step into the message before it.  MaxAcceleration values
-    are ones the bus carries exactly (0.5 and 1.0 m/s^2, or no limit).
+    Steering changes are fast ramps (0.3-0.5 s, beyond the rate limits) and chirps.
+    MaxAcceleration values are ones the bus carries exactly (0.5 and 1.0 m/s^2, or no
+    limit).
     """
     segs = [
         hold(C, 0, 98, 1),
@@ -93,7 +91,7 @@ def direct_experiment(params: Params, seed: int):
     with the encoder's sensor noise, commands exact: an experiment without CAN."""
     from gtrac_id.can.encode_channels import ChannelNoise
     from gtrac_id.ident.experiments import FIT_CHANNELS, experiment_from_run
-    from gtrac_id.simulation import simulate_scenario
+    from gtrac_id.simulation import bus_quantised_commands, simulate_scenario
 
     sc = scenario()
     run = simulate_scenario(sc, params)
@@ -109,8 +107,24 @@ def direct_experiment(params: Params, seed: int):
             v = np.unwrap(v, period=360.0)
         y = np.interp(ts, t, v) + rng.normal(0.0, noise.std(name), ts.size)
         chans[name] = (ts, np.mod(y, 360.0) if name in ("heading_deg", "course_deg") else y)
-    cmds = {k: cmd[k] for k in ("time_s", F, R, S, A)}
-    return experiment_from_run("direct", chans, cmds, reference_torque_nm=540.0)
+    # the commands as the bus carries them: each SteerCommand the command in force when
+    # it is sent, each cycle's SpeedCommand 1 ms after it (the tractor acts on each from
+    # its message: simulation.applied_commands); times from the first SteerCommand
+    from gtrac_id.can.encode_channels import sample_times
+
+    quantised = bus_quantised_commands(cmd)
+    t_steer = sample_times(65297, 0.0, float(t[-1]))
+    t_speed = sample_times(65298, 0.0, float(t[-1]))
+    offset = float(np.median(t_speed[: t_steer.size] - t_steer[: t_speed.size]))
+
+    def held(times, name):
+        k = np.clip(np.searchsorted(cmd["time_s"], times + 1e-9, side="right") - 1, 0, None)
+        return quantised[name][k]
+
+    cmds = {"time_s": t_steer - t_steer[0], F: held(t_steer, F), R: held(t_steer, R),
+            S: held(t_steer + offset, S), A: held(t_steer + offset, A)}
+    chans = {k: (ts - t_steer[0], y) for k, (ts, y) in chans.items()}
+    return experiment_from_run("direct", chans, cmds, reference_torque_nm=540.0, speed_cmd_offset_s=offset)
 
 
 def _check_goals(values: dict, tag: str) -> None:
@@ -150,8 +164,8 @@ def test_direct_fit_truth_lies_within_about_three_std(direct_fit):
 
 
 def test_direct_fit_estimates_no_command_delay(direct_fit):
-    # the direct run applies each command at its own timestamp
-    assert abs(direct_fit.solver["command_delay_s"]) < 0.002
+    # the simulated tractor acts on each command from its next 1 ms step: 0.9 ms after it
+    assert abs(direct_fit.solver["command_delay_s"] - 0.0009) < 0.0005
 
 
 def test_friction_coefficient_is_reported_unidentifiable_and_held(direct_fit):
@@ -245,8 +259,9 @@ def test_log_fit_residuals_are_at_the_noise_level(log_fit):
     rmse = log_fit["fit"]["rmse"]
     for name in ("yaw_rate_dps", "ay_mps2", "engine_speed_rpm", "front_axle_angle_deg", "ground_speed_mps"):
         assert rmse[name] < 1.3 * noise.std(name), (name, rmse[name])
-    # the encoder stamps each command ~19 ms after the model applied it: the fit finds it
-    assert -0.025 < log_fit["fit"]["command_delay_s"] < -0.012
+    # the simulated tractor acts on each command from the 1 ms step after its message:
+    # the fit finds those 0.9 ms
+    assert abs(log_fit["fit"]["command_delay_s"] - 0.0009) < 0.0005
 
 
 # --- bad input ------------------------------------------------------------------------------------
@@ -298,3 +313,50 @@ def test_manifest_without_real_logs_is_one_line(tmp_path, capsys):
     (tmp_path / "manifest.yaml").write_text("schema: gtrac-id/manifest/1\nlogs:\n- {log: a.log, kind: twin}\n")
     assert main(["fit", str(tmp_path)]) == 2
     assert "no log of kind 'real'" in _one_line_error(capsys)
+
+
+def test_validation_simulates_held_out_logs(direct_fit):
+    """Cross-validation: a fresh run (another noise draw) simulated open loop with the
+    fitted parameters matches its measurements at the noise level; the defaults do not."""
+    from gtrac_id.can.encode_channels import ChannelNoise
+    from gtrac_id.ident import validate
+
+    held_out = direct_experiment(TRUE, seed=23)
+    fitted = validate([held_out], direct_fit.params)["direct"]["rmse"]
+    default = validate([held_out], Params())["direct"]["rmse"]
+    noise = ChannelNoise()
+    for name in ("yaw_rate_dps", "front_axle_angle_deg", "engine_speed_rpm"):
+        assert fitted[name] < 1.5 * noise.std(name), (name, fitted[name])
+        assert default[name] > 2.0 * fitted[name], (name, default[name], fitted[name])
+
+
+def test_robust_covariance_widens_for_correlated_residuals():
+    """An unmodelled slow error (a gyro wandering by 5 sigma at 0.2 Hz) leaves residuals
+    correlated over seconds: the Gauss-Newton covariance, which takes them as white,
+    reports the lateral parameters as known better than they are (the truth several std
+    off); the sandwich covariance widens to cover the truth.  On white residuals the two
+    agree."""
+    from gtrac_id.ident import FitOptions, fit
+
+    free = ("yaw_inertia_kgm2", "cornering_stiffness_front_n_per_rad", "cornering_stiffness_rear_n_per_rad",
+            "cog_to_front_axle_m")
+    white = direct_experiment(TRUE, seed=31)
+    coloured = direct_experiment(TRUE, seed=31)
+    ch = coloured.channels["yaw_rate_dps"]
+    ch.y = ch.y + 5.0 * ch.sigma * np.sin(2.0 * np.pi * 0.2 * ch.t)
+
+    def run(exp, cov):
+        # the steering stage is skipped: its delay (0.9 ms, the simulator's) is given
+        r = fit([exp], FitOptions(free=free, initial=TRUE, stages=("joint",), covariance=cov, progress=False,
+                                  command_delay_s=0.0009))
+        return {n: (getattr(r.params, n) - getattr(TRUE, n), r.std[n]) for n in free}
+
+    gn, rob = run(coloured, "gauss-newton"), run(coloured, "robust")
+    assert max(abs(d) / s for d, s in gn.values()) > 3.5, gn  # overconfident
+    assert max(abs(d) / s for d, s in rob.values()) < 2.0, rob  # covers the truth
+    assert rob["yaw_inertia_kgm2"][1] > 2.5 * gn["yaw_inertia_kgm2"][1]
+    assert all(rob[n][1] >= gn[n][1] for n in free)
+    wg, wr = run(white, "gauss-newton"), run(white, "robust")
+    for n in free:
+        assert max(abs(wg[n][0]) / wg[n][1], abs(wr[n][0]) / wr[n][1]) < 2.0, (n, wg[n], wr[n])
+        assert wg[n][1] <= wr[n][1] < 1.3 * wg[n][1], (n, wg[n], wr[n])

@@ -59,8 +59,9 @@ def test_turn_window_is_settled_and_holds_whole_circles(sim_dir):
     assert abs(abs(psi[-1] - psi[0]) - 360.0) < 0.5
     assert seg.circles == 1.0
     # It ends at the last command frame before the speed ramp's first lower value (the
-    # speed command frame at 42.0201 s; the ramp starts from the held value at 42 s).
-    assert 42.0 <= seg.window_s[1] - log.start_s < 42.0201
+    # ramp starts from the held value at 42 s; its first lower sample, at 42.02 s, goes
+    # out with the speed command frame of 42.039 s).
+    assert 42.0 <= seg.window_s[1] - log.start_s < 42.0391
     assert seg.span_s[0] - log.start_s == pytest.approx(6.0191, abs=1e-6)  # first frame of the step's value
     assert t[inside][0] > seg.settled_s - 1e-3
 
@@ -72,9 +73,10 @@ def test_acceleration_window_runs_from_the_full_throttle_frame_to_the_drop(sim_d
     t, v = data.signal(65298, "speed_cmd_mps")
     first = t[np.flatnonzero(np.abs(v - 11.11) < 1e-6)[0]]
     assert seg.window_s[0] == first
-    assert seg.window_s[0] - log.start_s == pytest.approx(2.0001, abs=1e-6)
+    # the command steps at 2 s; the first SpeedCommand to carry it goes out at 2.0191 s
+    assert seg.window_s[0] - log.start_s == pytest.approx(2.0191, abs=1e-6)
     drop = t[(t > first) & (v < 11.11 - 1e-6)][0]
-    assert seg.window_s[1] == drop == pytest.approx(log.start_s + 32.0001, abs=1e-6)
+    assert seg.window_s[1] == drop == pytest.approx(log.start_s + 32.0191, abs=1e-6)
     assert seg.speed_cmd_mps == pytest.approx(11.11)
 
 

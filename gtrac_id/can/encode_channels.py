@@ -78,7 +78,10 @@ DEFAULT_START_S = 1_781_000_000.0
 #: Time of each message's first sample after the run's first time, s.  Staggered by a
 #: millisecond so that the nodes do not all send at the same instant, and after the
 #: address claims (which take the first 6 ms).  EC1 completes 0.5 s in (its BAM takes
-#: 0.3 s), the 129029 fast packet 22 ms in.
+#: 0.3 s), the 129029 fast packet 22 ms in.  The automation computer sends its two
+#: command messages together; the simulated tractor acts on them from its next 1 ms step
+#: (:func:`gtrac_id.simulation.applied_commands`), 0.9 ms after them, so both commands
+#: change at the same instant of a fit's grid (its command delay: 0.9 ms).
 MESSAGE_OFFSETS_S: dict[int, float] = {
     61444: 0.0071,
     65251: 0.5,
@@ -94,7 +97,7 @@ MESSAGE_OFFSETS_S: dict[int, float] = {
     65267: 0.0171,
     65296: 0.0181,
     65297: 0.0191,
-    65298: 0.0201,
+    65298: 0.0191,
     65299: 0.0211,
 }
 

@@ -7,8 +7,9 @@ encode_channels.encode_run` does this for every message of a whole run, and
 :class:`~gtrac_id.can.encode_channels.MessageEncoder` for one sample at a time (the twin).
 
 The run's channels are linearly interpolated at the sample times (compass angles
-unwrapped, then modulo 360); status columns (:data:`STATUS_FIELDS`) are held; the
-distance fields are the trapezoidal integral of the speeds from the run's start (or the
+unwrapped, then modulo 360); status columns (:data:`STATUS_FIELDS`) and the commands
+(:data:`HELD_CHANNELS`) are held, so a command message carries the command that was in
+force when it was sent, never a blend with the next one; the distance fields are the trapezoidal integral of the speeds from the run's start (or the
 distances the run carries, :meth:`ChannelRun.from_columns`).
 
 The inverse conventions (channel -> signal, the inverse of :mod:`gtrac_id.channels`):
@@ -37,6 +38,7 @@ __all__ = [
     "DEFAULT_ENGINE_CONFIG",
     "ChannelNoise",
     "ChannelRun",
+    "HELD_CHANNELS",
     "message_signals",
 ]
 
@@ -61,6 +63,11 @@ MESSAGE_CHANNEL_INPUTS: dict[int, tuple[str, ...]] = {
     65298: ("speed_cmd_mps",),
     65299: ("drive_speed_ratio", "front_wheel_speed_radps", "rear_wheel_speed_radps"),
 }
+
+#: Commanded channels: piecewise constant (a command holds until the next), so they are
+#: sampled with a zero-order hold like the status fields, not interpolated.
+HELD_CHANNELS = frozenset({"front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg", "speed_cmd_mps",
+                           "curvature_cmd_per_m"})
 
 #: Optional status columns of a run (sampled with a zero-order hold, not interpolated),
 #: and what is sent when the run lacks them.
@@ -192,12 +199,24 @@ class ChannelRun:
             return np.mod(np.interp(t, self.t, u), 360.0)
         return np.interp(t, self.t, v)
 
-    def hold(self, name: str, t: np.ndarray, default: float) -> np.ndarray:
-        """Zero-order hold of a status column (its last value at or before t)."""
+    def hold(self, name: str, t: np.ndarray, default: float, *, skip_nan: bool = False) -> np.ndarray:
+        """Zero-order hold of a column (its last value at or before t; the first before it).
+
+        With ``skip_nan`` the NaN samples are left out (a command column of a decoded
+        table is NaN between its messages); otherwise NaN is a value (MaxAcceleration's
+        "no limit").
+        """
         v = self.cols.get(name)
         if v is None:
             return np.full(t.shape, default)
-        k = np.clip(np.searchsorted(self.t, t + 1e-9, side="right") - 1, 0, self.t.size - 1)
+        times = self.t
+        if skip_nan:
+            ok = np.isfinite(v)
+            if not ok.any():
+                return np.full(t.shape, np.nan)
+            if not ok.all():
+                times, v = times[ok], v[ok]
+        k = np.clip(np.searchsorted(times, t + 1e-9, side="right") - 1, 0, times.size - 1)
         return v[k]
 
     @classmethod
@@ -271,10 +290,12 @@ class _Sampler:
         return self.rng.normal(0.0, sd, self.t.shape) if sd > 0 else 0.0
 
     def __call__(self, channel: str) -> np.ndarray:
-        v = self.run.at(channel, self.t) + self._noise(channel)
+        v = self.clean(channel) + self._noise(channel)
         return np.mod(v, 360.0) if channel in _ANGLES else v
 
     def clean(self, channel: str) -> np.ndarray:
+        if channel in HELD_CHANNELS:
+            return self.run.hold(channel, self.t, np.nan, skip_nan=True)
         return self.run.at(channel, self.t)
 
     def status(self, name: str, default: float | None = None) -> np.ndarray:

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from gtrac_id.errors import UsageError
+from gtrac_id.parallel import add_runner_arguments, runner_from_args
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
@@ -29,15 +30,18 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, metavar="P.json", help="start values from a parameters file")
     p.add_argument("--validate", action="extend", nargs="+", default=[], metavar="PATH",
                    help="held-out logs: simulate them with the fitted parameters and report their RMSE")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="processes for reading the logs (default 1)")
     p.add_argument("--threads", type=int, default=1, metavar="N", help="threads for the model evaluations (default 1)")
     p.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact", "limited-memory"),
                    help="IPOPT's Hessian: structured Gauss-Newton (default), CasADi's exact one, or L-BFGS")
+    p.add_argument("--covariance", default="robust", choices=("robust", "gauss-newton"),
+                   help="parameter covariance: sandwich with a Newey-West window, which widens where the "
+                        "residuals are correlated (default), or the Gauss-Newton s^2 (J'WJ)^-1")
     p.add_argument("--stages", default="steering,joint", metavar="LIST",
                    help="stages, comma-separated, of steering,longitudinal,lateral,joint (default steering,joint)")
     p.add_argument("--max-iter", type=int, default=100, metavar="N", help="IPOPT iterations per solve (default 100)")
     p.add_argument("--verbose", action="store_true", help="show IPOPT's output")
     p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
+    add_runner_arguments(p, cache=False)  # --jobs, --scheduler, --dask: the reading of the logs
     return p
 
 
@@ -65,8 +69,9 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.ident import FitOptions, fit
     from gtrac_id.model.params import PARAM_INFO, load_params, parse_fix, parse_prior
 
-    if args.jobs < 1 or args.threads < 1:
-        raise UsageError("--jobs and --threads must be at least 1")
+    if args.threads < 1:
+        raise UsageError("--threads must be at least 1")
+    runner = runner_from_args(args, progress=False if args.quiet else None)
     suffix = args.output.suffix.lower()
     if suffix not in (".json", ".yaml", ".yml"):
         raise UsageError(f"-o must end in .json, .yaml or .yml, not '{args.output.suffix or args.output.name}'", args.output)
@@ -86,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     logs, manifest = _select_logs(args.paths)
     options = FitOptions(model=args.model, initial=initial, fixed=fixed, priors=priors,
                          free=tuple(args.free) or None, stages=stages, hessian=args.hessian, max_iter=args.max_iter,
-                         jobs=args.jobs, threads=args.threads, verbose=args.verbose)
+                         covariance=args.covariance,
+                         jobs=runner.jobs, runner=runner, threads=args.threads, verbose=args.verbose)
     validate = []
     if args.validate:
         from gtrac_id.can.discover import find_logs

@@ -280,8 +280,16 @@ def noise_std(t: np.ndarray, y: np.ndarray, resolution: float = 0.0) -> float:
     return float(max(sigma, floor, 1e-12))
 
 
-def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path) -> tuple[np.ndarray, np.ndarray]:
-    """Commands on a uniform grid of the command period (zero-order hold)."""
+def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path,
+                      speed_offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Commands on a uniform grid of the command period (zero-order hold).
+
+    The grid is the SteerCommand's.  The cycle's SpeedCommand comes ``speed_offset_s``
+    later (earlier if negative), so over a grid period two speed commands are in force,
+    one before it arrives and one after: the speed input of the period is their
+    time-weighted mean, which keeps the integral of the setpoint exact (the error left
+    is second order in the offset; a ramp's setpoint is then exact at the period's middle).
+    """
     from gtrac_id.model.simulate import limit_acceleration
 
     t = np.asarray(cmd["time_s"], float)
@@ -299,6 +307,11 @@ def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path) -
     speed = np.asarray(cmd["speed_cmd_mps"], float)[idx]
     accel = np.asarray(cmd["max_accel_mps2"], float)[idx]
     ramped = limit_acceleration(grid, speed, np.where(np.isfinite(accel), accel, np.inf), v0=start_speed)
+    phi = float(np.clip(speed_offset_s / period, -1.0, 1.0))
+    if phi > 0:  # the previous cycle's speed holds for the first phi of each period
+        ramped = (1.0 - phi) * ramped + phi * np.concatenate([[start_speed], ramped[:-1]])
+    elif phi < 0:  # the next cycle's speed arrives -phi before the period ends
+        ramped = (1.0 + phi) * ramped - phi * np.concatenate([ramped[1:], ramped[-1:]])
     return grid, np.column_stack([front, rear, ramped])
 
 
@@ -320,6 +333,7 @@ def experiment_from_run(
     reference_torque_nm: float | None = None,
     t0_epoch_s: float = 0.0,
     test: str | None = None,
+    speed_cmd_offset_s: float = 0.0,
 ) -> Experiment:
     """Build an experiment from channel samples and commands (no log file involved).
 
@@ -342,6 +356,9 @@ def experiment_from_run(
         The log's timestamp of time 0.
     test : str, optional
         Test name.
+    speed_cmd_offset_s : float
+        When each cycle's speed command arrives after its steer command, s
+        (:func:`gtrac_id.simulation.replay_commands`' ``speed_cmd_offset_s``).
 
     Returns
     -------
@@ -349,7 +366,7 @@ def experiment_from_run(
     """
     from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
 
-    t_cmd, u = _uniform_commands(cmd, start_speed_mps, name)
+    t_cmd, u = _uniform_commands(cmd, start_speed_mps, name, speed_cmd_offset_s)
     exp = Experiment(name=name, t_cmd=t_cmd, u=u, channels={}, t0_epoch_s=t0_epoch_s, test=test)
     raw = {k: (np.asarray(t, float), np.asarray(v, float)) for k, (t, v) in run.items()}
     for ch in FIT_CHANNELS:
@@ -427,7 +444,8 @@ def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
     ref = np.asarray(ref)[np.isfinite(ref)] if len(ref) else np.empty(0)
     exp = experiment_from_run(
         str(path), run, cmd, start_speed_mps=float(start["speed_mps"]),
-        reference_torque_nm=float(np.median(ref)) if ref.size else None, t0_epoch_s=t0, test=test)
+        reference_torque_nm=float(np.median(ref)) if ref.size else None, t0_epoch_s=t0, test=test,
+        speed_cmd_offset_s=float(start.get("speed_cmd_offset_s", 0.0)))
     if not exp.channels:
         raise UsageError("the log has none of the measured channels the fit compares", path)
     return exp

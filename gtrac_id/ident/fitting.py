@@ -55,20 +55,16 @@ def _load_one(args: tuple[str, str | None]) -> Experiment:
     return load_experiment(args[0], test=args[1])
 
 
-def load_experiments(paths: Sequence[str | Path], *, tests: Sequence[str | None] | None = None, jobs: int = 1,
-                     progress: bool = True) -> list[Experiment]:
-    """Decode logs into experiments, in ``jobs`` processes (progress on a terminal)."""
-    from tqdm import tqdm
+def load_experiments(paths: Sequence[str | Path], *, tests: Sequence[str | None] | None = None, jobs: int | None = 1,
+                     progress: bool = True, runner: Any = None) -> list[Experiment]:
+    """Decode logs into experiments, one task per log on ``runner`` (a
+    :class:`gtrac_id.parallel.Runner`: --jobs, --scheduler, --dask), else ``jobs`` local
+    processes; progress over the logs' bytes on a terminal; results in the order of ``paths``."""
+    from gtrac_id.parallel import Runner
 
     items = [(str(p), None if tests is None else tests[i]) for i, p in enumerate(paths)]
-    show = progress and sys.stderr.isatty()
-    if jobs > 1 and len(items) > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            return list(tqdm(ex.map(_load_one, items), total=len(items), unit="log", desc="reading logs",
-                             disable=not show, file=sys.stderr))
-    return [_load_one(a) for a in tqdm(items, unit="log", desc="reading logs", disable=not show, file=sys.stderr)]
+    runner = runner or Runner(jobs=jobs, progress=None if progress else False)
+    return runner.map(_load_one, items, desc="reading logs")
 
 
 def _start_params(options: FitOptions) -> Params:
@@ -135,12 +131,14 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
 
     options = options or FitOptions()
     check_model(options.model)
+    if options.covariance not in ("robust", "gauss-newton"):
+        raise UsageError(f"covariance: unknown method '{options.covariance}' (expected robust, gauss-newton)")
     t_start = time.perf_counter()
     items = list(paths_or_experiments)
     if not items:
         raise UsageError("no logs to fit")
     paths = [p for p in items if not isinstance(p, Experiment)]
-    loaded = iter(load_experiments(paths, jobs=options.jobs, progress=options.progress)) if paths else iter(())
+    loaded = iter(load_experiments(paths, jobs=options.jobs, progress=options.progress, runner=options.runner)) if paths else iter(())
     exps = [p if isinstance(p, Experiment) else next(loaded) for p in items]
     level = options.model
     start = _start_params(options)
@@ -158,6 +156,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     bar = tqdm(total=len(stages) + 1, unit="stage", desc="fit", disable=not show, file=sys.stderr)
     stage_log: list[dict[str, Any]] = []
     params = start
+    robust = options.covariance == "robust"
     # 1. steering -------------------------------------------------------------------------
     bar.set_postfix_str("steering")
     steer_free = [n for n in free if n in STEERING_PARAMS] if "steering" in stages else []
@@ -169,7 +168,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     steer_cov = None
     steer_held: list[str] = []
     if st.solve is not None and st.solve.theta:
-        steer_cov = covariance(st.problem, st.solve.w)
+        steer_cov = covariance(st.problem, st.solve.w, robust=robust)
         sid = identifiability(steer_cov, [st.solve.theta[n] for n in steer_cov.names], st.problem.space.scale,
                               threshold=options.identifiability_threshold)
         if sid.held:  # e.g. the stops when no log reaches them: hold them and fit the rest again
@@ -178,7 +177,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             st = steering_stage(exps, params, [n for n in steer_free if n not in steer_held], level=level,
                                 delay_s=st.delay_s, M=M, n_sub=2 * n_sub, huber_k=options.huber_k, priors=priors,
                                 solve_options=_solve_options(options), threads=options.threads)
-            steer_cov = covariance(st.problem, st.solve.w) if st.solve is not None and st.solve.theta else None
+            steer_cov = covariance(st.problem, st.solve.w, robust=robust) if st.solve is not None and st.solve.theta else None
     steer_est = dict(st.solve.theta) if st.solve is not None else {}
     if st.solve is not None:
         params = params.replace(**st.solve.theta)
@@ -278,7 +277,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
                 break
             ident2 = _identify(pb, w, params, options.identifiability_threshold, scale_by_residuals=True)
         ident = ident2 if ident is None or ident2.directions else ident
-        cov = covariance(pb, w)
+        cov = covariance(pb, w, robust=robust)
         rmse, per_log = _rmse(pb, w, exps)
     else:
         rmse, per_log = {}, {}
@@ -291,7 +290,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     if validate_on:
         vitems = list(validate_on)
         vpaths = [p for p in vitems if not isinstance(p, Experiment)]
-        vloaded = iter(load_experiments(vpaths, jobs=options.jobs, progress=options.progress)) if vpaths else iter(())
+        vloaded = iter(load_experiments(vpaths, jobs=options.jobs, progress=options.progress, runner=options.runner)) if vpaths else iter(())
         vexps = [p if isinstance(p, Experiment) else next(vloaded) for p in vitems]
         result.validation = validate(vexps, params, level=level, delay_s=delay)
     return result
@@ -360,7 +359,8 @@ def _result(exps, params, start, options, free, held, unused, steer_cov, cov, id
         if line not in warn:
             warn.append(line)
     iters = sum(int(s.get("iterations", 0)) for s in stage_log)
-    solver = {"solver": "ipopt", "hessian": options.hessian, "iterations": iters, "seconds": seconds,
+    solver = {"solver": "ipopt", "hessian": options.hessian, "covariance": options.covariance,
+              "iterations": iters, "seconds": seconds,
               "stages": stage_log, "command_delay_s": float(delay),
               "command_delay_std_s": None if steer_cov is None else steer_cov.delay_std_s,
               "residual_variance": None if cov is None else float(cov.s2)}

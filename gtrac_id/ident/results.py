@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +41,11 @@ class FitOptions:
         Further IPOPT options, passed through (``{"linear_solver": "ma27"}``).
     huber_k : float or None
         Pseudo-Huber threshold in noise standard deviations; None for least squares.
+    covariance : str
+        ``robust`` (default): the sandwich covariance with a Newey-West lag window
+        (:func:`gtrac_id.ident.uncertainty.robust_information`), which widens where the
+        residuals are correlated, i.e. where the model misses something;
+        ``gauss-newton``: ``s^2 (J^T W J)^-1``, exact only for white residuals.
     interval_periods : int
         Command periods per shooting interval.
     steps_per_period : int
@@ -73,13 +78,15 @@ class FitOptions:
     tol: float = 1e-5
     ipopt: dict[str, Any] = field(default_factory=dict)
     huber_k: float | None = 3.0
+    covariance: str = "robust"
     interval_periods: int = 10
     steps_per_period: int = 1
     min_speed_mps: float = 0.8
     command_delay_s: float | None = None
     identifiability_threshold: float = 0.2
     threads: int = 1
-    jobs: int = 1
+    jobs: int | None = 1
+    runner: Any = None
     verbose: bool = False
     progress: bool = True
 
@@ -145,6 +152,7 @@ class FitResult:
             "iterations": int(self.solver.get("iterations", 0)),
             "seconds": float(self.solver.get("seconds", 0.0)),
             "hessian": self.solver.get("hessian"),
+            "covariance": self.solver.get("covariance"),
             "stages": self.solver.get("stages", []),
             "command_delay_s": self.solver.get("command_delay_s"),
             "command_delay_std_s": self.solver.get("command_delay_std_s"),
@@ -204,8 +212,3 @@ def check_model(model: str) -> str:
 
         raise UsageError(f"unknown model '{model}' (expected {', '.join(MODEL_NAMES.values())})")
     return model
-
-
-def merged_priors(options: FitOptions, start: Params) -> Mapping[str, tuple[float, float]]:
-    """The priors of the options (means and stds, physical units)."""
-    return {k: (float(m), float(s)) for k, (m, s) in options.priors.items()}

@@ -8,7 +8,10 @@ state (each segment's free initial state among them) eliminated, exactly as a
 single-shooting sensitivity analysis would give it, without its ill-conditioning.  It
 is scaled by the residual variance ``s^2 = sum(r^2) / (n - p)`` of the standardised
 residuals (``s`` is 1 when the noise levels were estimated right; a larger ``s`` means the
-model or the noise model misses something, and the covariance grows with it).  Priors
+model or the noise model misses something, and the covariance grows with it).  A
+model that misses something also leaves its residuals correlated in time, which that
+scaling cannot see: by default (``robust``) the covariance reported is the larger of it
+and a sandwich estimate with a Newey-West lag window (:func:`robust_information`).  Priors
 enter ``H`` as information.  Parameters at an active bound are conditioned on (std 0
 is not claimed: they are reported with the bound as their value and no std).
 
@@ -32,7 +35,8 @@ import scipy.sparse as sp
 if TYPE_CHECKING:  # pragma: no cover
     from gtrac_id.ident.shooting import ShootingProblem
 
-__all__ = ["Covariance", "Identifiability", "covariance", "correlation", "identifiability", "information"]
+__all__ = ["Covariance", "Identifiability", "covariance", "correlation", "identifiability", "information",
+           "robust_information"]
 
 
 @dataclass
@@ -128,28 +132,34 @@ def information(pb: "ShootingProblem", w: np.ndarray) -> tuple[np.ndarray, float
             Fd[:, -1, :nq - 1] += cross
             Fd[0, -1, -1] += float(om @ (gd * gd))
     F = np.zeros((n_th + nd, n_th + nd))
+    gains = np.zeros((len(pb.segments), nx, n_th + nd))
     for si, seg in enumerate(pb.segments):
         a, b = pb.seg_first[si], pb.seg_first[si] + seg.n_int
         Fs = Fd[a:b].sum(axis=0)
         if b - a > 1:
             C = Fc[a:b - 1].sum(axis=0)
             Fs += C + C.T
-        F += _schur(Fs[:nx, :nx], Fs[:nx, nx:], Fs[nx:, nx:])
+        Fsch, gains[si] = _schur(Fs[:nx, :nx], Fs[:nx, nx:], Fs[nx:, nx:])
+        F += Fsch
     scale = pb.space.scale
     for name, (_, std) in pb.priors.items():
         j = pb.space.names.index(name)
         F[j, j] += (scale[j] / std) ** 2
+    pb._sensitivity_cache = (G, gains, nd)  # for robust_information at the same point
     return 0.5 * (F + F.T)
 
 
-def _schur(Fxx: np.ndarray, Fxq: np.ndarray, Fqq: np.ndarray) -> np.ndarray:
-    """``Fqq - Fxq^T Fxx^+ Fxq``: the initial state eliminated.
+def _schur(Fxx: np.ndarray, Fxq: np.ndarray, Fqq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``Fqq - Fxq^T Fxx^+ Fxq``: the initial state eliminated; and the gain ``Fxx^+ Fxq``.
 
     Equilibrated first (positions carry far more information than a yaw rate), so that
-    only a truly unobservable state direction is dropped, not a well-measured one.
+    only a truly unobservable state direction is dropped, not a well-measured one.  The
+    gain ``K`` is what the initial state's estimate moves by per unit of each parameter,
+    so that ``J_theta - J_x K`` is a residual's sensitivity with the state re-estimated.
     """
     if not (np.all(np.isfinite(Fxx)) and np.all(np.isfinite(Fxq)) and np.all(np.isfinite(Fqq))):
-        return np.zeros_like(Fqq)  # a diverged trajectory (far from an optimum) carries no information
+        # a diverged trajectory (far from an optimum) carries no information
+        return np.zeros_like(Fqq), np.zeros_like(Fxq)
     d = np.sqrt(np.maximum(np.diag(Fxx), 0.0))
     d = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
     A = Fxx * np.outer(d, d)
@@ -157,11 +167,95 @@ def _schur(Fxx: np.ndarray, Fxq: np.ndarray, Fqq: np.ndarray) -> np.ndarray:
     lam, V = np.linalg.eigh(A)
     ok = lam > 1e-13 * max(float(lam.max()), 1e-300)
     VB = V[:, ok].T @ B
-    return Fqq - VB.T @ (VB / lam[ok, None])
+    gain = d[:, None] * (V[:, ok] @ (VB / lam[ok, None]))
+    return Fqq - VB.T @ (VB / lam[ok, None]), gain
 
 
-def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6) -> Covariance:
-    """The parameter covariance of problem ``pb`` at ``w`` (see the module docstring)."""
+#: Length of the blocks the robust covariance sums the residuals' scores over, s.
+ROBUST_BLOCK_S = 0.5
+#: The robust covariance's shortest lag window (Bartlett), s.
+ROBUST_MIN_WINDOW_S = 5.0
+
+
+def robust_information(pb: "ShootingProblem", w: np.ndarray, *, block_s: float | None = None,
+                       min_window_s: float | None = None) -> np.ndarray:
+    """The variance of the objective's gradient, estimated from the residuals themselves.
+
+    The "meat" of the sandwich covariance ``F^-1 M F^-1`` (Huber-White with a Newey-West
+    lag window): each residual's score (its weighted residual times its sensitivity to
+    the parameters, the initial state re-estimated) is summed over blocks of
+    ``block_s`` seconds (default :data:`ROBUST_BLOCK_S`) of each segment, over every channel at once, and ``M`` is the sum
+    of the blocks' outer products plus their cross products up to ``L`` blocks apart,
+    weighted ``1 - l / (L + 1)`` (Bartlett; positive semi-definite).  ``L`` follows
+    Newey and West's rule ``4 (n / 100)^(2/9)`` on the number of blocks, and spans at
+    least ``min_window_s`` (default :data:`ROBUST_MIN_WINDOW_S`).  For white residuals at their estimated noise ``M`` is about
+    ``F``; a model that misses something leaves residuals correlated in time and across
+    channels, and ``M`` grows with the information they falsely seem to carry.
+
+    Returns
+    -------
+    ndarray, shape (p, p)
+        In the scaled parameters, like :func:`information` (priors included as information).
+    """
+    block_s = ROBUST_BLOCK_S if block_s is None else float(block_s)
+    min_window_s = ROBUST_MIN_WINDOW_S if min_window_s is None else float(min_window_s)
+    cache = getattr(pb, "_sensitivity_cache", None)
+    sd = getattr(pb, "derivatives", None)
+    if cache is None or sd is None or not np.array_equal(getattr(sd, "_w", None), np.asarray(w, float)):
+        information(pb, w)
+        cache, sd = pb._sensitivity_cache, pb.derivatives
+    G, gains, nd = cache
+    nx, N, Mn = pb.nx, pb.n_int, pb.steps_per_int
+    nq = gains.shape[2]
+    n_out = G.shape[2]
+    Jflat = G.reshape(N * Mn, n_out, -1)
+    # every integration step -> its segment and its block (blocks numbered per segment)
+    seg_of_int = np.zeros(N, dtype=int)
+    for si, seg in enumerate(pb.segments):
+        seg_of_int[pb.seg_first[si]:pb.seg_first[si] + seg.n_int] = si
+    seg_of_step = np.repeat(seg_of_int, Mn)
+    local = np.arange(N * Mn) - pb.seg_first[seg_of_step] * Mn
+    per_block = max(1, int(round(block_s / pb.h)))
+    blk_local = local // per_block
+    n_blk_seg = np.array([int(np.ceil(s.n_int * Mn / per_block)) for s in pb.segments])
+    blk_first = np.concatenate([[0], np.cumsum(n_blk_seg)[:-1]])
+    blk_of_step = blk_first[seg_of_step] + blk_local
+    n_blocks = int(n_blk_seg.sum())
+    seg_of_blk = np.repeat(np.arange(len(pb.segments)), n_blk_seg)
+    S = np.zeros((n_blocks, nq))
+    for c, A, g1, _, gd in sd.terms:
+        J = A @ Jflat[:, c.row, :]  # (n, nx + n_th): each sample's output sensitivity
+        if nd:
+            J = np.hstack([J, gd[:, None]])
+        step = A.indices[A.indptr[:-1]]  # each sample's step (its first interpolation column)
+        seg = seg_of_step[step]
+        Jt = J[:, nx:] - np.einsum("ni,nij->nj", J[:, :nx], gains[seg])
+        score = Jt * g1[:, None]
+        P = sp.csr_matrix((np.ones(step.size), (blk_of_step[step], np.arange(step.size))), shape=(n_blocks, step.size))
+        S += P @ score
+    M = S.T @ S
+    L = max(int(np.ceil(4.0 * (n_blocks / 100.0) ** (2.0 / 9.0))), int(np.ceil(min_window_s / (per_block * pb.h))))
+    for lag in range(1, min(L, n_blocks - 1) + 1):
+        same = seg_of_blk[lag:] == seg_of_blk[:-lag]
+        if not same.any():
+            continue
+        X = S[lag:][same].T @ S[:-lag][same]
+        M += (1.0 - lag / (L + 1.0)) * (X + X.T)
+    scale = pb.space.scale
+    for name, (_, std) in pb.priors.items():
+        j = pb.space.names.index(name)
+        M[j, j] += (scale[j] / std) ** 2
+    return 0.5 * (M + M.T)
+
+
+def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6, robust: bool = False) -> Covariance:
+    """The parameter covariance of problem ``pb`` at ``w`` (see the module docstring).
+
+    With ``robust`` the covariance is the larger (Loewner order) of ``s^2 F^-1`` and the
+    sandwich ``F^-1 M F^-1`` of :func:`robust_information`: about the same for white
+    residuals, larger where the residuals are correlated (a model that misses
+    something), which the Gauss-Newton covariance would report as confident knowledge.
+    """
     w = np.asarray(w, float)
     F = information(pb, w)
     names = pb.space.names
@@ -183,7 +277,22 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6)
     dof = max(1, pb.n_res - F.shape[0] - n_seg_states)
     s2 = chi2 / dof
     scale = np.concatenate([pb.space.scale, [0.01] if pb.free_delay else []])
-    Cp = C * s2 * np.outer(scale, scale)
+    if robust and free.size:
+        # the larger of the two (in the Loewner order): the sandwich where the residuals'
+        # correlation says the data carry less than they seem to, never less than
+        # Gauss-Newton (a lag-window estimate from one short log can come out below it:
+        # the scores of an optimum sum to zero, and with few informative moments they
+        # cancel within the window)
+        M = robust_information(pb, w)
+        Cf = C[np.ix_(free, free)]
+        gn = s2 * Cf
+        diff = Cf @ M[np.ix_(free, free)] @ Cf - gn
+        lam, V = np.linalg.eigh(0.5 * (diff + diff.T))
+        C = np.zeros_like(F)
+        C[np.ix_(free, free)] = gn + (V * np.maximum(lam, 0.0)) @ V.T
+        Cp = C * np.outer(scale, scale)
+    else:
+        Cp = C * s2 * np.outer(scale, scale)
     delay_std = float(np.sqrt(max(Cp[-1, -1], 0.0))) if pb.free_delay else None
     Cp = Cp[:n_th, :n_th]
     return Covariance(tuple(names), Cp, float(s2), int(dof), tuple(names[j] for j in at_bound if j < n_th), delay_std)
