@@ -13,10 +13,12 @@ with psutil) and of its largest single process:
    warm one that reads it;
 4. one long log (the issue's hour of bus: 5 M frames; this synthetic bus sends 380
    frames/s, so that is 3.7 h of it): decode and metrics, to show memory flat in length;
-5. the per-log decode on Dask, a LocalCluster of 1 and 2 worker processes started
-   before the clock runs (so the figure is the work and Dask's per-task overhead, not the
-   cluster's start), beside the same work in this process and on a pool of 2 processes
-   (its forkserver started before, its workers forked within the figure);
+5. the per-log decode and metrics on Dask, a LocalCluster of 1 and 2 worker processes
+   started before the clock runs (so the figure is the work and Dask's per-task
+   overhead, not the cluster's start), beside the same work in this process and on a
+   pool of 2 processes (its forkserver started before, its workers forked within the
+   figure); peak RSS of this process and all its children; the metrics on Dask must
+   equal the local ones;
 6. the cost of the parquet ``time`` column: the long log decoded by the CLI as it is, and
    with ``gtrac_id.rows.parquet_table`` replaced by a pass-through (no ``time``, no
    metadata), best of three alternating runs.
@@ -24,7 +26,8 @@ with psutil) and of its largest single process:
 Throughput is the logs' bytes (candump text) and frames per wall second.  On a 2-core
 machine Dask with 2 workers shows its overhead more than any scaling: each task is one
 whole log, so the overhead per log is a few milliseconds against a decode of tenths of
-seconds.  Results go to ``<workdir>/scale_results.json``.
+seconds.  Results go to ``<workdir>/scale_results.json``, with the machine's load
+(``uptime``) at the start and the end: on a shared machine every figure is a lower bound.
 """
 
 from __future__ import annotations
@@ -213,22 +216,64 @@ def bench_time_column(work: Path, frames: int, repeats: int = 3) -> list[dict]:
     return rows
 
 
+class TreeSampler:
+    """Peak RSS (MB) of this process and its children (pool workers, Dask's nannies and
+    workers), sampled every 20 ms while the ``with`` block runs."""
+
+    def __enter__(self) -> "TreeSampler":
+        import psutil
+
+        self.peak = {"tree": 0, "single": 0}
+        self._stop = threading.Event()
+        me = psutil.Process()
+
+        def sample() -> None:
+            while not self._stop.is_set():
+                rss = []
+                for p in [me, *me.children(recursive=True)]:
+                    try:
+                        rss.append(p.memory_info().rss)
+                    except psutil.Error:
+                        pass
+                self.peak["tree"] = max(self.peak["tree"], sum(rss))
+                self.peak["single"] = max(self.peak["single"], max(rss, default=0))
+                self._stop.wait(0.02)
+
+        self._thread = threading.Thread(target=sample, daemon=True)
+        self._thread.start()
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall = time.perf_counter() - self.t0
+        self._stop.set()
+        self._thread.join()
+
+    def figures(self) -> dict:
+        return {"wall_s": self.wall, "peak_rss_tree_mb": self.peak["tree"] / 2**20,
+                "peak_rss_single_mb": self.peak["single"] / 2**20}
+
+
 def bench_dask(work: Path, folder: Path) -> list[dict]:
-    """Per-log decode on a LocalCluster of 1 and 2 workers, beside the pool."""
+    """Per-log decode and metrics on a LocalCluster of 1 and 2 workers, beside the same
+    work in this process (1) and on the local pool (2).  RSS: this process and all its
+    children (for Dask: the scheduler thread here, the nannies and the workers)."""
     import logging
+    from functools import partial
 
     import distributed
 
-    from functools import partial
-
-    from gtrac_id.batch import decode_log
+    from gtrac_id.batch import decode_log, metrics_entry
     from gtrac_id.parallel import map_logs
 
     logs = sorted(folder.glob("*.log"))
     nbytes = sum(p.stat().st_size for p in logs)
+    frames = len(logs) * _frames_of(logs[0])
+    metrics = partial(metrics_entry)
     rows = []
     warm = [(p, work / "out" / "warm" / f"{p.stem}.parquet") for p in logs[:2]]
     map_logs(partial(decode_log), warm, jobs=2)  # start the pool's forkserver once, as Dask's cluster is
+    map_logs(metrics, [str(logs[0])], jobs=1)  # and this process's imports, as the workers' are
     for workers in (1, 2):
         out = work / "out" / f"dask_{workers}"
         items = [(p, out / f"{p.stem}.parquet") for p in logs]
@@ -237,21 +282,41 @@ def bench_dask(work: Path, folder: Path) -> list[dict]:
         client = distributed.Client(cluster)
         try:
             map_logs(partial(decode_log), items[:workers], scheduler=client)  # warm the workers' imports
-            t0 = time.perf_counter()
-            map_logs(partial(decode_log), items, scheduler=client)
-            wall = time.perf_counter() - t0
+            map_logs(metrics, [str(p) for p in logs[:workers]], scheduler=client)
+            with TreeSampler() as m:
+                map_logs(partial(decode_log), items, scheduler=client)
+            rows.append(_row(f"decode on Dask, {workers} worker(s)", len(logs), nbytes, frames, m.figures()))
+            with TreeSampler() as m:
+                dask_doc = map_logs(metrics, [str(p) for p in logs], scheduler=client)
+            rows.append(_row(f"metrics on Dask, {workers} worker(s)", len(logs), nbytes, frames, m.figures()))
         finally:
             client.close()
             cluster.close()
-        rows.append(_row(f"decode on Dask, {workers} worker(s)", len(logs), nbytes, None,
-                         {"wall_s": wall, "peak_rss_tree_mb": float("nan"), "peak_rss_single_mb": float("nan")}))
-        t0 = time.perf_counter()
-        map_logs(partial(decode_log), items, jobs=workers)  # 1: in this process, no pool
-        wall = time.perf_counter() - t0
         label = "in this process" if workers == 1 else f"on the pool, {workers} processes"
-        rows.append(_row(f"decode {label}", len(logs), nbytes, None,
-                         {"wall_s": wall, "peak_rss_tree_mb": float("nan"), "peak_rss_single_mb": float("nan")}))
+        with TreeSampler() as m:
+            map_logs(partial(decode_log), items, jobs=workers)  # 1: in this process, no pool
+        rows.append(_row(f"decode {label}", len(logs), nbytes, frames, m.figures()))
+        with TreeSampler() as m:
+            local_doc = map_logs(metrics, [str(p) for p in logs], jobs=workers)
+        rows.append(_row(f"metrics {label}", len(logs), nbytes, frames, m.figures()))
+        if json.dumps(local_doc) != json.dumps(dask_doc):
+            raise SystemExit(f"metrics on Dask ({workers} workers) differ from the local run")
     return rows
+
+
+def _frames_of(log: Path) -> int:
+    """Frames of a candump log: its lines that are frames (one per line)."""
+    with open(log, "rb") as f:
+        return sum(1 for line in f if line.startswith(b"("))
+
+
+def machine_load() -> dict:
+    """The load of the machine when the benchmark ran (others' work skews every figure)."""
+    try:
+        text = subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
+    except OSError:
+        text = ""
+    return {"uptime": text, "loadavg": list(os.getloadavg()), "cpus": os.cpu_count()}
 
 
 def main() -> None:
@@ -266,12 +331,17 @@ def main() -> None:
     counts, duration, long_frames = ([1, 4], 30.0, 300_000) if args.quick else ([1, 10, 100], 180.0, 5_000_000)
     work = args.workdir / ("quick" if args.quick else "full")
     (work / "out").mkdir(parents=True, exist_ok=True)
+    load = machine_load()
     print(f"{cores} jobs; short logs of {duration:.0f} s ({duration * FRAMES_PER_S:.0f} frames); "
           f"long log of {long_frames} frames", flush=True)
-    results = bench_fleets(work, counts, duration, cores)
+    print(f"machine: {load['cpus']} CPUs, {load['uptime']} (figures taken while others may work here)", flush=True)
+    results: list[dict] = [{"step": "machine load at the start", **load}]
+    results += bench_fleets(work, counts, duration, cores)
     results += bench_long(work, long_frames)
     results += bench_dask(work, work / f"fleet_{max(counts)}")
     results += bench_time_column(work, long_frames)
+    results.append({"step": "machine load at the end", **machine_load()})
+    print(f"machine at the end: {results[-1]['uptime']}", flush=True)
     (args.workdir / f"scale_results{'_quick' if args.quick else ''}.json").write_text(json.dumps(results, indent=2))
 
 

@@ -11,19 +11,26 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["decode_log", "metrics_entry", "log_labels"]
+__all__ = ["decode_log", "metrics_entry", "log_labels", "shared_database"]
 
 _DATABASES: dict[tuple, Any] = {}
 
 
-def _database(dbc: Sequence[Path]):
-    """The database of these DBC files, loaded once per process."""
+def shared_database(dbc: Sequence[Path] = ()):
+    """The database of the project DBC and these DBC files, loaded once per process.
+
+    One object for every log a process decodes: a fresh one per log costs its load, and
+    caches keyed by its message layouts (the decoder's) would grow with every log.
+    """
     from gtrac_id.can.dbc import load_database
 
     key = tuple(str(p) for p in dbc)
     if key not in _DATABASES:
         _DATABASES[key] = load_database(dbc)
     return _DATABASES[key]
+
+
+_database = shared_database
 
 
 def _at(base: str | None, path: Any) -> Any:

@@ -7,10 +7,10 @@ and wherever it runs::
     summaries = map_logs(decode_one, logs, jobs=4)                   # 4 local processes
     summaries = map_logs(decode_one, logs, scheduler="dask://sched:8786")   # a cluster
 
-* One task per log: a log is the natural unit (it streams in bounded memory, see
-  README 'Speed and memory'), and a few milliseconds of scheduling per task are nothing
-  beside a decode of tenths of seconds or more.  The largest logs are handed out first,
-  so that the last worker to finish is not one that started a big log last.
+* A log is the unit of work (it streams in bounded memory, see README 'Speed and
+  memory'): one task per log on the local pool, whose cost per task is a millisecond
+  or so; on Dask, small logs share a task (below).  The largest logs are handed out
+  first, so that the last worker to finish is not one that started a big log last.
 * Results come back in the order of ``paths``, whatever order the workers finish in,
   so the outputs of a run do not depend on where or how parallel it ran.
 * Locally (``jobs`` > 1) the work runs on a :class:`concurrent.futures.ProcessPoolExecutor`
@@ -19,8 +19,13 @@ and wherever it runs::
   of ``jobs`` workers each streaming one log.  With ``jobs=1``, or one log, it runs here
   in this process, with no pool at all.
 * On Dask (``scheduler``), the same function runs on a ``dask.distributed`` cluster
-  (:class:`distributed.Client`), one task per log.  The workers must see the logs (and
-  the output and cache folders) under the same paths, as for any Dask file input.
+  (:class:`distributed.Client`).  A task is one log, or several small ones: logs are
+  grouped, largest first, into tasks of about :data:`TASK_BYTES` (64 MiB of log) and at
+  least four tasks per worker where the logs allow, since Dask's own cost per task
+  (tens of milliseconds measured on a busy 2-core machine, more across a network) is
+  most of the work of a few-minute log.  Each log still gets its own result or error.
+  The workers must see the logs (and the output and cache folders) under the same
+  paths, as for any Dask file input.
 * A failure of one log is raised as the :class:`~gtrac_id.errors.GtracError` its work
   raised (same class, message and file), also from another process; any other exception
   becomes a :class:`LogTaskError` naming the log, with the worker's traceback kept as its
@@ -49,6 +54,7 @@ from gtrac_id.errors import GtracError, UsageError
 
 __all__ = [
     "LOCAL_DASK",
+    "TASK_BYTES",
     "Runner",
     "LogTaskError",
     "LogFailure",
@@ -61,6 +67,9 @@ __all__ = [
 
 #: The ``--dask`` / ``scheduler="dask"`` value: a LocalCluster started for the run.
 LOCAL_DASK = "dask"
+#: Bytes of log per Dask task (several small logs share one; see :func:`map_logs`):
+#: a second or so of work, beside Dask's tens of milliseconds per task on a busy machine.
+TASK_BYTES = 64 << 20
 _ADDRESS_SCHEMES = ("tcp://", "tls://", "ucx://", "inproc://", "ws://", "wss://")
 
 
@@ -295,6 +304,30 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
     return _finish(results, failures, paths, keep_going)
 
 
+def _batches(order: list[int], sizes: list[int], workers: int, task_bytes: int) -> list[list[int]]:
+    """The logs (indices, largest first) grouped into Dask tasks of about ``task_bytes``
+    of log each, and at least four tasks per worker where the logs allow (so that the
+    last tasks still spread): a task of one small log would be mostly Dask's overhead."""
+    target = min(task_bytes, sum(sizes) / (4 * max(workers, 1)))
+    out: list[list[int]] = []
+    current: list[int] = []
+    acc = 0
+    for i in order:
+        current.append(i)
+        acc += sizes[i]
+        if acc >= target:
+            out.append(current)
+            current, acc = [], 0
+    if current:
+        out.append(current)
+    return out
+
+
+def _call_batch(call: Callable[[Any], Any], items: list) -> list:
+    """One Dask task: ``call`` (which catches each log's exception) on each item."""
+    return [call(item) for item in items]
+
+
 def _dask(call: Callable, paths: Sequence[Any], order: list[int], scheduler: Any, jobs: int, sizes: list[int],
           progress: _Progress, keep_going: bool) -> list:
     distributed = _distributed()
@@ -303,21 +336,29 @@ def _dask(call: Callable, paths: Sequence[Any], order: list[int], scheduler: Any
     failures: dict[int, GtracError] = {}
     futures = []
     try:
-        futures = client.map(call, [paths[i] for i in order], pure=False)
-        index = {f.key: i for f, i in zip(futures, order)}
+        try:
+            workers = max(1, sum(client.nthreads().values()))
+        except Exception:  # noqa: BLE001 - an old or unusual scheduler: assume --jobs
+            workers = jobs
+        batches = _batches(order, sizes, workers, TASK_BYTES)
+        futures = client.map(partial(_call_batch, call), [[paths[i] for i in b] for b in batches], pure=False)
+        index = {f.key: b for f, b in zip(futures, batches)}
         for fut in distributed.as_completed(futures):
-            i = index[fut.key]
+            batch = index[fut.key]
             try:
-                value = fut.result()
+                values = fut.result()
             except Exception as exc:  # noqa: BLE001 - KilledWorker, lost connections
-                failures[i] = _died(exc, paths[i])
+                for i in batch:
+                    failures[i] = _died(exc, paths[i])
+                    progress.advance(sizes[i])
             else:
-                if isinstance(value, _Failed):
-                    failures[i] = _rebuild(value, paths[i])
-                else:
-                    results[i] = value
+                for i, value in zip(batch, values):
+                    if isinstance(value, _Failed):
+                        failures[i] = _rebuild(value, paths[i])
+                    else:
+                        results[i] = value
+                    progress.advance(sizes[i])
             fut.release()
-            progress.advance(sizes[i])
             if failures and not keep_going:
                 break
     finally:
@@ -356,7 +397,8 @@ def map_logs(func: Callable[[Any], Any], paths: Sequence[str | Path], *, jobs: i
     keep_going : bool
         Run every log even when some fail; a failed log's result is a :class:`LogFailure`.
         Otherwise the first failure (in the order of ``paths`` among those seen) is raised
-        once the logs already running are done, and the rest are not started.
+        once the logs already running are done (on Dask: the other logs of its task too),
+        and the rest are not started.
 
     Returns
     -------

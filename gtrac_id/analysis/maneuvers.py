@@ -42,6 +42,7 @@ __all__ = [
     "TEST_KINDS",
     "TestSegment",
     "command_stretches",
+    "profile_stretches",
     "settle_time",
     "whole_circle_window",
     "find_tests",
@@ -134,9 +135,15 @@ def command_stretches(
     -------
     list of (first, last) index pairs, inclusive, in time order.
     """
+    def fetch(part: slice) -> tuple[np.ndarray, list[np.ndarray]]:
+        return time_s[part], [v[part] for v in values]
+
+    return _runs(_block_changes(time_s.size, fetch, tolerances, max_gap_s, CommandProfile.BLOCK))
+
+
+def _changes(time_s: np.ndarray, values: list[np.ndarray], tolerances: list[float], max_gap_s: float) -> np.ndarray:
+    """Where a run starts (bool, shape (n,)): the first entry, a gap, or a change."""
     n = time_s.size
-    if n == 0:
-        return []
     change = np.zeros(n, bool)
     change[0] = True
     if n > 1:
@@ -147,9 +154,46 @@ def command_stretches(
             with np.errstate(invalid="ignore"):
                 diff = np.abs(a - b) > tol
             change[1:] |= (nan_a != nan_b) | (diff & ~nan_a & ~nan_b)
+    return change
+
+
+def _block_changes(n: int, fetch, tolerances: list[float], max_gap_s: float, block: int) -> np.ndarray:
+    """:func:`_changes` of n entries, ``fetch(slice)`` giving their times and values,
+    computed ``block`` entries at a time: each entry's change depends on it and the one
+    before only, so the mask is the same, with transients of a block and not of a log."""
+    parts = []
+    for start in range(0, n, block):
+        lo = max(start - 1, 0)  # one entry before the block: its first entry's change
+        t, values = fetch(slice(lo, min(start + block, n)))
+        ch = _changes(t, values, tolerances, max_gap_s)
+        parts.append(ch if lo == start else ch[1:])
+    return np.concatenate(parts) if parts else np.zeros(0, bool)
+
+
+def _runs(change: np.ndarray) -> list[tuple[int, int]]:
+    if change.size == 0:
+        return []
     starts = np.flatnonzero(change)
-    ends = np.append(starts[1:] - 1, n - 1)
+    ends = np.append(starts[1:] - 1, change.size - 1)
     return list(zip(starts.tolist(), ends.tolist()))
+
+
+def profile_stretches(prof: CommandProfile, channels: list[str], tolerances: list[float],
+                      max_gap_s: float = _MAX_COMMAND_GAP_S) -> list[tuple[int, int]]:
+    """:func:`command_stretches` of held channels of a profile, block by block.
+
+    The same runs as ``command_stretches(prof.time_s, [getattr(prof, c) ...], ...)``
+    (each entry's change depends on it and the one before only), without the whole
+    held channels: a long log's profile costs its time line and a bool per entry.
+
+    Returns
+    -------
+    list of (first, last) index pairs into ``prof.time_s``, inclusive, in time order.
+    """
+    def fetch(part: slice) -> tuple[np.ndarray, list[np.ndarray]]:
+        return prof.time_s[part], [prof.held(c, part) for c in channels]
+
+    return _runs(_block_changes(len(prof), fetch, tolerances, max_gap_s, prof.BLOCK))
 
 
 def ground_speed(data: LogData) -> tuple[np.ndarray, np.ndarray, str | None]:
@@ -170,6 +214,19 @@ def ground_speed(data: LogData) -> tuple[np.ndarray, np.ndarray, str | None]:
     return np.empty(0), np.empty(0), None
 
 
+def _derived(data: LogData, key: str, make) -> tuple:
+    """``make(data)`` once per log: every test found reads the same whole-log series
+    (a long log holds hundreds), so it is kept, read-only, in ``data.derived``."""
+    hit = data.derived.get(key)
+    if hit is None:
+        hit = make(data)
+        for a in hit:
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
+        data.derived[key] = hit
+    return hit
+
+
 def heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
     """Heading (127250) unwrapped, compass degrees (clockwise); else the yaw rate integrated.
 
@@ -177,7 +234,12 @@ def heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
     -------
     time_s, heading_deg : ndarray, shape (k,)
         Continuous (no 360 deg jumps); from the yaw rate, only its changes are meaningful.
+        Read-only (computed once per log).
     """
+    return _derived(data, "heading_unwrapped", _heading_unwrapped)
+
+
+def _heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
     t, h = data.signal(127250, "heading_deg")
     if t.size >= 2:
         return t, np.unwrap(h, period=360.0)
@@ -187,6 +249,12 @@ def heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
         steps = -0.5 * (r[1:] + r[:-1]) * np.diff(t)
         return t, np.concatenate([[0.0], np.cumsum(steps)])
     return np.empty(0), np.empty(0)
+
+
+def _between(t: np.ndarray, t0: float, t1: float) -> slice:
+    """The samples with t0 <= t <= t1 of sorted times t (the slice the mask
+    ``(t >= t0) & (t <= t1)`` selects, found in log time rather than linear)."""
+    return slice(int(np.searchsorted(t, t0, side="left")), int(np.searchsorted(t, t1, side="right")))
 
 
 def _moving_mean(t: np.ndarray, v: np.ndarray, width_s: float) -> np.ndarray:
@@ -223,7 +291,7 @@ def settle_time(data: LogData, t0: float, t1: float) -> float:
     ref_from = t0 + 0.6 * (t1 - t0)
     settled = t0
     for t, v, abs_tol, rel_tol in signals:
-        sel = (t >= t0) & (t <= t1)
+        sel = _between(t, t0, t1)
         t, v = t[sel], v[sel]
         if t.size < 10:
             continue
@@ -283,8 +351,8 @@ def _turn_name(front: float, rear: float) -> str:
 
 def _mean_in(data: LogData, pgn: int, name: str, w: tuple[float, float]) -> float | None:
     t, v = data.signal(pgn, name)
-    sel = (t >= w[0]) & (t <= w[1])
-    return float(v[sel].mean()) if sel.any() else None
+    sel = _between(t, w[0], w[1])
+    return float(v[sel].mean()) if sel.stop > sel.start else None
 
 
 def _saturated(cmd: float, measured: float | None) -> bool:
@@ -298,15 +366,15 @@ def _turn_tests(data: LogData, prof: CommandProfile) -> list[TestSegment]:
     if not prof.has_steer:
         return out
     vt, vv, _ = ground_speed(data)
-    runs = command_stretches(
-        prof.time_s,
-        [prof.front_deg, prof.rear_deg, prof.speed_mps, prof.command_status],
+    runs = profile_stretches(
+        prof,
+        ["front_deg", "rear_deg", "speed_mps", "command_status"],
         [_ANGLE_TOL_DEG, _ANGLE_TOL_DEG, _SPEED_TOL_MPS, 0.5],
     )
     for i0, i1 in runs:
         t0, t1 = float(prof.time_s[i0]), float(prof.time_s[i1])
-        front, rear = float(prof.front_deg[i0]), float(prof.rear_deg[i0])
-        speed, status = float(prof.speed_mps[i0]), float(prof.command_status[i0])
+        front, rear = prof.held("front_deg", i0), prof.held("rear_deg", i0)
+        speed, status = prof.held("speed_mps", i0), prof.held("command_status", i0)
         if t1 - t0 < _MIN_TURN_STRETCH_S or not (np.isfinite(front) and np.isfinite(rear)):
             continue
         if max(abs(front), abs(rear)) < _STEERED_DEG or status == 0.0:
@@ -361,6 +429,7 @@ def _acceleration_tests(data: LogData, prof: CommandProfile) -> list[TestSegment
         return out
     runs = command_stretches(t, [v], [_SPEED_TOL_MPS])
     vt, vv, _ = ground_speed(data)
+    steered = prof.has_steer
     for j, (i0, i1) in enumerate(runs):
         target = float(v[i0])
         if not np.isfinite(target) or abs(target) < _MIN_STEP_TARGET_MPS:
@@ -391,8 +460,8 @@ def _acceleration_tests(data: LogData, prof: CommandProfile) -> list[TestSegment
                 name="acceleration",
                 window_s=(start, drop),
                 span_s=(start, drop),
-                front_cmd_deg=float(prof.front_deg[np.searchsorted(prof.time_s, start)]) if prof.has_steer else None,
-                rear_cmd_deg=float(prof.rear_deg[np.searchsorted(prof.time_s, start)]) if prof.has_steer else None,
+                front_cmd_deg=prof.held("front_deg", int(np.searchsorted(prof.time_s, start))) if steered else None,
+                rear_cmd_deg=prof.held("rear_deg", int(np.searchsorted(prof.time_s, start))) if steered else None,
                 speed_cmd_mps=target,
             )
         )

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import base64
 import datetime as _dt
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -53,9 +54,22 @@ def build_document(coll: Collection, inputs: Sequence[str], params: Any = None,
                             "not recorded on the tractor.", "warning"))
     header = Table(["input", "value"], input_rows(coll, list(inputs), params), id="inputs",
                    numeric=[False, False])
-    created = created or _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z").strip()
+    created = created or _created()
     return Document(title=REPORT_TITLE, subtitle=f"Real tractor against its twin, made {created}.",
                     header=header, banners=banners, sections=[s for s in sections if s is not None], created=created)
+
+
+def _created() -> str:
+    """Now, local time; or ``SOURCE_DATE_EPOCH`` (UTC), the reproducible-builds convention,
+    so that a nightly run over unchanged logs writes the very same HTML."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if epoch:
+        try:
+            when = _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc)
+        except (ValueError, OverflowError, OSError):
+            raise UsageError(f"SOURCE_DATE_EPOCH={epoch!r}: expected whole seconds since 1970") from None
+        return when.strftime("%Y-%m-%d %H:%M UTC")
+    return _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z").strip()
 
 
 def _figures(doc: Document) -> list:

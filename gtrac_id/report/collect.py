@@ -13,7 +13,10 @@ the same manifest name).  A real log left without a twin gets one simulated on t
 when a params file is given: the model replays the log's commands from the state it
 starts in, on its time base (:func:`gtrac_id.simulation.write_replay_log`, what
 ``gtrac-id simulate --replay`` does), and the twin inherits the real log's manifest
-entry (test, kind, window) with the kind set to ``twin``.
+entry (test, kind, window) with the kind set to ``twin``.  Like the reading, the
+replays run through the runner (``--jobs``, Dask), one task per real log, with the
+same results in the same order as one after another.  On a cluster each worker writes
+the twins it simulates under the report's work folder path on its own machine.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from gtrac_id.analysis.logdata import LogData, read_log_data
 from gtrac_id.analysis.metrics import expand_log_args, log_metrics
 from gtrac_id.errors import GtracError, UsageError
 from gtrac_id.manifest import Manifest, ManifestEntry, find_manifest, load_manifest
+from gtrac_id.parallel import LogFailure
 from gtrac_id.report.tolerances import Check, comparison_checks
 
 __all__ = ["LogRecord", "Pair", "Collection", "TEST_ORDER", "decode_summary", "collect"]
@@ -137,6 +141,10 @@ def _pairs_by_test(a: dict, b: dict) -> bool:
 def _measure(path: str, kind: str | None, man: Manifest | None, params: Any, database: Any,
              simulated_from: str | None = None, cache: Any = None) -> LogRecord:
     # ``cache``: a gtrac_id.cache.DecodeCache that holds (or keeps) both decodes of the log.
+    if database is None:
+        from gtrac_id.batch import shared_database
+
+        database = shared_database()  # once per process (a pool's or Dask's worker)
     data = read_log_data(path) if cache is None else cache.log_data(path)
     entry = log_metrics(path, manifest=man, params=params, data=data)
     m_entry = man.entry_for(path) if man is not None else None
@@ -145,21 +153,31 @@ def _measure(path: str, kind: str | None, man: Manifest | None, params: Any, dat
                      summary=summary, simulated_from=simulated_from, manifest_entry=m_entry)
 
 
-def _simulate_twin(real: LogRecord, pf: Any, workdir: Path, man: Manifest | None, database: Any,
-                   index: int) -> tuple[LogRecord, Manifest | None]:
-    """The twin of ``real`` simulated from the params file by replaying its commands."""
+def _simulate_twin(item: tuple[str, int, ManifestEntry | None], *, pf: Any, workdir: Path,
+                   man: Manifest | None) -> LogRecord | str:
+    """The twin of a real log simulated from the params file by replaying its commands.
+
+    ``item`` is (real log, index, its manifest entry); the work of one log, run by a
+    :class:`~gtrac_id.parallel.Runner` (another process, or a Dask worker: ``workdir``
+    is created where it runs).  Returns the twin's record, or why there is none (a
+    GtracError of the replay, one line).
+    """
     from gtrac_id.simulation import write_replay_log
 
-    out = workdir / f"{index:03d}_{Path(real.path).name.split('.')[0]}.twin.blf"
-    write_replay_log(out, real.path, pf.params, model=pf.model or "dynamic-linear", transmission=pf.transmission)
-    base = real.manifest_entry
-    twin_entry = (dataclasses.replace(base, log=out, kind="twin") if base is not None
-                  else ManifestEntry(log=out, kind="twin"))
-    if man is not None:
-        man = dataclasses.replace(man, entries=man.entries + (twin_entry,))
-    else:
-        man = Manifest(path=workdir / "manifest.yaml", entries=(twin_entry,))
-    return _measure(str(out), "twin", man, pf.params, database, simulated_from=real.path), man
+    real_path, index, base = item
+    out = Path(workdir) / f"{index:03d}_{Path(real_path).name.split('.')[0]}.twin.blf"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_replay_log(out, real_path, pf.params, model=pf.model or "dynamic-linear", transmission=pf.transmission)
+        twin_entry = (dataclasses.replace(base, log=out, kind="twin") if base is not None
+                      else ManifestEntry(log=out, kind="twin"))
+        if man is not None:
+            man = dataclasses.replace(man, entries=man.entries + (twin_entry,))
+        else:
+            man = Manifest(path=Path(workdir) / "manifest.yaml", entries=(twin_entry,))
+        return _measure(str(out), "twin", man, pf.params, None, simulated_from=real_path)
+    except GtracError as exc:
+        return f"no twin simulated: {exc}"
 
 
 def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, manifest: Any = None,
@@ -230,12 +248,22 @@ def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, ma
     if lonely and pf is not None:
         if workdir is None:
             raise UsageError("simulated twins need a work folder")
-        for i, p in enumerate(tqdm(lonely, unit="log", desc="simulating twins", disable=not show, file=sys.stderr)):
-            try:
-                p.twin, _ = _simulate_twin(p.real, pf, workdir, man, database, i)
-            except GtracError as exc:
-                p.note = f"no twin simulated: {exc}"
+        from functools import partial
+
+        task = partial(_simulate_twin, pf=pf, workdir=workdir, man=man)
+        items = [(p.real.path, i, p.real.manifest_entry) for i, p in enumerate(lonely)]
+        if runner is None:
+            twins_made = [task(it) for it in tqdm(items, unit="log", desc="simulating twins", disable=not show,
+                                                  file=sys.stderr)]
+        else:  # each twin is a replay of seconds: in parallel like the reading
+            twins_made = runner.map(task, items, desc="simulating twins")
+        for p, made in zip(lonely, twins_made):
+            if isinstance(made, LogFailure):  # --keep-going: a bug of one replay
+                made = f"no twin simulated: {made.error}"
+            if isinstance(made, str):
+                p.note = made
                 continue
+            p.twin = made
             records.append(p.twin)
     for p in pairs:
         if p.twin is None:
