@@ -1,6 +1,6 @@
 """Decode speed and memory against python-can + cantools, measured in the same run.
 
-    python benchmarks/decode.py [--frames 1000000] [--repeats 3] [--memory] [--workdir DIR]
+    python benchmarks/decode.py [--frames 1000000] [--repeats 3] [--memory] [--numpy] [--workdir DIR]
 
 1. Makes a candump log of ``--frames`` frames of the G-trac bus (every message of
    can-interface.md at its period, EC1 by BAM, 129029 as fast packets, address claims)
@@ -8,10 +8,13 @@
 2. Baseline: ``benchmarks/baseline_decode.py`` (python-can ``LogReader`` plus cantools
    ``decode_message`` of every frame whose PGN is in the DBC) in a virtual environment
    with only python-can and cantools, made here on first use.
-3. The project: ``gtrac-id decode BIG --rate native -o OUT.parquet``, the whole process.
+3. The project: ``gtrac-id decode BIG --rate native -o OUT.parquet``, the whole process,
+   with the compiled kernels when they are built (``gtrac_id.kernels.HAVE_EXTENSION``);
+   ``--numpy`` also times it with ``GTRAC_ID_NO_EXTENSION=1`` (the numpy kernels).
 
 Each is run as a fresh process, alternating, best of ``--repeats``; the ratio is
 printed.  ``--memory`` also decodes a log four times as long and compares peak RSS.
+The figures depend on the machine's load: take them on a quiet machine (``uptime``).
 """
 
 from __future__ import annotations
@@ -35,10 +38,10 @@ DBC = REPO / "dbc" / "gtrac_isobus.dbc"
 CHILD_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
-def run_timed(cmd: list[str]) -> tuple[float, int, str]:
+def run_timed(cmd: list[str], env: dict | None = None) -> tuple[float, int, str]:
     """Run a command; return (wall seconds, peak RSS in kB, stdout)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=CHILD_ENV)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env or CHILD_ENV)
     out = proc.stdout.read()
     err = proc.stderr.read()
     _, status, usage = os.wait4(proc.pid, 0)
@@ -109,11 +112,21 @@ def project_cmd(log: Path, out: Path) -> list[str]:
     return [sys.executable, str(REPO / "cli.py"), "decode", str(log), "--rate", "native", "-o", str(out), "-q"]
 
 
-def compare(label: str, log: Path, base_py: Path, workdir: Path, repeats: int) -> dict:
+NUMPY_ENV = dict(CHILD_ENV, GTRAC_ID_NO_EXTENSION="1")
+
+
+def extension_built() -> bool:
+    """Whether the project's compiled kernels are built (as the decode process sees it)."""
+    out = subprocess.run([sys.executable, "-c", "import gtrac_id.kernels as k; print(k.HAVE_EXTENSION)"],
+                         capture_output=True, text=True, env=CHILD_ENV, cwd=str(REPO))
+    return out.stdout.strip() == "True"
+
+
+def compare(label: str, log: Path, base_py: Path, workdir: Path, repeats: int, numpy_too: bool = False) -> dict:
     out = workdir / f"{log.stem}_{log.suffix[1:]}.parquet"
     base_cmd = [str(base_py), str(HERE / "baseline_decode.py"), str(log), str(DBC)]
     proj = project_cmd(log, out)
-    base_t, proj_t = [], []
+    base_t, proj_t, numpy_t = [], [], []
     base_info = None
     run_timed(proj)  # warm-up: page cache, bytecode cache, DBC cache
     run_timed(base_cmd)
@@ -123,6 +136,9 @@ def compare(label: str, log: Path, base_py: Path, workdir: Path, repeats: int) -
         base_info = json.loads(o)
         t, _, _ = run_timed(proj)
         proj_t.append(t)
+        if numpy_too:
+            t, _, _ = run_timed(proj, NUMPY_ENV)
+            numpy_t.append(t)
     import pyarrow.parquet as pq
 
     rows = pq.ParquetFile(out).metadata.num_rows
@@ -134,9 +150,13 @@ def compare(label: str, log: Path, base_py: Path, workdir: Path, repeats: int) -
         "ratio": min(base_t) / min(proj_t),
         "output_rows": rows,
         "baseline_decoded": base_info["decoded"],
+        "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
     print(f"{label}: baseline {res['baseline_s']:.2f} s, gtrac-id {res['project_s']:.3f} s -> {res['ratio']:.1f}x "
           f"({res['frames']} frames, {rows} rows)")
+    if numpy_t:
+        res["project_numpy_kernels_s"] = min(numpy_t)
+        print(f"{label}: gtrac-id with the numpy kernels {min(numpy_t):.3f} s -> {min(base_t) / min(numpy_t):.1f}x")
     return res
 
 
@@ -145,13 +165,18 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--memory", action="store_true", help="also compare peak RSS of 1x and 4x the frames")
+    ap.add_argument("--numpy", action="store_true", help="also time the project with GTRAC_ID_NO_EXTENSION=1")
     ap.add_argument("--workdir", type=Path, default=HERE / "out")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     log, blf = make_logs(args.workdir, args.frames)
     base_py = baseline_python(args.workdir)
-    results = [compare("candump", log, base_py, args.workdir, args.repeats),
-               compare("blf", blf, base_py, args.workdir, args.repeats)]
+    built = extension_built()
+    print(f"compiled kernels: {'built' if built else 'NOT built (numpy kernels)'}")
+    results = [compare("candump", log, base_py, args.workdir, args.repeats, args.numpy),
+               compare("blf", blf, base_py, args.workdir, args.repeats, args.numpy)]
+    for r in results:
+        r["extension"] = built
     if args.memory:
         log4, _ = make_logs(args.workdir, 4 * args.frames)
         rss = {}

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gtrac_id import kernels
 from gtrac_id.channels import CANONICAL_CHANNELS
 
 __all__ = [
@@ -98,7 +99,7 @@ class ChannelRows:
     source_address: np.ndarray
     matrix: np.ndarray
     carried: frozenset
-    buffer: np.ndarray | None = None  # the pool buffer behind ``matrix``, if any
+    buffer: object | None = None  # the pool buffer behind ``matrix``, if any
 
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
@@ -157,21 +158,37 @@ class RowParts:
         carried = np.zeros(self.n_frames, bool)
         for p in self.parts:
             carried[p[3]] = True
-        rank = np.cumsum(carried) - 1
+        rank = np.cumsum(carried, dtype=np.int64) - 1
         total = int(rank[-1]) + 1
         time_s = np.empty(total)
         pgn = np.empty(total, np.uint32)
         sa = np.empty(total, np.uint8)
         matrix, buffer = self.pool.take(total)
+        ext = kernels.extension()
+        # the (channels x stride) C-contiguous array behind ``matrix``
+        full = matrix if buffer is None else buffer.flat
+        stride = matrix.strides[0] // matrix.itemsize
         names = set()
         for t, p, s, fi, chans in self.parts:
-            rows = rank[fi]
-            time_s[rows] = t
-            pgn[rows] = p
-            sa[rows] = s
-            for name, v in chans.items():
-                matrix[CHANNEL_INDEX[name], rows] = v
-                names.add(name)
+            cis = [CHANNEL_INDEX[name] for name in chans]
+            names.update(chans)
+            if ext is not None:
+                # one pass per message, GIL released (the decode goes on meanwhile)
+                fi = np.ascontiguousarray(fi, np.int64)
+                ext.scatter_part(rank, fi, np.ascontiguousarray(t, np.float64), int(p),
+                                 np.ascontiguousarray(s, np.uint8), time_s, pgn, sa, full, stride,
+                                 np.array(cis, np.int64),
+                                 tuple(np.ascontiguousarray(v, np.float64) for v in chans.values()))
+                rows = None
+            else:
+                rows = rank[fi]
+                time_s[rows] = t
+                pgn[rows] = p
+                sa[rows] = s
+                for ci, v in zip(cis, chans.values()):
+                    matrix[ci, rows] = v
+            if buffer is not None:
+                buffer.dirty.append((cis, rank[fi] if rows is None else rows))
         return ChannelRows(time_s, pgn, sa, matrix, frozenset(names), buffer)
 
 
@@ -263,7 +280,15 @@ def epoch_ns(time_s: np.ndarray) -> np.ndarray:
     ndarray of int64, shape (n,)
         Nanoseconds since 1970-01-01 UTC, multiples of 1000.
     """
-    t = np.asarray(time_s, np.float64)
+    t = np.ascontiguousarray(time_s, np.float64)
+    ext = kernels.extension()
+    if ext is not None and t.ndim == 1:
+        out = np.empty(t.shape[0], np.int64)
+        try:
+            ext.epoch_ns(t, out)  # one pass, GIL released (the writer thread's time column)
+            return out
+        except ValueError:
+            pass  # a time that is not finite or beyond 2262: numpy's result, as without the extension
     whole = np.floor(t)
     return whole.astype(np.int64) * 1_000_000_000 + np.rint((t - whole) * 1e6).astype(np.int64) * 1000
 
@@ -383,15 +408,49 @@ def parquet_table(table, epoch: bool):
 def parquet_writer_options(schema) -> dict:
     """Encodings of decoded parquet files, for ``pyarrow.parquet.ParquetWriter``.
 
-    Dictionary pages only for the message columns (the float channels rarely repeat), and
+    Dictionary pages only for the message columns (the float channels rarely repeat:
+    dictionary pages for all of them cost 3x the write and 25 % more bytes), and
     ``time`` delta-encoded: its int64 nanoseconds grow by a few milliseconds a row, which
     LZ4 alone leaves at 8 bytes (+40 % file size, measured) and delta packing at about 1
     (+1.5 %), at no measurable cost in time.
     """
     opts: dict = {"use_dictionary": [n for n in ("pgn", "source_address", "log") if n in schema.names]}
+    # Min/max statistics only for the time and message columns (what a reader filters
+    # row groups on): for the 25 NaN-rich channel columns they cost a fifth of the write
+    # (1M-frame decode: 0.165 s of CPU with all statistics, 0.134 s with these four).
+    opts["write_statistics"] = [n for n in ("time_s", "time", "pgn", "source_address", "log") if n in schema.names]
     if "time" in schema.names:
         opts["column_encoding"] = {"time": "DELTA_BINARY_PACKED"}
     return opts
+
+
+class _Slot:
+    """One reusable matrix buffer of a :class:`MatrixPool`: ``flat`` holds a
+    (channels x ``stride``) matrix, NaN except at the ``dirty`` entries (channel
+    indices, row indices) that the last chunk wrote."""
+
+    __slots__ = ("flat", "stride", "dirty", "filled")
+
+    def __init__(self, stride: int) -> None:
+        self.stride = stride
+        self.flat = np.empty(len(CANONICAL_CHANNELS) * stride)
+        self.filled = 0  # rows [0, filled) of every channel hold NaN (or dirty entries)
+        self.dirty: list[tuple[list[int], np.ndarray]] = []
+
+    def matrix(self, n: int) -> np.ndarray:
+        m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
+        if n > self.filled:  # first use of these rows: NaN (the headroom is touched only if used)
+            m[:, self.filled: n] = np.nan
+            self.filled = n
+        return m[:, :n]
+
+    def reset(self) -> None:
+        """Back to all NaN, by writing NaN only where the last chunk wrote values."""
+        m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
+        for cis, rows in self.dirty:
+            for ci in cis:
+                m[ci, rows] = np.nan
+        self.dirty.clear()
 
 
 class MatrixPool:
@@ -399,9 +458,10 @@ class MatrixPool:
 
     With ``slots=0`` every matrix is new (for callers that keep the rows).  With
     ``slots=k``, at most k buffers exist: :meth:`take` waits until one is given back with
-    :meth:`release` (the writer thread does so once a chunk is written).  Fresh memory is
-    what costs here (page faults cost more than the NaN fill), so two buffers that are
-    filled again and again beat a new one per chunk.
+    :meth:`release` (the writer thread does so once a chunk is written).  A buffer's
+    rows are filled with NaN once, when a chunk first uses them; on release only the
+    entries the chunk wrote are set back to NaN (about a tenth of the matrix on a G-trac bus: most rows carry a
+    few of the channels), which saves filling ~200 MB per million frames.
     """
 
     def __init__(self, slots: int = 0) -> None:
@@ -409,28 +469,27 @@ class MatrixPool:
         self._made = 0
         self._free: queue.Queue = queue.Queue()
 
-    def take(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
-        """A NaN-filled C-contiguous matrix of shape (len(CANONICAL_CHANNELS), n), and
-        the buffer to :meth:`release` when it is no longer used (None with slots=0)."""
+    def take(self, n: int) -> tuple[np.ndarray, _Slot | None]:
+        """A NaN-filled matrix of shape (len(CANONICAL_CHANNELS), n), each channel's row
+        contiguous, and the buffer to :meth:`release` when it is no longer used (None
+        with slots=0).  Whoever writes into the matrix records the entries in the
+        buffer's ``dirty`` list (:meth:`RowParts.build` does)."""
         rows = len(CANONICAL_CHANNELS)
         if self.slots == 0:
             return np.full((rows, n), np.nan), None
         if self._made < self.slots and self._free.empty():
-            flat = np.empty(rows * n)
+            slot = _Slot(n + n // 8 + 1)  # headroom: chunks differ a little in rows
             self._made += 1
         else:
-            flat = self._free.get()
-            if flat.size < rows * n:
-                flat = np.empty(rows * n)
-        # The first rows*n elements of the flat buffer, seen as (rows, n): each
-        # channel's row stays contiguous whatever n is.
-        out = flat[: rows * n].reshape(rows, n)
-        out.fill(np.nan)
-        return out, flat
+            slot = self._free.get()
+            if slot.stride < n:
+                slot = _Slot(n + n // 8 + 1)
+        return slot.matrix(n), slot
 
-    def release(self, buffer: np.ndarray | None) -> None:
-        """Give a buffer from :meth:`take` back for reuse."""
+    def release(self, buffer: _Slot | None) -> None:
+        """Give a buffer from :meth:`take` back for reuse (set back to NaN first)."""
         if buffer is not None:
+            buffer.reset()
             self._free.put(buffer)
 
 
@@ -471,6 +530,11 @@ class TableWriter:
         return pacsv.CSVWriter(self.path, schema)
 
     def _run(self) -> None:
+        try:  # the writer's imports while the main thread reads the first chunk
+            if self.kind == ".parquet":
+                import pyarrow.parquet  # noqa: F401
+        except BaseException as exc:  # handed to the caller in put() / close()
+            self._error = exc
         while True:
             item = self._queue.get()
             if item is None:

@@ -8,6 +8,8 @@ runs per frame.
   ``missing_rule``) or where the signal's bits lie beyond the row's payload length.
   The numbers equal cantools' ``decode_message(..., decode_choices=False,
   scaling=True)`` bit for bit wherever cantools can decode the frame.
+- :func:`gtrac_id.can.decode_rows.decode_message_at` gives the same numbers for chosen
+  rows of a chunk's payloads, through the compiled kernels when they are built.
 - :func:`encode_message` is the inverse: physical values to payload bytes, NaN (or a
   signal not given) to the 'not available' raw value, unused bits set to 1;
   :func:`encode_message_row` gives the same bytes for one row, in Python integers (a
@@ -277,11 +279,17 @@ def decode_message(layout: MessageLayout, data, length=None) -> dict[str, np.nda
         or where the signal extends beyond the row's payload.
     """
     data, length, n, w = _prepare(data, length)
-    spans = [s.bit_span() for s in layout.signals]
-    words = _Words(data, layout.signals)
+    return _decode_signals(layout.signals, data, length)
+
+
+def _decode_signals(signals, data: np.ndarray, length: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`decode_message` of some signals, on prepared payloads and lengths."""
+    n = data.shape[0]
+    words = _Words(data, signals)
     min_len = int(length.min()) if n else 0
     out: dict[str, np.ndarray] = {}
-    for sig, (_, last) in zip(layout.signals, spans):
+    for sig in signals:
+        last = sig.bit_span()[1]
         win = _window(sig, words.w)
         if win is not None and win[1] == 1 and not sig.is_float:
             # a field inside one byte: one gather through a 256-entry table that holds

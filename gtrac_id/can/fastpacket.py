@@ -442,9 +442,10 @@ def schedule(host: "Reassembler", f: TransportFrames, runs: list[Runs]) -> Itera
             in_run[R.member_positions()] = True
             for r in np.flatnonzero(R.check).tolist():
                 checks[int(R.head_pos[r])] = (R, r)
-        ev = np.flatnonzero(~in_run)
-        if checks:
-            ev = np.union1d(ev, np.fromiter(checks, np.int64, len(checks)))
+        keep = ~in_run
+        if checks:  # the union, sorted (a mask: np.union1d would import numpy.ma, 15-40 ms)
+            keep[np.fromiter(checks, np.int64, len(checks))] = True
+        ev = np.flatnonzero(keep)
         if host.timeouts is not None:
             pmax = np.fmax.accumulate(f.t)
     else:

@@ -17,7 +17,8 @@ import numpy as np
 
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import Database, MessageLayout
-from gtrac_id.can.decode import decode_message, decode_reference_stations
+from gtrac_id.can.decode import decode_reference_stations
+from gtrac_id.can.decode_rows import decode_message_at
 from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FrameChunk
 from gtrac_id.can.health import CHECKSUM_PGNS, COUNTER_PGNS, HealthTracker, gtrac_checksum
 from gtrac_id.can.nodes import NodeTable
@@ -149,10 +150,8 @@ class LogDecoder:
             cuts = np.flatnonzero(np.diff(k)) + 1
             for group in np.split(idx, cuts):
                 layout = self._layouts[int(code[group[0]])]
-                data = chunk.data[group]
-                out.append(
-                    self._samples(layout, chunk.timestamp_s[group], src[group], data, chunk.dlc[group], group)
-                )
+                out.append(self._samples(layout, chunk.timestamp_s[group], src[group], chunk.data, chunk.dlc,
+                                         group, group))
         out.extend(self._long_samples(long_msgs))
         out.sort(key=lambda m: m.pgn)
         return out
@@ -164,13 +163,18 @@ class LogDecoder:
         sa: np.ndarray,
         data: np.ndarray,
         length: np.ndarray,
+        rows: np.ndarray,
         frame_index: np.ndarray,
     ) -> MessageSamples:
-        signals = decode_message(layout, data, length)
+        """The samples of one message: rows ``rows`` of ``data`` (payloads) and ``length``."""
+        signals = decode_message_at(layout, data, rows, length)
         ms = MessageSamples(layout, t, sa.astype(np.uint8), signals, np.asarray(frame_index, np.int64))
-        self._track(ms, data)
+        needs_payload = layout.pgn == j1939.PGN_ADDRESS_CLAIMED or (
+            layout.pgn in CHECKSUM_PGNS and "Checksum" in signals)
+        payload = data[rows] if needs_payload else None
+        self._track(ms, payload)
         if layout.pgn == j1939.PGN_ADDRESS_CLAIMED:
-            self.nodes.update(t, sa, data)
+            self.nodes.update(t, sa, payload)
         return ms
 
     def _long_samples(self, long_msgs) -> list[MessageSamples]:
@@ -178,7 +182,7 @@ class LogDecoder:
         if long_msgs is None or len(long_msgs) == 0:
             return out
         pgns = np.asarray(long_msgs.pgn)
-        for p in np.unique(pgns):
+        for p in sorted(set(pgns.tolist())):
             layout = self.database.messages_by_pgn.get(int(p))
             sel = np.flatnonzero(pgns == p)
             if layout is None:
@@ -193,17 +197,20 @@ class LogDecoder:
                 lengths[row] = len(b)
             t = np.asarray(long_msgs.timestamp_s)[sel]
             sa = np.asarray(long_msgs.source)[sel]
-            ms = self._samples(layout, t, sa, data, lengths, np.asarray(long_msgs.frame_index)[sel])
+            ms = self._samples(layout, t, sa, data, lengths, np.arange(sel.size),
+                               np.asarray(long_msgs.frame_index)[sel])
             if layout.pgn == 129029:
                 ms.extra["reference_stations"] = decode_reference_stations(payloads)
             out.append(ms)
         return out
 
-    def _track(self, ms: MessageSamples, data: np.ndarray) -> None:
-        """Feed the bus-health figures of one message's samples, per source address."""
+    def _track(self, ms: MessageSamples, data: np.ndarray | None) -> None:
+        """Feed the bus-health figures of one message's samples, per source address
+        (``data``: the samples' payloads, needed only for checksummed messages)."""
         sas = ms.source_address
         one_source = sas.size == 0 or sas.min() == sas.max()
-        for sa in (sas[:1] if one_source else np.unique(sas)):
+        # the sources present, sorted (bincount of uint8: cheaper than np.unique)
+        for sa in (sas[:1] if one_source else np.flatnonzero(np.bincount(sas, minlength=256))):
             sel = slice(None) if one_source else sas == sa
             h = self.health.stream(ms.layout.name, ms.pgn, int(sa))
             counter = ms.signals.get("Counter") if ms.pgn in COUNTER_PGNS else None

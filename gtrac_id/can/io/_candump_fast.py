@@ -28,7 +28,8 @@ import numpy as np
 
 from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED
 
-__all__ = ["RunBuffers", "parse_run", "parse_lines", "name_channels", "iface_word", "SUB"]
+__all__ = ["RunBuffers", "parse_run", "parse_lines", "name_channels", "iface_word", "SUB",
+           "CLineScratch", "c_lines"]
 
 _U = np.uint64
 _CAN_ERR_FLAG = 0x20000000
@@ -463,3 +464,45 @@ def name_channels(words: np.ndarray, k: int, channels) -> np.ndarray:
         else:
             lut[j] = channels.get(name.decode("ascii"))
     return lut[inv.ravel()]
+
+
+# -- the compiled kernel (gtrac_id.kernels) ------------------------------------
+
+class CLineScratch:
+    """Per-call outputs of the compiled kernel: refused lines and rows of other buses."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.slow_row = np.empty(n, np.int64)
+        self.slow_start = np.empty(n, np.int64)
+        self.slow_len = np.empty(n, np.int64)
+        self.other_row = np.empty(n, np.int64)
+        self.other_word = np.empty(n, np.uint64)
+
+
+def c_lines(ext, arr: np.ndarray, p: int, end: int, template: tuple[int, bytes], f0: int,
+            cap: int, out, scratch: CLineScratch, own: int, channels
+            ) -> tuple[int, int, dict[int, bytes]]:
+    """Lines of bytes [p, end) of ``arr`` into rows [f0, cap) of the chunk buffers
+    ``out`` (ts, ids, flags, dlc, chan, data8, fast), by ``ext.candump_lines``.
+
+    Returns ``(p, f1, slow)``: the position after the last line parsed, the row after
+    it, and the lines the kernel refused (row -> bytes without the terminator) for the
+    per-line parser.  ``cap - f0`` must not exceed ``scratch.n``.
+    """
+    k, name = template
+    ts, ids, flags, dlc, chan, data8, fast = out
+    sc = scratch
+    p, f1, n_slow, n_other = ext.candump_lines(
+        arr, p, end, k, name, f0, cap, ts, ids, flags, dlc, data8, fast.view(np.uint8),
+        sc.slow_row, sc.slow_start, sc.slow_len, sc.other_row, sc.other_word)
+    chan[f0:f1] = own
+    if n_other:
+        # the kernel accepts only names of bytes 33..126 other than ()#: never -2 here
+        chan[sc.other_row[:n_other]] = name_channels(sc.other_word[:n_other], k, channels)
+    slow = {}
+    if n_slow:
+        for r, a, n in zip(sc.slow_row[:n_slow].tolist(), sc.slow_start[:n_slow].tolist(),
+                           sc.slow_len[:n_slow].tolist()):
+            slow[r] = arr[a: a + n].tobytes()
+    return p, f1, slow

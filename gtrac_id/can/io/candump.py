@@ -30,7 +30,8 @@ lies, line i at ``start + i * stride``, without searching for newlines, by the S
 kernels of :mod:`gtrac_id.can.io._candump_fast`.  A line that breaks a run (another
 width, a comment, garbage) is taken alone and the next run starts after it; only a
 block with many such lines is split at every newline and parsed as mixed lines.  Any
-line the vectorised paths do not accept goes through :func:`parse_line`.
+line the vectorised paths do not accept goes through :func:`parse_line`.  With the
+compiled kernels (:mod:`gtrac_id.kernels`) a block is one C pass, same rule and hand-over.
 """
 
 from __future__ import annotations
@@ -41,9 +42,12 @@ from typing import BinaryIO, Iterator
 
 import numpy as np
 
+from gtrac_id import kernels
 from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FLAG_FD, FLAG_REMOTE, FrameChunk
 from gtrac_id.can.io._candump_fast import (
+    CLineScratch,
     RunBuffers,
+    c_lines,
     iface_word,
     name_channels,
     parse_lines,
@@ -63,6 +67,7 @@ _PAD = 96  # zero bytes after a block so that fixed-width windows never run off 
 _MIN_RUN = 256  # a run starts only where this many lines have one width
 _MAX_ROWS = 1 << 20  # lines per chunk buffer, whatever chunk_frames asks
 _GATHER_RUN = 4096  # runs shorter than this are parsed together from gathered words
+_C_ROWS = 65536  # lines per call of the compiled kernel (its scratch arrays' size)
 
 
 def _release_pages(mm, start: int, end: int) -> int:
@@ -114,6 +119,7 @@ class _Reader:
         self.template: tuple[int, bytes] | None = None  # (iface length, iface bytes)
         self.stopped: str | None = None
         self.bufs: RunBuffers | None = None
+        self.scratch: CLineScratch | None = None
         self.line0 = 0  # lines before row 0 of the chunk buffers
         self._new_chunk()
 
@@ -260,6 +266,10 @@ class _Reader:
         """The lines of bytes [p, end) of ``arr`` (``buf``: the same bytes, for find)."""
         if self.template is None:
             self.template = self._find_template(arr, p, end)
+        ext = kernels.extension()
+        if self.template is not None and ext is not None:
+            yield from self._compiled(ext, arr, p, end, unterminated)
+            return
         if self.template is not None and not unterminated:
             while p < end:
                 if self.fill >= self.cap:
@@ -269,6 +279,22 @@ class _Reader:
                     break
         if p < end:
             yield from self._mixed(arr, p, end, unterminated)
+
+    def _compiled(self, ext, arr: np.ndarray, p: int, end: int,
+                  unterminated: bool) -> Iterator[FrameChunk]:
+        """Lines of bytes [p, end) by the compiled kernel; refused ones by parse_line."""
+        if self.scratch is None:
+            self.scratch = CLineScratch(_C_ROWS)
+        own = self.channels.get(self.template[1].decode("ascii"))
+        while p < end:
+            if self.fill >= self.cap:
+                yield self._flush()
+            f0 = self.fill
+            p, f1, slow = c_lines(ext, arr, p, end, self.template, f0, min(self.cap, f0 + _C_ROWS),
+                                  self.out, self.scratch, own, self.channels)
+            self._rows_done(f0, f1, slow)
+        if unterminated:
+            self._truncated(self.fill - 1)
 
     def _mixed(self, arr: np.ndarray, start: int, end: int,
                unterminated: bool) -> Iterator[FrameChunk]:
