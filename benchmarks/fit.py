@@ -61,6 +61,11 @@ SMALL = ("mass_kg", "yaw_inertia_kgm2", "cornering_stiffness_front_n_per_rad", "
          "steer_time_constant_front_s", "steer_rate_limit_front_deg_s", "rolling_resistance_coeff")
 
 
+#: The simulated tractor acts on each command from the 1 ms step after its message
+#: (gtrac_id.simulation.applied_commands): both methods are given that delay.
+COMMAND_DELAY_S = 0.0009
+
+
 def scenario(duration: float) -> Scenario:
     """Steering ramps and chirps at 2 m/s, a turn at 3 m/s, full throttle: ``duration`` s."""
     d = float(duration)
@@ -79,7 +84,7 @@ def make_problem(exp, names, start: Params, n_int_max: int | None = None) -> Sho
         n_int = min(n_int, n_int_max)
     names = tuple(n for n in PARAM_NAMES if n in names)
     return ShootingProblem([exp], [Segment(0, k0, n_int)], 2, ParamSpace(names, start.to_vector()),
-                           STAGE_CHANNELS["joint"] + STAGE_CHANNELS["steering"], M=M, delay_s=-0.017)
+                           STAGE_CHANNELS["joint"] + STAGE_CHANNELS["steering"], M=M, delay_s=COMMAND_DELAY_S)
 
 
 class SingleShooting:
@@ -140,7 +145,7 @@ def ms_fit(exp, names, start: Params):
     """This package's fit (steering stage, then the joint one) from ``start``."""
     from gtrac_id.ident import FitOptions, fit
 
-    r = fit([exp], FitOptions(free=tuple(names), initial=start, command_delay_s=-0.017, progress=False, tol=1e-8))
+    r = fit([exp], FitOptions(free=tuple(names), initial=start, command_delay_s=COMMAND_DELAY_S, progress=False, tol=1e-8))
     return {n: getattr(r.params, n) for n in names}, r
 
 

@@ -180,21 +180,25 @@ class _Progress:
     """One tqdm bar over the bytes of the logs, with ``done/total logs`` beside it."""
 
     def __init__(self, sizes: list[int], desc: str, show: bool) -> None:
-        from tqdm import tqdm
-
         self.total = len(sizes)
         self.done = 0
-        self.bar = tqdm(total=sum(sizes), unit="B", unit_scale=True, unit_divisor=1024, desc=desc,
-                        disable=not show, file=sys.stderr, dynamic_ncols=True)
-        self.bar.set_postfix_str(f"0/{self.total} logs", refresh=False)
+        self.bar = None
+        if show:  # tqdm is imported only for a bar that is shown (30-40 ms of a decode's start-up)
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=sum(sizes), unit="B", unit_scale=True, unit_divisor=1024, desc=desc,
+                            file=sys.stderr, dynamic_ncols=True)
+            self.bar.set_postfix_str(f"0/{self.total} logs", refresh=False)
 
     def advance(self, size: int) -> None:
         self.done += 1
-        self.bar.set_postfix_str(f"{self.done}/{self.total} logs", refresh=False)
-        self.bar.update(size)
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{self.done}/{self.total} logs", refresh=False)
+            self.bar.update(size)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def dask_address(scheduler: str) -> str | None:

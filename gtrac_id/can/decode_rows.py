@@ -20,6 +20,7 @@ __all__ = ["decode_message_at"]
 
 _PLAN_FIELDS = 12  # per signal, as gtrac_id/_kernels.c reads them
 _C_PLANS: dict[tuple[int, int], tuple] = {}
+_C_PLANS_MAX = 4096  # plans kept at most (a DBC has tens of messages, a few widths each)
 
 
 def _c_plan(layout: MessageLayout, width: int):
@@ -56,6 +57,10 @@ def _c_plan(layout: MessageLayout, width: int):
         names.append(sig.name)
     arr = np.array(rows, np.float64).reshape(-1, _PLAN_FIELDS)
     plan = (layout, arr, names, rest)
+    if len(_C_PLANS) >= _C_PLANS_MAX:
+        # every load_database() makes new layouts: a process that decodes log after log
+        # would otherwise keep every plan (and layout) it ever made
+        _C_PLANS.clear()
     _C_PLANS[key] = plan  # keyed by id, checked by identity: layouts are immutable
     return plan
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -30,7 +31,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, metavar="P.json", help="start values from a parameters file")
     p.add_argument("--validate", action="extend", nargs="+", default=[], metavar="PATH",
                    help="held-out logs: simulate them with the fitted parameters and report their RMSE")
-    p.add_argument("--threads", type=int, default=1, metavar="N", help="threads for the model evaluations (default 1)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="threads for the model evaluations (default: the cores; the result is the same)")
     p.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact", "limited-memory"),
                    help="IPOPT's Hessian: structured Gauss-Newton (default), CasADi's exact one, or L-BFGS")
     p.add_argument("--covariance", default="robust", choices=("robust", "gauss-newton"),
@@ -69,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.ident import FitOptions, fit
     from gtrac_id.model.params import PARAM_INFO, load_params, parse_fix, parse_prior
 
+    if args.threads is None:
+        args.threads = os.cpu_count() or 1
     if args.threads < 1:
         raise UsageError("--threads must be at least 1")
     runner = runner_from_args(args, progress=False if args.quiet else None)

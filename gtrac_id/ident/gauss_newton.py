@@ -73,14 +73,59 @@ class StructuredDerivatives:
         p = ca.DM(b) + ca.mtimes(ca.DM(T), th) if nth else ca.DM(b)
         xe, Y = pb.F(x, U, D, p)
         z = ca.vertcat(x, th)
-        jf = ca.Function("interval_jac", [x, U, D, th], [xe, Y, ca.jacobian(xe, z), ca.jacobian(ca.vec(Y), z)])
+        # dense Jacobians: the numpy side wants them dense anyway, and dense outputs can
+        # be written straight into numpy buffers (_buffers)
+        jf = ca.Function("interval_jac", [x, U, D, th],
+                         [ca.densify(xe), ca.densify(Y), ca.densify(ca.jacobian(xe, z)),
+                          ca.densify(ca.jacobian(ca.vec(Y), z))])
         N = pb.n_int
         self.jmap = jf.map(N, "thread", pb.threads) if pb.threads > 1 else jf.map(N)
+        self._buffers()
         self.n_s = nx * N
         self.n_th = nth
         self.i_d = self.n_s + nth if pb.free_delay else None
         self._w: np.ndarray | None = None
         self._build_patterns()
+
+    def _buffers(self) -> None:
+        """Evaluate the mapped Jacobian in place: numpy arrays bound to a CasADi buffer.
+
+        ``Function.buffer`` reads its inputs from and writes its outputs to memory the
+        caller owns (column-major), so an iterate costs no conversion to and from
+        ``casadi.DM``: those conversions took a third of the fit's time.  The fixed
+        inputs (commands, driven states) are bound once.
+        """
+        f = self.jmap
+        self._in = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self._out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i in range(f.n_in()):
+            if f.nnz_in(i) != f.numel_in(i) or any(f.nnz_out(j) != f.numel_out(j) for j in range(f.n_out())):
+                self._buf = None  # a sparse input or output: evaluate through DM instead
+                return
+        pb = self.pb
+        self._in[1][:] = np.asarray(pb.U, float).ravel(order="F")
+        self._in[2][:] = np.asarray(pb.D, float).ravel(order="F")
+        self._buf, self._eval = f.buffer()
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))
+        for j, a in enumerate(self._out):
+            self._buf.set_res(j, memoryview(a))
+
+    def _evaluate(self, w: np.ndarray) -> list[np.ndarray]:
+        """The mapped Jacobian's outputs at ``w``, each flat in column-major order:
+        xend (nx, N), Y (n_out, N * Mn), JX (nx, N * nz), JY (n_out * Mn, N * nz)."""
+        pb = self.pb
+        N = pb.n_int
+        th_s = w[self.n_s:self.n_s + self.n_th]
+        if self._buf is None:
+            out = self.jmap(pb.split(w)[0], ca.DM(pb.U), ca.DM(pb.D), th_s)
+            return [np.asarray(o).ravel(order="F") for o in out]
+        # node states in physical units, column-major (nx, N): w's own order, unscaled
+        self._in[0][:] = w[:self.n_s] * np.tile(pb.x_scale, N)
+        if th_s.size:
+            self._in[3][:] = np.tile(th_s, self._in[3].size // th_s.size)
+        self._eval()
+        return self._out
 
     # -- patterns ----------------------------------------------------------------------------
     def _z_index(self) -> np.ndarray:
@@ -149,15 +194,17 @@ class StructuredDerivatives:
             return
         pb = self.pb
         S, theta, d = pb.split(w)
-        th_s = w[self.n_s:self.n_s + self.n_th]
-        xe, Y, JX, JY = self.jmap(S, ca.DM(pb.U), ca.DM(pb.D), th_s)
+        xe, Y, JX, JY = self._evaluate(w)
         N, nx, nz = pb.n_int, pb.nx, self.nz
-        self.xend = np.asarray(xe)
-        self.Y = np.asarray(Y)
-        self.JX = np.asarray(JX).reshape(nx, N, nz).transpose(1, 0, 2)
         n_out = len(pb.channel_names)
         Mn = pb.steps_per_int
-        JY = np.asarray(JY).reshape(n_out * Mn, N, nz).transpose(1, 0, 2).reshape(N, Mn, n_out, nz)
+        # views of the column-major buffers (no copies): element (row, n * nz + k) of JX
+        # sits at row + nx (n nz + k), so the C-order (N, nz, nx) view is JX[n] transposed;
+        # JY's rows are vec(Y) = o + n_out m of the interval's (n_out, Mn) outputs
+        self.xend = xe.reshape(nx, N, order="F")
+        self.Y = Y.reshape(n_out, N * Mn, order="F")
+        self.JX = JX.reshape(N, nz, nx).transpose(0, 2, 1)
+        JY = JY.reshape(N, nz, Mn, n_out).transpose(0, 2, 3, 1)
         # node variables are scaled: d/dS = d/dx * x_scale
         self.JX[:, :, :nx] *= pb.x_scale[None, None, :]
         JY[..., :nx] *= pb.x_scale[None, None, None, :]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,7 +59,7 @@ class FitOptions:
         Largest relative standard deviation a parameter combination may have before
         its dominant parameter is held at its prior.
     threads : int
-        Threads for the mapped interval functions.
+        Threads for the mapped interval functions (default: the cores; the result is the same).
     jobs : int
         Processes for decoding and preparing the logs.
     verbose : bool
@@ -84,7 +85,7 @@ class FitOptions:
     min_speed_mps: float = 0.8
     command_delay_s: float | None = None
     identifiability_threshold: float = 0.2
-    threads: int = 1
+    threads: int = field(default_factory=lambda: os.cpu_count() or 1)
     jobs: int | None = 1
     runner: Any = None
     verbose: bool = False
