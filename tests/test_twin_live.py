@@ -221,9 +221,20 @@ def test_a_misbehaving_automation_computer_is_ignored_and_stopped_by_the_watchdo
         frames = mon.close()
         tbus.shutdown()
         abus.shutdown()
-    # the bus timestamp of the last valid command: the 50th command frame on the bus
+    # the bus timestamp of the last valid command: the SpeedCommand after the last
+    # SteerCommand that asks for the valid 2 deg (the bad ones ask for 15 deg), found by
+    # content so that a frame the monitor missed on a loaded machine does not shift it
     commands = [m for m in frames if j1939.pgn_of(m.arbitration_id) in (65297, 65298)]
-    t_last_valid = commands[49].timestamp
+    from gtrac_id.can.dbc import load_database
+    from gtrac_id.can.decode import decode_message
+
+    steer = [i for i, m in enumerate(commands) if j1939.pgn_of(m.arbitration_id) == 65297]
+    front_cmd = decode_message(load_database()[65297],
+                               np.array([list(commands[i].data[:8]) for i in steer], np.uint8))["FrontAxleAngleCmd"]
+    last = [i for i, v in zip(steer, front_cmd) if abs(v - 2.0) < 1e-6][-1]
+    following = commands[last + 1] if last + 1 < len(commands) else None
+    paired = following is not None and j1939.pgn_of(following.arbitration_id) == 65298
+    t_last_valid = following.timestamp if paired else commands[last].timestamp
     status = [m for m in frames if j1939.pgn_of(m.arbitration_id) == 65296]
     state = np.array([m.data[4] >> 4 for m in status])
     front = np.array([int.from_bytes(m.data[0:2], "little") * 0.01 - 320 for m in status])
