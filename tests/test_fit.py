@@ -360,3 +360,27 @@ def test_robust_covariance_widens_for_correlated_residuals():
     for n in free:
         assert max(abs(wg[n][0]) / wg[n][1], abs(wr[n][0]) / wr[n][1]) < 2.0, (n, wg[n], wr[n])
         assert wg[n][1] <= wr[n][1] < 1.3 * wg[n][1], (n, wg[n], wr[n])
+
+
+def test_kinematic_model_fit_recovers_its_parameters():
+    """``--model kinematic``: a run simulated with the kinematic model (no tyres, no yaw
+    inertia) gives back its steering and powertrain parameters, the truth within 3 std."""
+    import gtrac_id.simulation as simulation
+    from gtrac_id.ident import FitOptions, fit
+
+    def kinematic_run(sc, params, **kw):
+        return simulate_kinematic(sc, params, model="kinematic", **kw)
+
+    simulate_kinematic = simulation.simulate_scenario
+    simulation.simulate_scenario = kinematic_run
+    try:
+        exp = direct_experiment(TRUE, seed=11)
+    finally:
+        simulation.simulate_scenario = simulate_kinematic
+    r = fit([exp], FitOptions(model="kinematic", fixed=dict(FIXES), progress=False))
+    assert "yaw_inertia_kgm2" not in r.names and "cornering_stiffness_front_n_per_rad" not in r.names
+    assert {"mass_kg", "steer_time_constant_front_s", "steer_rate_limit_rear_deg_s", "steer_deadband_deg",
+            "rolling_resistance_coeff"} <= set(r.names)
+    for n in r.names:
+        assert abs(getattr(r.params, n) - getattr(TRUE, n)) <= 3.0 * r.std[n], (n, getattr(r.params, n), r.std[n])
+    assert abs(r.params.mass_kg / TRUE.mass_kg - 1) < 0.02

@@ -18,7 +18,7 @@ import numpy as np
 
 from gtrac_id.errors import UsageError
 from gtrac_id.ident.experiments import Experiment, load_experiment
-from gtrac_id.ident.results import FitOptions, FitResult, check_model
+from gtrac_id.ident.results import STEPS_PER_PERIOD, FitOptions, FitResult, check_model
 from gtrac_id.ident.shooting import CHANNEL_OUTPUT, ShootingProblem
 from gtrac_id.ident.stages import (
     STAGE_CHANNELS,
@@ -30,7 +30,7 @@ from gtrac_id.ident.stages import (
     vehicle_segments,
 )
 from gtrac_id.ident.uncertainty import correlation, covariance, identifiability
-from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, Params
+from gtrac_id.model.params import MODEL_NAMES, PARAM_INFO, PARAM_NAMES, Params
 
 __all__ = ["fit", "load_experiments", "used_parameters", "validate"]
 
@@ -150,7 +150,8 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             raise UsageError(f"--free: unknown parameter '{n}'")
     warnings = [f"{e.name}: {w}" for e in exps for w in e.warnings]
     priors = {k: v for k, v in options.priors.items() if k in free}
-    M, n_sub = options.interval_periods, options.steps_per_period
+    model_name = MODEL_NAMES.get(options.model, options.model)  # a level number or a name
+    M, n_sub = options.interval_periods, options.steps_per_period or STEPS_PER_PERIOD.get(model_name, 1)
     stages = [s for s in _STAGE_ORDER if s in options.stages]
     show = options.progress and sys.stderr.isatty()
     bar = tqdm(total=len(stages) + 1, unit="stage", desc="fit", disable=not show, file=sys.stderr)
@@ -277,7 +278,15 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
                 break
             ident2 = _identify(pb, w, params, options.identifiability_threshold, scale_by_residuals=True)
         ident = ident2 if ident is None or ident2.directions else ident
-        cov = covariance(pb, w, robust=robust)
+        try:
+            cov = covariance(pb, w, robust=robust)
+        except np.linalg.LinAlgError:
+            cov = None
+        if cov is None or not np.all(np.isfinite(cov.matrix)):
+            raise UsageError(
+                f"the {level} model's trajectories diverged (non-finite outputs at the solver's last point): "
+                "more RK4 steps per command period (FitOptions.steps_per_period) or closer start values "
+                "(--params) may help")
         rmse, per_log = _rmse(pb, w, exps)
     else:
         rmse, per_log = {}, {}

@@ -49,8 +49,10 @@ class FitOptions:
         ``gauss-newton``: ``s^2 (J^T W J)^-1``, exact only for white residuals.
     interval_periods : int
         Command periods per shooting interval.
-    steps_per_period : int
-        RK4 steps per command period (the steering stage takes twice as many).
+    steps_per_period : int or None
+        RK4 steps per command period (the steering stage takes twice as many).  None
+        (default): 1 (20 ms steps), or 10 for ``dynamic-lugre``, whose bristle states
+        relax within milliseconds and make longer RK4 steps diverge.
     min_speed_mps : float
         The vehicle stages leave out stretches slower than this (m/s).
     command_delay_s : float or None
@@ -81,7 +83,7 @@ class FitOptions:
     huber_k: float | None = 3.0
     covariance: str = "robust"
     interval_periods: int = 10
-    steps_per_period: int = 1
+    steps_per_period: int | None = None
     min_speed_mps: float = 0.8
     command_delay_s: float | None = None
     identifiability_threshold: float = 0.2
@@ -205,6 +207,10 @@ def _jsonable(x: Any) -> Any:
 def write_params(path: str | Path, result: FitResult) -> Path:
     """Write a fit's ``gtrac-id/params/1`` file (:meth:`FitResult.save`); returns the path."""
     return result.save(path)
+
+
+#: RK4 steps per command period by model, where ``steps_per_period`` is None.
+STEPS_PER_PERIOD: dict[str, int] = {"kinematic": 1, "dynamic-linear": 1, "dynamic-lugre": 10}
 
 
 def check_model(model: str) -> str:

@@ -377,6 +377,10 @@ def identifiability(cov: Covariance, values: Sequence[float], scales: Sequence[f
     scales = np.asarray(scales, float)
     keep = [i for i, n in enumerate(names) if n not in cov.at_bound]
     Cr = _relative(cov, values, scales)[np.ix_(keep, keep)]
+    if not np.all(np.isfinite(Cr)):
+        # a trajectory that diverged (far from an optimum) says nothing either way: hold
+        # nothing on its account; the check at the optimum decides
+        return Identifiability(tuple(names[i] for i in keep), np.full(len(keep), np.nan))
     lam, V = np.linalg.eigh(Cr) if keep else (np.empty(0), np.empty((0, 0)))
     sv = np.sort(1.0 / np.sqrt(np.maximum(lam, 1e-300)))[::-1]
     directions = []
