@@ -348,16 +348,10 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     """
     import pyarrow.parquet as pq
 
-    from gtrac_id.decoding import resampled_table
-    from gtrac_id.errors import UsageError
+    from gtrac_id.decoding import resampled_table, table_output
     from gtrac_id.rows import TableWriter, rows_from_arrow
 
-    out = Path(out)
-    kind = out.suffix.lower()
-    if kind not in (".parquet", ".csv"):
-        raise UsageError(f"output must end in .parquet or .csv, not {out.suffix or 'nothing'}", out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
+    out, kind, tmp = table_output(out)
     try:
         if kind == ".parquet" and rate_hz is None and compression == CACHE_COMPRESSION:
             shutil.copyfile(table, tmp)

@@ -47,6 +47,7 @@ __all__ = [
     "decode_to_file",
     "parse_source_option",
     "resampled_table",
+    "table_output",
 ]
 
 #: Formats whose timestamps count from the start of the recording, never epoch seconds
@@ -309,6 +310,25 @@ def _resampled(chunks: list[dict], rate_hz: float) -> dict[str, np.ndarray]:
     return resample(samples, rate_hz)
 
 
+def table_output(out: str | Path) -> tuple[Path, str, Path]:
+    """A decode output's path, its kind (``.parquet`` or ``.csv``) and the ``.partial``
+    file it is written to first (its folder made).
+
+    Raises
+    ------
+    UsageError
+        ``out`` is neither ``.parquet`` nor ``.csv``.
+    """
+    out = Path(out)
+    kind = out.suffix.lower()
+    if kind not in (".parquet", ".csv"):
+        from gtrac_id.errors import UsageError
+
+        raise UsageError(f"output must end in .parquet or .csv, not {out.suffix or 'nothing'}", out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return out, kind, out.with_name(out.name + ".partial")
+
+
 def decode_to_file(
     path: str | Path,
     out: str | Path,
@@ -342,14 +362,7 @@ def decode_to_file(
         per channel; ``nodes``; ``messages`` (bus health per PGN and source address);
         ``transport`` (sessions completed, aborted, incomplete); ``time_span_s``.
     """
-    out = Path(out)
-    kind = out.suffix.lower()
-    if kind not in (".parquet", ".csv"):
-        from gtrac_id.errors import UsageError
-
-        raise UsageError(f"output must end in .parquet or .csv, not {out.suffix or 'nothing'}", out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
+    out, kind, tmp = table_output(out)
     # Two matrix buffers: one being filled while the other is queued or being written.
     pool = MatrixPool(slots=2)
     stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)

@@ -20,6 +20,8 @@ import pytest
 
 import gtrac_id
 from gtrac_id.can import j1939
+from gtrac_id.can.dbc import load_database
+from gtrac_id.can.decode import decode_message
 from gtrac_id.can.encode_channels import MESSAGE_OFFSETS_S, default_node_names
 from gtrac_id.can.io import read_log
 from gtrac_id.cli import main
@@ -225,9 +227,6 @@ def test_a_misbehaving_automation_computer_is_ignored_and_stopped_by_the_watchdo
     # SteerCommand that asks for the valid 2 deg (the bad ones ask for 15 deg), found by
     # content so that a frame the monitor missed on a loaded machine does not shift it
     commands = [m for m in frames if j1939.pgn_of(m.arbitration_id) in (65297, 65298)]
-    from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.decode import decode_message
-
     steer = [i for i, m in enumerate(commands) if j1939.pgn_of(m.arbitration_id) == 65297]
     front_cmd = decode_message(load_database()[65297],
                                np.array([list(commands[i].data[:8]) for i in steer], np.uint8))["FrontAxleAngleCmd"]

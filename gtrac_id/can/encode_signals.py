@@ -327,6 +327,18 @@ def _has_inputs(run: ChannelRun, pgn: int, origin) -> bool:
     return any(run.has(c) for c in MESSAGE_CHANNEL_INPUTS[pgn])
 
 
+def _machine_speed(s: "_Sampler", channel: str, prefix: str) -> dict[str, np.ndarray]:
+    """WBSD's or GBSD's speed, distance and direction (``prefix`` ``WheelBased`` or
+    ``GroundBased``): the magnitude, the distance modulo the field's 4.2e6 m range, the
+    direction field of the sign."""
+    speed, direction = _signed(s(channel))
+    return {
+        f"{prefix}MachineSpeed": speed,
+        f"{prefix}MachineDistance": np.mod(s.run.distance(channel, s.t), 4.2e6),
+        f"{prefix}MachineDirection": direction,
+    }
+
+
 def _message_signals(pgn: int, s: _Sampler, t_abs: np.ndarray, origin, engine_config: Mapping[str, float]) -> dict[str, np.ndarray]:
     """The signals of one message (physical DBC values) at the sampler's times."""
     n = s.t.size
@@ -349,21 +361,13 @@ def _message_signals(pgn: int, s: _Sampler, t_abs: np.ndarray, origin, engine_co
         sig["EngReferenceTorque"] = s.clean("engine_reference_torque_nm")
         return sig
     if pgn == 65096:
-        speed, direction = _signed(s("wheel_speed_mps"))
         return {
-            "WheelBasedMachineSpeed": speed,
-            "WheelBasedMachineDistance": np.mod(s.run.distance("wheel_speed_mps", s.t), 4.2e6),
-            "WheelBasedMachineDirection": direction,
+            **_machine_speed(s, "wheel_speed_mps", "WheelBased"),
             "KeySwitchState": full(1),  # not off
             "OperatorDirectionReversed": full(0),
         }
     if pgn == 65097:
-        speed, direction = _signed(s("ground_speed_mps"))
-        return {
-            "GroundBasedMachineSpeed": speed,
-            "GroundBasedMachineDistance": np.mod(s.run.distance("ground_speed_mps", s.t), 4.2e6),
-            "GroundBasedMachineDirection": direction,
-        }
+        return _machine_speed(s, "ground_speed_mps", "GroundBased")
     if pgn == 61449:
         # VDC2 is ISO 8855 already (channels.py): only the unit of the yaw rate changes.
         return {

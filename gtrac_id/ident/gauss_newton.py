@@ -31,7 +31,7 @@ import scipy.sparse as sp
 if TYPE_CHECKING:  # pragma: no cover
     from gtrac_id.ident.shooting import ShootingProblem
 
-__all__ = ["StructuredDerivatives", "callbacks"]
+__all__ = ["StructuredDerivatives", "callbacks", "interval_gram"]
 
 
 class _Pattern:
@@ -98,10 +98,11 @@ class StructuredDerivatives:
         f = self.jmap
         self._in = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
         self._out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        for i in range(f.n_in()):
-            if f.nnz_in(i) != f.numel_in(i) or any(f.nnz_out(j) != f.numel_out(j) for j in range(f.n_out())):
-                self._buf = None  # a sparse input or output: evaluate through DM instead
-                return
+        dense = all(f.nnz_in(i) == f.numel_in(i) for i in range(f.n_in())) and \
+            all(f.nnz_out(j) == f.numel_out(j) for j in range(f.n_out()))
+        if not dense:
+            self._buf = None  # a sparse input or output: evaluate through DM instead
+            return
         pb = self.pb
         self._in[1][:] = np.asarray(pb.U, float).ravel(order="F")
         self._in[2][:] = np.asarray(pb.D, float).ravel(order="F")
@@ -293,16 +294,11 @@ class StructuredDerivatives:
         hzd = np.zeros((N, nz))
         hdd = 0.0
         for c, A, _, om, gd in self.terms:
-            W = (A.T @ sp.diags(om) @ A).tocsr()
-            d0 = W.diagonal().reshape(N, Mn)
-            d1 = np.concatenate([W.diagonal(1), [0.0]]).reshape(N, Mn)
             J = self.JY[:, :, c.row, :]
-            WJ = d0[..., None] * J
-            WJ[:, :-1] += d1[:, :-1, None] * J[:, 1:]
-            WJ[:, 1:] += d1[:, :-1, None] * J[:, :-1]
-            Hd += np.matmul(J.transpose(0, 2, 1), WJ)
+            diag, coupling = interval_gram(A, om, J)
+            Hd += diag
             if N > 1:
-                Hc += d1[:-1, -1][:, None, None] * (J[:-1, -1, :, None] * J[1:, 0, None, :])
+                Hc += coupling
             if gd is not None:
                 u = (A.T @ (om * gd)).reshape(N, Mn)
                 hzd += np.einsum("nk,nkz->nz", u, J)
@@ -324,6 +320,32 @@ class StructuredDerivatives:
     def jacobian(self, w: np.ndarray) -> sp.csc_matrix:
         """The constraint Jacobian as a scipy sparse matrix."""
         return self.j_pattern.scipy(self.jacobian_values(w))
+
+
+def interval_gram(A: sp.spmatrix, om: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``J^T A^T diag(om) A J`` of one channel, by shooting interval, without forming it.
+
+    ``A`` (n, N * Mn) interpolates the outputs at the integration steps linearly to the
+    samples, so each row touches two neighbouring steps and ``A^T diag(om) A`` is
+    tridiagonal.  ``J`` (N, Mn, q) holds the outputs' sensitivities at every step.
+
+    Returns
+    -------
+    diag : ndarray, shape (N, q, q)
+        Each interval's own block.
+    coupling : ndarray, shape (N - 1, q, q), or None for one interval
+        The block between interval n's last step and interval n + 1's first.
+    """
+    N, Mn = J.shape[:2]
+    W = (A.T @ sp.diags(om) @ A).tocsr()
+    d0 = W.diagonal().reshape(N, Mn)
+    d1 = np.concatenate([W.diagonal(1), [0.0]]).reshape(N, Mn)
+    WJ = d0[..., None] * J
+    WJ[:, :-1] += d1[:, :-1, None] * J[:, 1:]
+    WJ[:, 1:] += d1[:, :-1, None] * J[:, :-1]
+    diag = np.matmul(J.transpose(0, 2, 1), WJ)
+    coupling = d1[:-1, -1][:, None, None] * (J[:-1, -1, :, None] * J[1:, 0, None, :]) if N > 1 else None
+    return diag, coupling
 
 
 class _Fn(ca.Callback):

@@ -32,6 +32,8 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from gtrac_id.ident.gauss_newton import interval_gram
+
 if TYPE_CHECKING:  # pragma: no cover
     from gtrac_id.ident.shooting import ShootingProblem
 
@@ -71,7 +73,7 @@ class Covariance:
         return np.sqrt(np.maximum(np.diag(self.matrix), 0.0))
 
 
-def information(pb: "ShootingProblem", w: np.ndarray) -> tuple[np.ndarray, float]:
+def information(pb: "ShootingProblem", w: np.ndarray) -> np.ndarray:
     """Gauss-Newton information of the free parameters (and the delay), initial states eliminated.
 
     Forward sensitivities of every node state with respect to its segment's initial
@@ -86,6 +88,13 @@ def information(pb: "ShootingProblem", w: np.ndarray) -> tuple[np.ndarray, float
         The information matrix in the scaled parameters (``theta / scale``, the delay in
         units of 10 ms), priors included.
     """
+    return _information_parts(pb, w)[0]
+
+
+def _information_parts(pb: "ShootingProblem", w: np.ndarray):
+    """:func:`information`, and what the robust covariance reuses at the same point:
+    ``(F, derivatives, G (N, Mn, n_out, nx + n_th) output sensitivities, per-segment
+    initial-state gains (n_seg, nx, n_th + nd), nd)``."""
     from gtrac_id.ident.gauss_newton import StructuredDerivatives
 
     sd = getattr(pb, "derivatives", None) or StructuredDerivatives(pb)
@@ -113,18 +122,13 @@ def information(pb: "ShootingProblem", w: np.ndarray) -> tuple[np.ndarray, float
     Fd = np.zeros((N, nq, nq))  # per interval (summed per segment below)
     Fc = np.zeros((max(N - 1, 0), nq, nq))
     for c, A, _, om, gd in sd.terms:
-        W = (A.T @ sp.diags(om) @ A).tocsr()
-        d0 = W.diagonal().reshape(N, Mn)
-        d1 = np.concatenate([W.diagonal(1), [0.0]]).reshape(N, Mn)
         J = G[:, :, c.row, :]
         if nd:
             J = np.concatenate([J, np.zeros(J.shape[:2] + (1,))], axis=2)
-        WJ = d0[..., None] * J
-        WJ[:, :-1] += d1[:, :-1, None] * J[:, 1:]
-        WJ[:, 1:] += d1[:, :-1, None] * J[:, :-1]
-        Fd += np.matmul(J.transpose(0, 2, 1), WJ)
+        diag, coupling = interval_gram(A, om, J)
+        Fd += diag
         if N > 1:
-            Fc += d1[:-1, -1][:, None, None] * (J[:-1, -1, :, None] * J[1:, 0, None, :])
+            Fc += coupling
         if nd:
             u = (A.T @ (om * gd)).reshape(N, Mn)
             cross = np.einsum("nk,nkz->nz", u, J[:, :, :nq - 1])
@@ -145,8 +149,7 @@ def information(pb: "ShootingProblem", w: np.ndarray) -> tuple[np.ndarray, float
     for name, (_, std) in pb.priors.items():
         j = pb.space.names.index(name)
         F[j, j] += (scale[j] / std) ** 2
-    pb._sensitivity_cache = (G, gains, nd)  # for robust_information at the same point
-    return 0.5 * (F + F.T)
+    return 0.5 * (F + F.T), sd, G, gains, nd
 
 
 def _schur(Fxx: np.ndarray, Fxq: np.ndarray, Fqq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,14 +200,15 @@ def robust_information(pb: "ShootingProblem", w: np.ndarray, *, block_s: float |
     ndarray, shape (p, p)
         In the scaled parameters, like :func:`information` (priors included as information).
     """
+    _, sd, G, gains, nd = _information_parts(pb, w)
+    return _robust_meat(pb, sd, G, gains, nd, block_s, min_window_s)
+
+
+def _robust_meat(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, nd: int,
+                 block_s: float | None, min_window_s: float | None) -> np.ndarray:
+    """:func:`robust_information` from the sensitivities of :func:`_information_parts`."""
     block_s = ROBUST_BLOCK_S if block_s is None else float(block_s)
     min_window_s = ROBUST_MIN_WINDOW_S if min_window_s is None else float(min_window_s)
-    cache = getattr(pb, "_sensitivity_cache", None)
-    sd = getattr(pb, "derivatives", None)
-    if cache is None or sd is None or not np.array_equal(getattr(sd, "_w", None), np.asarray(w, float)):
-        information(pb, w)
-        cache, sd = pb._sensitivity_cache, pb.derivatives
-    G, gains, nd = cache
     nx, N, Mn = pb.nx, pb.n_int, pb.steps_per_int
     nq = gains.shape[2]
     n_out = G.shape[2]
@@ -257,7 +261,7 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
     something), which the Gauss-Newton covariance would report as confident knowledge.
     """
     w = np.asarray(w, float)
-    F = information(pb, w)
+    F, sd, G, gains, nd = _information_parts(pb, w)
     names = pb.space.names
     n_s, n_th = pb.nx * pb.n_int, len(names)
     lo, hi = pb.space.bounds_scaled()
@@ -283,7 +287,7 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
         # Gauss-Newton (a lag-window estimate from one short log can come out below it:
         # the scores of an optimum sum to zero, and with few informative moments they
         # cancel within the window)
-        M = robust_information(pb, w)
+        M = _robust_meat(pb, sd, G, gains, nd, None, None)
         Cf = C[np.ix_(free, free)]
         gn = s2 * Cf
         diff = Cf @ M[np.ix_(free, free)] @ Cf - gn
