@@ -20,7 +20,8 @@
  * row's payload length.
  *
  * scatter_part: one message's samples into the rows of a chunk's channel matrix (the
- * assembly of gtrac_id.rows.RowParts.build), in the writer thread.
+ * assembly of gtrac_id.rows.RowParts.build), in the writer thread; fill_nan undoes it
+ * when the matrix is reused.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -547,6 +548,52 @@ static PyObject *epoch_ns(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* fill_nan(matrix, stride, cis, rank, fi): undo a scatter_part, matrix[cis[c] * stride +
+ * rank[fi[j]]] = NaN for every channel c and sample j (a reused chunk matrix back to all
+ * NaN by touching only what the chunk wrote).  GIL released.  Returns None. */
+static PyObject *fill_nan(PyObject *self, PyObject *args)
+{
+    PyObject *o_mat, *o_cis, *o_rank, *o_fi;
+    Py_ssize_t stride;
+    if (!PyArg_ParseTuple(args, "OnOOO", &o_mat, &stride, &o_cis, &o_rank, &o_fi))
+        return NULL;
+    Py_buffer vm, vc, vr, vf;
+    Py_buffer *views[4] = {&vm, &vc, &vr, &vf};
+    PyObject *objs[4] = {o_mat, o_cis, o_rank, o_fi};
+    int got = 0;
+    for (; got < 4; got++)
+        if (get_buf(objs[got], views[got], got == 0, 0, "fill_nan") < 0)
+            goto done;
+    {
+        Py_ssize_t nmat = vm.len / 8, nc = vc.len / 8, nrank = vr.len / 8, n = vf.len / 8;
+        const int64_t *cis = (const int64_t *)vc.buf, *rank = (const int64_t *)vr.buf, *fi = (const int64_t *)vf.buf;
+        for (Py_ssize_t c = 0; c < nc; c++)
+            if (stride < 0 || cis[c] < 0 || (cis[c] + 1) * stride > nmat) {
+                PyErr_SetString(PyExc_ValueError, "fill_nan: channel index out of range");
+                goto done;
+            }
+        for (Py_ssize_t j = 0; j < n; j++)
+            if (fi[j] < 0 || fi[j] >= nrank || rank[fi[j]] < 0 || rank[fi[j]] >= stride) {
+                PyErr_SetString(PyExc_IndexError, "fill_nan: row out of range");
+                goto done;
+            }
+        double *mat = (double *)vm.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t c = 0; c < nc; c++) {
+            double *dst = mat + cis[c] * stride;
+            for (Py_ssize_t j = 0; j < n; j++)
+                dst[rank[fi[j]]] = NAN;
+        }
+        Py_END_ALLOW_THREADS
+    }
+done:
+    for (int i = 0; i < got; i++)
+        PyBuffer_Release(views[i]);
+    if (PyErr_Occurred())
+        return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"candump_lines", candump_lines, METH_VARARGS,
      "candump_lines(buf, p, end, k, name, row0, cap, ts, ids, flags, dlc, data, fast, "
@@ -554,6 +601,7 @@ static PyMethodDef methods[] = {
     {"decode_signals", decode_signals, METH_VARARGS,
      "decode_signals(data, width, idx, lengths, plan, nsig, out) -> None"},
     {"epoch_ns", epoch_ns, METH_VARARGS, "epoch_ns(time_s, out) -> None"},
+    {"fill_nan", fill_nan, METH_VARARGS, "fill_nan(matrix, stride, cis, rank, fi) -> None"},
     {"scatter_part", scatter_part, METH_VARARGS,
      "scatter_part(rank, fi, t, pgn, sa, time_out, pgn_out, sa_out, matrix, stride, cis, values) -> None"},
     {NULL, NULL, 0, NULL},

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from typing import Sequence
 
@@ -36,6 +37,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("record", "record a CAN bus to a log file (candump, ASC, BLF, MCAP)"),
 }
 
+#: Commands that make no large matrix products: run with one OpenBLAS thread.
+SERIAL_BLAS_COMMANDS = frozenset({"decode"})
+
 
 def _top_parser() -> argparse.ArgumentParser:
     lines = "\n".join(f"  {name:<10} {text}" for name, (_, text) in COMMANDS.items())
@@ -49,6 +53,29 @@ def _top_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     parser.add_argument("command", nargs="?", help="the subcommand to run")
     return parser
+
+
+def _exit_now(status: int) -> None:
+    """End the process with ``status`` at once, skipping the interpreter's teardown.
+
+    Freeing numpy's and pyarrow's modules and buffers one by one takes 35-40 ms, a tenth
+    of a million-frame decode.  Only for commands that say so (``EXIT_WITHOUT_TEARDOWN``),
+    run as the program (``main()`` without ``argv``), whose files are all closed when
+    ``run`` returns; not when worker processes or other threads are still alive.
+    """
+    import threading
+
+    if threading.active_count() > 1:
+        return
+    mp = sys.modules.get("multiprocessing")
+    if mp is not None and mp.active_children():
+        return
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -65,6 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     name, rest = args[0], args[1:]
     if name not in COMMANDS:
         top.error(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")
+    if argv is None and name in SERIAL_BLAS_COMMANDS:
+        # before numpy is imported: OpenBLAS would start a thread per core that spins
+        # between the few small products these commands make, taking a core from the
+        # decode and writer threads (6 % of a million-frame decode's CPU); a user's
+        # own setting wins
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
     except ModuleNotFoundError as exc:
@@ -76,7 +109,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = parser.parse_args(rest)
     ns.debug = debug
     try:
-        return int(module.run(ns) or 0)
+        status = int(module.run(ns) or 0)
+        if argv is None and getattr(module, "EXIT_WITHOUT_TEARDOWN", False):
+            _exit_now(status)
+        return status
     except GtracError as exc:
         if debug:
             raise

@@ -367,7 +367,7 @@ def decode_to_file(
     pool = MatrixPool(slots=2)
     stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)
     epoch = False if stream.format in RELATIVE_CLOCK_FORMATS else None
-    writer = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch)
+    writer = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch, native=rate_hz is None)
     try:
         if rate_hz is None:
             for parts in stream.iter_parts():

@@ -12,6 +12,10 @@ from pathlib import Path
 from gtrac_id.errors import UsageError
 from gtrac_id.parallel import LogFailure, add_runner_arguments, runner_from_args
 
+#: The files are closed when run() returns: the CLI may end the process without the
+#: interpreter's teardown (see gtrac_id.cli._exit_now).
+EXIT_WITHOUT_TEARDOWN = True
+
 COUNT_KEYS = ("records", "frames", "decoded_frames", "transport_frames", "unknown_frames", "malformed_records")
 
 
