@@ -173,3 +173,24 @@ def test_outputs_of_logs_with_the_same_name_do_not_collide(tmp_path):
     assert _output_paths(logs, tmp_path / "out", "csv") == [tmp_path / "out" / "x.log.csv", tmp_path / "out" / "x.blf.csv"]
     assert _output_paths([tmp_path / "a.log.gz", tmp_path / "b.asc"], tmp_path / "o", "parquet") == [
         tmp_path / "o" / "a.parquet", tmp_path / "o" / "b.parquet"]
+
+
+def test_decode_program_prints_its_whole_summary_before_it_exits(tmp_path, capsys):
+    """As a program, ``decode`` ends without the interpreter's teardown (os._exit): what
+    it printed to a pipe must still be complete, the file whole, the status kept."""
+    from gtrac_id.can.dbc import load_database
+    from gtrac_id.can.io import write_log
+    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+
+    frames, _ = synthetic_bus(load_database(), SyntheticDrive(duration_s=20.0))
+    log = tmp_path / "drive.log"
+    write_log(log, [frames])
+    r = run_cli("decode", str(log), "-o", str(tmp_path / "a.parquet"))
+    assert r.returncode == 0, r.stderr
+    assert main(["decode", str(log), "-o", str(tmp_path / "b.parquet")]) == 0
+    in_process = capsys.readouterr().out
+    assert r.stdout == in_process and len(in_process.splitlines()) > 10
+    import pandas as pd
+
+    a, b = pd.read_parquet(tmp_path / "a.parquet"), pd.read_parquet(tmp_path / "b.parquet")
+    assert len(a) > 1000 and a.equals(b)

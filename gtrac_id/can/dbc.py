@@ -54,7 +54,6 @@ import json
 import os
 import sys
 from dataclasses import asdict, dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -232,13 +231,29 @@ def pgn_from_can_id(can_id: int) -> int:
 
 
 def project_dbc_path():
-    """The project DBC as an importlib.resources Traversable (or a Path in a source tree)."""
+    """The project DBC: a Path where the package lies on disk, else an importlib.resources
+    Traversable (a zipped install), or a Path in a source tree that is not installed."""
+    import importlib.util
+
     try:
-        res = resources.files("gtrac_id.dbc") / "gtrac_isobus.dbc"
-        if res.is_file():
-            return res
-    except (ModuleNotFoundError, TypeError):
-        pass
+        spec = importlib.util.find_spec("gtrac_id.dbc")
+    except (ModuleNotFoundError, ValueError):
+        spec = None
+    # a package folder on disk (every pip install): no importlib.resources, whose imports
+    # (tempfile, shutil, ...) cost a decode 4 ms
+    for folder in (spec.submodule_search_locations or []) if spec is not None else []:
+        candidate = Path(folder) / "gtrac_isobus.dbc"
+        if candidate.is_file():
+            return candidate
+    if spec is not None:
+        from importlib import resources
+
+        try:
+            res = resources.files("gtrac_id.dbc") / "gtrac_isobus.dbc"
+            if res.is_file():
+                return res
+        except (ModuleNotFoundError, TypeError):
+            pass
     # a source checkout that is not installed: <repo>/dbc/gtrac_isobus.dbc
     return Path(__file__).resolve().parents[2] / "dbc" / "gtrac_isobus.dbc"
 

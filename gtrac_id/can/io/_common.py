@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import gzip
 import io
-import logging
 import os
 import warnings
 import zlib
@@ -171,6 +170,8 @@ class TruncatedStream(Exception):
 @contextlib.contextmanager
 def quiet(*loggers: str) -> Iterator[None]:
     """Silence warnings and the named loggers (python-can, asammdf) for a block."""
+    import logging  # here, not at import: the candump decode path never needs it
+
     saved = []
     for name in loggers:
         lg = logging.getLogger(name)
