@@ -252,6 +252,17 @@ def test_log_fit_meets_the_accuracy_goals(log_fit):
     _check_goals({n: e["value"] for n, e in log_fit["parameters"].items()}, "log")
 
 
+def test_log_fit_truth_lies_within_about_three_std(log_fit):
+    """Through the bus too the reported uncertainty covers the truth: the noise-free
+    DriveSpeedRatio's rounding (a bias over each hold, not noise) is in the covariance
+    and the command delay's uncertainty is part of the vehicle parameters'."""
+    z = {n: (e["value"] - getattr(TRUE, n)) / e["std"] for n, e in log_fit["parameters"].items() if e["std"]}
+    assert len(z) >= 14, z
+    bad = {n: round(v, 1) for n, v in z.items() if abs(v) > 3.5}
+    assert not bad, f"truth outside 3.5 std: {bad}"
+    assert np.mean(np.abs(list(z.values())) < 2.0) >= 0.6, z
+
+
 def test_log_fit_residuals_are_at_the_noise_level(log_fit):
     from gtrac_id.can.encode_channels import ChannelNoise
 
@@ -352,7 +363,9 @@ def test_robust_covariance_widens_for_correlated_residuals():
         return {n: (getattr(r.params, n) - getattr(TRUE, n), r.std[n]) for n in free}
 
     gn, rob = run(coloured, "gauss-newton"), run(coloured, "robust")
-    assert max(abs(d) / s for d, s in gn.values()) > 3.5, gn  # overconfident
+    # overconfident (3.2 std since the noise-free DriveSpeedRatio's residuals no longer
+    # dilute the residual variance: it is that of the dithered channels)
+    assert max(abs(d) / s for d, s in gn.values()) > 3.0, gn
     assert max(abs(d) / s for d, s in rob.values()) < 2.0, rob  # covers the truth
     assert rob["yaw_inertia_kgm2"][1] > 2.5 * gn["yaw_inertia_kgm2"][1]
     assert all(rob[n][1] >= gn[n][1] for n in free)

@@ -38,6 +38,7 @@ __all__ = [
     "load_experiment",
     "experiment_from_run",
     "noise_std",
+    "undithered",
 ]
 
 #: Channels the fit can compare with model outputs (:data:`gtrac_id.model.OUTPUT_NAMES`).
@@ -105,12 +106,19 @@ class Channel:
         Values in the model's convention (channel units).
     sigma : float
         Noise standard deviation, channel units (estimated, floored at the resolution).
+    quantum : float
+        One bit of the channel when its noise is too small to dither the quantiser
+        (:func:`undithered`), else 0: its rounding error is then not white noise but an
+        error of up to half a bit that holds while the signal stays within one bit,
+        which the covariance accounts for as such
+        (:func:`gtrac_id.ident.uncertainty.covariance`).
     """
 
     name: str
     t: np.ndarray
     y: np.ndarray
     sigma: float
+    quantum: float = 0.0
 
     def at(self, t: np.ndarray) -> np.ndarray:
         """Linear interpolation at times ``t`` (s), shape like ``t``; held at the ends."""
@@ -240,6 +248,42 @@ class Experiment:
         return np.vstack([values.get(n, np.zeros(t.shape)) for n in state_names])
 
 
+def _white_sigma(t: np.ndarray, y: np.ndarray) -> float | None:
+    """The white-noise std from second differences (None: too few evenly spaced samples)."""
+    if y.size < 5:
+        return None
+    dt = np.diff(t)
+    h = np.median(dt)
+    even = (np.abs(dt[1:] - h) < 0.25 * h) & (np.abs(dt[:-1] - h) < 0.25 * h)
+    d2 = (y[2:] - 2 * y[1:-1] + y[:-2])[even]
+    if d2.size < 3:
+        return None
+    mad = np.median(np.abs(d2 - np.median(d2)))
+    return float(1.4826 * mad / np.sqrt(6.0))
+
+
+def undithered(t: np.ndarray, y: np.ndarray, resolution: float) -> bool:
+    """Whether a quantised channel's noise is too small to dither its quantiser.
+
+    Noise of at least half a bit (standard deviation) makes the rounding error of each
+    sample practically independent of the signal (its mean over a steady stretch is
+    then below a hundredth of a bit); below that, a steady signal keeps the same
+    rounding error for as long as it stays within one bit: a bias of up to half a bit
+    over that stretch, not noise.
+
+    Parameters
+    ----------
+    t, y : ndarray, shape (n,)
+        Times (s, increasing) and values.
+    resolution : float
+        One bit of the channel, channel units (0: not quantised).
+    """
+    if not resolution > 0:
+        return False
+    sigma = _white_sigma(t, y)
+    return sigma is None or sigma < 0.5 * resolution
+
+
 def noise_std(t: np.ndarray, y: np.ndarray, resolution: float = 0.0) -> float:
     """White-noise standard deviation of a sampled signal, from its second differences.
 
@@ -262,22 +306,22 @@ def noise_std(t: np.ndarray, y: np.ndarray, resolution: float = 0.0) -> float:
         The noise standard deviation, channel units.
     """
     floor = resolution / np.sqrt(12.0)
-    if y.size < 5:
+    sigma = _white_sigma(t, y)
+    if sigma is None:
         return float(max(floor, 1e-12))
-    dt = np.diff(t)
-    h = np.median(dt)
-    even = (np.abs(dt[1:] - h) < 0.25 * h) & (np.abs(dt[:-1] - h) < 0.25 * h)
-    d2 = (y[2:] - 2 * y[1:-1] + y[:-2])[even]
-    if d2.size < 3:
-        return float(max(floor, 1e-12))
-    mad = np.median(np.abs(d2 - np.median(d2)))
-    sigma = 1.4826 * mad / np.sqrt(6.0)
     if resolution > 0 and sigma < 0.5 * resolution:
         # noise well under one bit does not dither the quantiser: the rounding error is
         # then a slowly varying, correlated error of up to half a bit, not white noise
-        # of bit/sqrt(12); count a whole bit
+        # of bit/sqrt(12); it is weighted as a whole bit (and its correlation is
+        # accounted for in the covariance: Channel.quantum)
         return float(resolution)
     return float(max(sigma, floor, 1e-12))
+
+
+def _channel(name: str, t: np.ndarray, y: np.ndarray) -> Channel:
+    """A measured channel with its noise level and, if undithered, its quantum."""
+    res = CHANNEL_RESOLUTION.get(name, 0.0)
+    return Channel(name, t, y, noise_std(t, y, res), res if undithered(t, y, res) else 0.0)
 
 
 def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path,
@@ -381,12 +425,12 @@ def experiment_from_run(
                 continue
             # percent of the log's engine -> percent of the model's reference torque (Nm ratio)
             v = v * reference_torque_nm / ENGINE_REFERENCE_TORQUE_NM
-        exp.channels[ch] = Channel(ch, t, v, noise_std(t, v, CHANNEL_RESOLUTION.get(ch, 0.0)))
+        exp.channels[ch] = _channel(ch, t, v)
     # compass angles -> continuous, in the model's unwrapped convention
     if "heading_deg" in exp.channels:
         h = exp.channels["heading_deg"]
         h.y = np.unwrap(h.y, period=360.0)
-        h.sigma = noise_std(h.t, h.y, CHANNEL_RESOLUTION["heading_deg"])
+        exp.channels["heading_deg"] = h = _channel("heading_deg", h.t, h.y)
         if "course_deg" in exp.channels:
             c = exp.channels["course_deg"]
             speed = np.abs(exp.speed_at(c.t))
@@ -394,8 +438,7 @@ def experiment_from_run(
             href = h.at(c.t)
             y = href + (np.mod(c.y - href + 180.0, 360.0) - 180.0)
             if keep.sum() >= 5:
-                exp.channels["course_deg"] = Channel("course_deg", c.t[keep], y[keep],
-                                                     noise_std(c.t[keep], y[keep], CHANNEL_RESOLUTION["course_deg"]))
+                exp.channels["course_deg"] = _channel("course_deg", c.t[keep], y[keep])
             else:
                 del exp.channels["course_deg"]
     elif "course_deg" in exp.channels:
@@ -403,8 +446,7 @@ def experiment_from_run(
         keep = np.abs(exp.speed_at(c.t)) >= COURSE_MIN_SPEED_MPS
         if keep.sum() >= 5:
             y = np.unwrap(c.y[keep], period=360.0)
-            exp.channels["course_deg"] = Channel("course_deg", c.t[keep], y,
-                                                 noise_std(c.t[keep], y, CHANNEL_RESOLUTION["course_deg"]))
+            exp.channels["course_deg"] = _channel("course_deg", c.t[keep], y)
         else:
             del exp.channels["course_deg"]
     if "x_m" not in exp.channels or "y_m" not in exp.channels:

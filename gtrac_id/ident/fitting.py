@@ -201,9 +201,15 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     channels = STAGE_CHANNELS["joint"] + STAGE_CHANNELS["steering"]
     ident = None
 
+    # an estimated delay stays free in the vehicle stages: the CVT's ratio rate moves by
+    # several of its std per tenth of a millisecond of delay, so the delay's uncertainty
+    # must be part of the vehicle parameters' covariance (and every channel refines it)
+    free_delay = options.command_delay_s is None and "steering" in stages
+
     def problem(names: Sequence[str], chans: Sequence[str]) -> ShootingProblem:
         return vehicle_problem(exps, segments, params, names, chans, traj, level=level, delay_s=delay, M=M,
-                               n_sub=n_sub, huber_k=options.huber_k, priors=priors, threads=options.threads)
+                               n_sub=n_sub, huber_k=options.huber_k, priors=priors, threads=options.threads,
+                               free_delay=free_delay)
 
     w_prev = None
     last: tuple[ShootingProblem, np.ndarray, tuple[str, ...]] | None = None
@@ -235,6 +241,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
                          else STAGE_CHANNELS[stage] + STAGE_CHANNELS["steering"])
         sol = pb.solve(_with_theta(pb, w_prev, params), **_solve_options(options))
         params = params.replace(**sol.theta)
+        delay = sol.delay_s
         w_prev = sol.w
         last = (pb, sol.w, names)
         stage_log.append({"stage": stage, **_stats(sol.stats)})
@@ -272,6 +279,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             pb = problem(final_names, channels)
             sol = pb.solve(_with_theta(pb, w, params), **_solve_options(options))
             params = params.replace(**sol.theta)
+            delay = sol.delay_s
             w = sol.w
             stage_log.append({"stage": "joint (identifiable set)", **_stats(sol.stats)})
             if not retry or attempt == 1:
@@ -371,7 +379,8 @@ def _result(exps, params, start, options, free, held, unused, steer_cov, cov, id
     solver = {"solver": "ipopt", "hessian": options.hessian, "covariance": options.covariance,
               "iterations": iters, "seconds": seconds,
               "stages": stage_log, "command_delay_s": float(delay),
-              "command_delay_std_s": None if steer_cov is None else steer_cov.delay_std_s,
+              "command_delay_std_s": (cov.delay_std_s if cov is not None and cov.delay_std_s is not None
+                                      else None if steer_cov is None else steer_cov.delay_std_s),
               "residual_variance": None if cov is None else float(cov.s2)}
     return FitResult(params=params, std=std, fixed=fixed, names=tuple(names), covariance=C, correlation=correlation(C),
                      identifiability=ident_doc, rmse=rmse, per_log=per_log, solver=solver, model=options.model,

@@ -233,6 +233,7 @@ class _ChannelData:
     y: np.ndarray  # measured values (n,)
     sigma: np.ndarray  # (n,) noise per sample
     exp: np.ndarray  # (n,) experiment index per sample
+    quantum: np.ndarray  # (n,) one bit where the channel is undithered (Channel.quantum), else 0
 
 
 class ShootingProblem:
@@ -363,7 +364,7 @@ class ShootingProblem:
         K = self.n_int * self.steps_per_int
         self.chan: list[_ChannelData] = []
         for row, name in enumerate(self.channel_names):
-            rows_c, cols_c, vals_a, vals_b, ys, sig, ex = [], [], [], [], [], [], []
+            rows_c, cols_c, vals_a, vals_b, ys, sig, ex, qu = [], [], [], [], [], [], [], []
             n = 0
             for si, s in enumerate(self.segments):
                 e = self.experiments[s.exp]
@@ -386,13 +387,15 @@ class ShootingProblem:
                 ys.append(ch.y[ok])
                 sig.append(np.full(m, ch.sigma))
                 ex.append(np.full(m, s.exp))
+                qu.append(np.full(m, float(getattr(ch, "quantum", 0.0))))
                 n += m
             if n == 0:
                 continue
             r, c = np.concatenate(rows_c), np.concatenate(cols_c)
             A = sp.csr_matrix((np.concatenate(vals_a), (r, c)), shape=(n, K))
             B = sp.csr_matrix((np.concatenate(vals_b), (r, c)), shape=(n, K))
-            self.chan.append(_ChannelData(name, row, A, B, np.concatenate(ys), np.concatenate(sig), np.concatenate(ex)))
+            self.chan.append(_ChannelData(name, row, A, B, np.concatenate(ys), np.concatenate(sig), np.concatenate(ex),
+                                          np.concatenate(qu)))
         self.n_res = sum(c.y.size for c in self.chan)
 
     # -- the NLP ---------------------------------------------------------------------------

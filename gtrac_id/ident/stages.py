@@ -278,8 +278,13 @@ def vehicle_problem(
     huber_k: float | None,
     priors: Mapping[str, tuple[float, float]],
     threads: int = 1,
+    free_delay: bool = False,
 ) -> ShootingProblem:
     """The shooting problem of a vehicle stage: the whole model, steering states included.
+
+    With ``free_delay`` the command delay (built around ``delay_s``) is estimated along:
+    it moves the vehicle parameters (the CVT's ratio rate by several of its standard
+    deviations per tenth of a millisecond), so its uncertainty must be part of theirs.
 
     The steering states stay decision variables (started on ``trajectory`` by the
     caller) rather than being driven by the fitted trajectory: inside the deadband an
@@ -290,4 +295,4 @@ def vehicle_problem(
     names = tuple(n for n in PARAM_NAMES if n in names)
     return ShootingProblem(
         experiments, segments, level, ParamSpace(names, params.to_vector()), channels, M=M, n_sub=n_sub,
-        delay_s=delay_s, huber_k=huber_k, priors=priors, threads=threads)
+        delay_s=delay_s, free_delay=free_delay, huber_k=huber_k, priors=priors, threads=threads)

@@ -15,6 +15,13 @@ and a sandwich estimate with a Newey-West lag window (:func:`robust_information`
 enter ``H`` as information.  Parameters at an active bound are conditioned on (std 0
 is not claimed: they are reported with the bound as their value and no std).
 
+A channel whose noise is below half a bit (:func:`gtrac_id.ident.experiments.undithered`,
+e.g. the noise-free DriveSpeedRatio in 1e-5 steps) does not carry white noise but its
+rounding error, uniform within one bit and the same for as long as the signal stays
+within that bit: such a channel's part of the covariance is that error propagated,
+``dtheta = -F^-1 sum_i J~_i w_i e_i`` with one ``e`` per hold (:func:`_sample_parts`),
+and ``s^2`` is the residual variance of the other channels.
+
 Identifiability: the eigen-decomposition of the covariance of the *relative*
 parameters (``dtheta / |theta|``), i.e. the singular value decomposition of the scaled
 sensitivity matrix (``sigma_k = 1 / sqrt(lambda_k)``).  A direction whose relative
@@ -54,7 +61,8 @@ class Covariance:
     s2 : float
         Residual variance of the standardised residuals (1 when the noise is as estimated).
     dof : int
-        Residuals minus estimated quantities (parameters and free initial states).
+        Residuals (of the dithered channels) minus estimated quantities (parameters and
+        free initial states).
     at_bound : tuple of str
         Parameters at an active bound (their rows and columns are zero).
     delay_std_s : float or None
@@ -88,7 +96,7 @@ def information(pb: "ShootingProblem", w: np.ndarray) -> np.ndarray:
         The information matrix in the scaled parameters (``theta / scale``, the delay in
         units of 10 ms), priors included.
     """
-    return _information_parts(pb, w)[0]
+    return _information_parts(pb, w)[0].copy()
 
 
 def _information_parts(pb: "ShootingProblem", w: np.ndarray):
@@ -97,6 +105,13 @@ def _information_parts(pb: "ShootingProblem", w: np.ndarray):
     initial-state gains (n_seg, nx, n_th + nd), nd)``."""
     from gtrac_id.ident.gauss_newton import StructuredDerivatives
 
+    # the identifiability check and the covariance at the optimum ask for the same point
+    # (3-4 s of a suite fit each): the last result is kept with the point it is for
+    key = np.ascontiguousarray(w, float).tobytes()
+    memo = getattr(pb, "_information_memo", None)
+    if memo is not None and memo[0] == key:
+        memo[1][1]._point(np.asarray(w, float))  # the derivatives back at this point (if moved since)
+        return memo[1]
     sd = getattr(pb, "derivatives", None) or StructuredDerivatives(pb)
     pb.derivatives = sd
     sd._point(np.asarray(w, float))
@@ -149,7 +164,9 @@ def _information_parts(pb: "ShootingProblem", w: np.ndarray):
     for name, (_, std) in pb.priors.items():
         j = pb.space.names.index(name)
         F[j, j] += (scale[j] / std) ** 2
-    return 0.5 * (F + F.T), sd, G, gains, nd
+    out = (0.5 * (F + F.T), sd, G, gains, nd)
+    pb._information_memo = (key, out)
+    return out
 
 
 def _schur(Fxx: np.ndarray, Fxq: np.ndarray, Fqq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -195,20 +212,49 @@ def robust_information(pb: "ShootingProblem", w: np.ndarray, *, block_s: float |
     ``F``; a model that misses something leaves residuals correlated in time and across
     channels, and ``M`` grows with the information they falsely seem to carry.
 
+    Undithered channels (:attr:`gtrac_id.ident.experiments.Channel.quantum`) are not
+    estimated from their residuals (a fit absorbs most of a rounding error that holds
+    for seconds): their part is the quantisation variance ``Q`` of :func:`covariance`.
+
     Returns
     -------
     ndarray, shape (p, p)
         In the scaled parameters, like :func:`information` (priors included as information).
     """
     _, sd, G, gains, nd = _information_parts(pb, w)
-    return _robust_meat(pb, sd, G, gains, nd, block_s, min_window_s)
+    parts = _sample_parts(pb, sd, G, gains, nd, block_s)
+    return _robust_meat(pb, parts, min_window_s) + parts.Q
 
 
-def _robust_meat(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, nd: int,
-                 block_s: float | None, min_window_s: float | None) -> np.ndarray:
-    """:func:`robust_information` from the sensitivities of :func:`_information_parts`."""
+@dataclass
+class _SampleParts:
+    """Per-sample sums of one pass over the residuals (scaled parameters, delay last).
+
+    ``S`` (n_blocks, q): the dithered residuals' scores summed per block; ``blk_seg``
+    (n_blocks,): each block's segment; ``per_block``: integration steps per block;
+    ``F_u`` (q, q): the undithered channels' share of the information; ``Q`` (q, q): the
+    variance their rounding errors give the gradient; ``n_d``: the number of dithered
+    residuals.
+    """
+
+    S: np.ndarray
+    blk_seg: np.ndarray
+    per_block: int
+    F_u: np.ndarray
+    Q: np.ndarray
+    n_d: int
+
+
+def _sample_parts(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, nd: int,
+                  block_s: float | None) -> _SampleParts:
+    """Each sample's sensitivity (initial state re-estimated), then the sums of :class:`_SampleParts`.
+
+    An undithered sample's error is its rounding error, uniform within one bit ``q``
+    and the same for every sample of a *hold* (consecutive samples of a segment with the
+    same quantised value): a hold ``R`` adds ``(q^2 / 12) g_R g_R^T`` to ``Q``, with
+    ``g_R`` the sum over it of ``J~_i w_i`` (the gradient's change per unit error).
+    """
     block_s = ROBUST_BLOCK_S if block_s is None else float(block_s)
-    min_window_s = ROBUST_MIN_WINDOW_S if min_window_s is None else float(min_window_s)
     nx, N, Mn = pb.nx, pb.n_int, pb.steps_per_int
     nq = gains.shape[2]
     n_out = G.shape[2]
@@ -225,18 +271,47 @@ def _robust_meat(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, nd
     blk_first = np.concatenate([[0], np.cumsum(n_blk_seg)[:-1]])
     blk_of_step = blk_first[seg_of_step] + blk_local
     n_blocks = int(n_blk_seg.sum())
-    seg_of_blk = np.repeat(np.arange(len(pb.segments)), n_blk_seg)
     S = np.zeros((n_blocks, nq))
-    for c, A, g1, _, gd in sd.terms:
+    F_u = np.zeros((nq, nq))
+    Q = np.zeros((nq, nq))
+    n_d = 0
+    for c, A, g1, om, gd in sd.terms:
         J = A @ Jflat[:, c.row, :]  # (n, nx + n_th): each sample's output sensitivity
         if nd:
             J = np.hstack([J, gd[:, None]])
         step = A.indices[A.indptr[:-1]]  # each sample's step (its first interpolation column)
         seg = seg_of_step[step]
         Jt = J[:, nx:] - np.einsum("ni,nij->nj", J[:, :nx], gains[seg])
-        score = Jt * g1[:, None]
-        P = sp.csr_matrix((np.ones(step.size), (blk_of_step[step], np.arange(step.size))), shape=(n_blocks, step.size))
-        S += P @ score
+        q = getattr(c, "quantum", None)
+        und = np.zeros(step.size, bool) if q is None else q > 0
+        dith = ~und
+        if dith.any():
+            score = Jt[dith] * g1[dith, None]
+            P = sp.csr_matrix((np.ones(int(dith.sum())), (blk_of_step[step[dith]], np.arange(int(dith.sum())))),
+                              shape=(n_blocks, int(dith.sum())))
+            S += P @ score
+            n_d += int(dith.sum())
+        if und.any():
+            i = np.flatnonzero(und)
+            a = Jt[i] * om[i, None]  # the gradient's change per unit of this sample's error
+            F_u += Jt[i].T @ a
+            raw = np.round(c.y[i] / q[i])
+            new = np.concatenate([[True], (raw[1:] != raw[:-1]) | (seg[i][1:] != seg[i][:-1])
+                                  | (np.diff(i) != 1)])
+            run = np.cumsum(new) - 1
+            g = np.zeros((int(run[-1]) + 1, nq))
+            np.add.at(g, run, a)
+            qr = q[i][new]
+            Q += (g * (qr ** 2 / 12.0)[:, None]).T @ g
+    blk_seg = np.repeat(np.arange(len(pb.segments)), n_blk_seg)
+    return _SampleParts(S, blk_seg, per_block, 0.5 * (F_u + F_u.T), 0.5 * (Q + Q.T), n_d)
+
+
+def _robust_meat(pb: "ShootingProblem", parts: _SampleParts, min_window_s: float | None) -> np.ndarray:
+    """The Newey-West meat of the dithered residuals' block scores, priors included."""
+    min_window_s = ROBUST_MIN_WINDOW_S if min_window_s is None else float(min_window_s)
+    S, seg_of_blk, per_block = parts.S, parts.blk_seg, parts.per_block
+    n_blocks = S.shape[0]
     M = S.T @ S
     L = max(int(np.ceil(4.0 * (n_blocks / 100.0) ** (2.0 / 9.0))), int(np.ceil(min_window_s / (per_block * pb.h))))
     for lag in range(1, min(L, n_blocks - 1) + 1):
@@ -255,13 +330,19 @@ def _robust_meat(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, nd
 def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6, robust: bool = False) -> Covariance:
     """The parameter covariance of problem ``pb`` at ``w`` (see the module docstring).
 
-    With ``robust`` the covariance is the larger (Loewner order) of ``s^2 F^-1`` and the
-    sandwich ``F^-1 M F^-1`` of :func:`robust_information`: about the same for white
-    residuals, larger where the residuals are correlated (a model that misses
-    something), which the Gauss-Newton covariance would report as confident knowledge.
+    ``F^-1 (s^2 F_d + Q) F^-1``: the information ``F_d`` of the dithered channels scaled
+    by their residual variance ``s^2``, and ``Q``, the variance the undithered channels'
+    rounding errors give the gradient (uniform within one bit, the same over each hold
+    of the quantised value: :func:`_sample_parts`); without undithered channels this is
+    the Gauss-Newton ``s^2 F^-1``.  With ``robust`` the covariance is the larger (Loewner
+    order) of it and the sandwich ``F^-1 (M + Q) F^-1`` with the Newey-West ``M`` of
+    :func:`robust_information`: about the same for white residuals, larger where the
+    residuals are correlated (a model that misses something), which the Gauss-Newton
+    covariance would report as confident knowledge.
     """
     w = np.asarray(w, float)
     F, sd, G, gains, nd = _information_parts(pb, w)
+    parts = _sample_parts(pb, sd, G, gains, nd, None)
     names = pb.space.names
     n_s, n_th = pb.nx * pb.n_int, len(names)
     lo, hi = pb.space.bounds_scaled()
@@ -275,28 +356,33 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
         # an unidentifiable direction keeps an enormous (not an infinite) variance
         lam = np.maximum(lam, 1e-14 * max(float(lam.max()), 1e-300))
         C[np.ix_(free, free)] = (V / lam) @ V.T
-    res = pb.residuals(w)
-    chi2 = sum(float(np.sum((res[c.name][0] / c.sigma) ** 2)) for c in pb.chan)
+    # the residual variance of the dithered channels (an undithered channel's residual
+    # is its rounding error, weighted as a whole bit: it says nothing about the noise)
     n_seg_states = pb.nx * len(pb.segments)
-    dof = max(1, pb.n_res - F.shape[0] - n_seg_states)
+    res = pb.residuals(w)
+    counted = [(res[c.name][0] / c.sigma)[c.quantum <= 0] if parts.n_d else res[c.name][0] / c.sigma for c in pb.chan]
+    chi2 = sum(float(np.sum(r ** 2)) for r in counted)
+    dof = max(1, (parts.n_d or pb.n_res) - F.shape[0] - n_seg_states)
     s2 = chi2 / dof
     scale = np.concatenate([pb.space.scale, [0.01] if pb.free_delay else []])
-    if robust and free.size:
-        # the larger of the two (in the Loewner order): the sandwich where the residuals'
-        # correlation says the data carry less than they seem to, never less than
-        # Gauss-Newton (a lag-window estimate from one short log can come out below it:
-        # the scores of an optimum sum to zero, and with few informative moments they
-        # cancel within the window)
-        M = _robust_meat(pb, sd, G, gains, nd, None, None)
+    if free.size:
         Cf = C[np.ix_(free, free)]
-        gn = s2 * Cf
-        diff = Cf @ M[np.ix_(free, free)] @ Cf - gn
-        lam, V = np.linalg.eigh(0.5 * (diff + diff.T))
+        Qf = parts.Q[np.ix_(free, free)]
+        gn = Cf @ (s2 * (F - parts.F_u)[np.ix_(free, free)] + Qf) @ Cf if parts.Q.any() else s2 * Cf
+        gn = 0.5 * (gn + gn.T)
         C = np.zeros_like(F)
-        C[np.ix_(free, free)] = gn + (V * np.maximum(lam, 0.0)) @ V.T
-        Cp = C * np.outer(scale, scale)
-    else:
-        Cp = C * s2 * np.outer(scale, scale)
+        C[np.ix_(free, free)] = gn
+        if robust:
+            # the larger of the two (in the Loewner order): the sandwich where the residuals'
+            # correlation says the data carry less than they seem to, never less than
+            # Gauss-Newton (a lag-window estimate from one short log can come out below it:
+            # the scores of an optimum sum to zero, and with few informative moments they
+            # cancel within the window)
+            M = _robust_meat(pb, parts, None)[np.ix_(free, free)] + Qf
+            diff = Cf @ M @ Cf - gn
+            lam, V = np.linalg.eigh(0.5 * (diff + diff.T))
+            C[np.ix_(free, free)] = gn + (V * np.maximum(lam, 0.0)) @ V.T
+    Cp = C * np.outer(scale, scale)
     delay_std = float(np.sqrt(max(Cp[-1, -1], 0.0))) if pb.free_delay else None
     Cp = Cp[:n_th, :n_th]
     return Covariance(tuple(names), Cp, float(s2), int(dof), tuple(names[j] for j in at_bound if j < n_th), delay_std)
