@@ -294,7 +294,9 @@ class StructuredDerivatives:
         hzd = np.zeros((N, nz))
         hdd = 0.0
         for c, A, _, om, gd in self.terms:
-            J = self.JY[:, :, c.row, :]
+            # one channel's sensitivities, contiguous: JY is a transposed view of CasADi's
+            # buffer, and every product below runs 3x faster on a contiguous copy
+            J = np.ascontiguousarray(self.JY[:, :, c.row, :])
             diag, coupling = interval_gram(A, om, J)
             Hd += diag
             if N > 1:
@@ -337,6 +339,7 @@ def interval_gram(A: sp.spmatrix, om: np.ndarray, J: np.ndarray) -> tuple[np.nda
         The block between interval n's last step and interval n + 1's first.
     """
     N, Mn = J.shape[:2]
+    J = np.ascontiguousarray(J)  # a strided view (one channel of all outputs) costs 3x below
     W = (A.T @ sp.diags(om) @ A).tocsr()
     d0 = W.diagonal().reshape(N, Mn)
     d1 = np.concatenate([W.diagonal(1), [0.0]]).reshape(N, Mn)
@@ -344,7 +347,10 @@ def interval_gram(A: sp.spmatrix, om: np.ndarray, J: np.ndarray) -> tuple[np.nda
     WJ[:, :-1] += d1[:, :-1, None] * J[:, 1:]
     WJ[:, 1:] += d1[:, :-1, None] * J[:, :-1]
     diag = np.matmul(J.transpose(0, 2, 1), WJ)
-    coupling = d1[:-1, -1][:, None, None] * (J[:-1, -1, :, None] * J[1:, 0, None, :]) if N > 1 else None
+    coupling = None
+    if N > 1:
+        last = J[:-1, -1, :] * d1[:-1, -1][:, None]
+        coupling = last[:, :, None] * J[1:, 0, None, :]
     return diag, coupling
 
 

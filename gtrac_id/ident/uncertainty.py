@@ -137,7 +137,7 @@ def _information_parts(pb: "ShootingProblem", w: np.ndarray):
     Fd = np.zeros((N, nq, nq))  # per interval (summed per segment below)
     Fc = np.zeros((max(N - 1, 0), nq, nq))
     for c, A, _, om, gd in sd.terms:
-        J = G[:, :, c.row, :]
+        J = np.ascontiguousarray(G[:, :, c.row, :])
         if nd:
             J = np.concatenate([J, np.zeros(J.shape[:2] + (1,))], axis=2)
         diag, coupling = interval_gram(A, om, J)
