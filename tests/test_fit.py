@@ -397,3 +397,34 @@ def test_kinematic_model_fit_recovers_its_parameters():
     for n in r.names:
         assert abs(getattr(r.params, n) - getattr(TRUE, n)) <= 3.0 * r.std[n], (n, getattr(r.params, n), r.std[n])
     assert abs(r.params.mass_kg / TRUE.mass_kg - 1) < 0.02
+
+
+def test_commands_the_logger_lost_are_interpolated_and_long_gaps_held():
+    """A SteerCommand missing from the log for one or two periods (a logger drop: the
+    tractor got it) takes the ramp's value from its neighbours; a longer gap holds the
+    last command, as the tractor would; the speed command is held either way."""
+    from gtrac_id.ident.experiments import MAX_INTERPOLATED_COMMANDS, _uniform_commands
+
+    period = 0.02
+    k = np.arange(200)
+    t = k * period + np.where(k % 7 == 3, 0.0003, 0.0)  # bus jitter: every 7th frame 0.3 ms late
+    front = 0.5 * k * period  # a 0.5 deg/s ramp
+    rear = -0.25 * k * period
+    speed = np.where(k < 100, 1.0, 2.0)
+    keep = np.ones(k.size, bool)
+    keep[[40]] = False  # one lost
+    keep[[60, 61]] = False  # two lost
+    keep[120:123] = False  # three: held
+    keep[100] = False  # the speed step's frame: held at the old speed
+    cmd = {"time_s": t[keep], "front_axle_angle_cmd_deg": front[keep], "rear_axle_angle_cmd_deg": rear[keep],
+           "speed_cmd_mps": speed[keep], "max_accel_mps2": np.full(keep.sum(), np.inf)}
+    grid, u = _uniform_commands(cmd, 1.0, "test")
+    assert MAX_INTERPOLATED_COMMANDS == 2 and grid.size == k.size
+    for i in (40, 60, 61):
+        # exact on the ramp up to the jitter of the neighbours' times
+        assert abs(u[i, 0] - front[i]) < 0.5 * 0.0006 + 1e-12, (i, u[i, 0], front[i])
+        assert abs(u[i, 1] - rear[i]) < 0.25 * 0.0006 + 1e-12
+    for i in (120, 121, 122):
+        assert u[i, 0] == front[119] and u[i, 1] == rear[119]
+    assert np.array_equal(u[keep, 0], front[keep])  # what the log holds, as it holds it
+    assert u[100, 2] == 1.0 and u[101, 2] == 2.0  # the speed command held, not interpolated

@@ -324,9 +324,15 @@ def _channel(name: str, t: np.ndarray, y: np.ndarray) -> Channel:
     return Channel(name, t, y, noise_std(t, y, res), res if undithered(t, y, res) else 0.0)
 
 
+#: The longest run of commands missing from a log that is taken as lost by the logger and
+#: interpolated (the axle angles; see :func:`_uniform_commands`), in command periods.
+MAX_INTERPOLATED_COMMANDS = 2
+
+
 def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path,
                       speed_offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Commands on a uniform grid of the command period (zero-order hold).
+    """Commands on a uniform grid of the command period (zero-order hold; axle angles of
+    up to :data:`MAX_INTERPOLATED_COMMANDS` missing commands interpolated).
 
     The grid is the SteerCommand's.  The cycle's SpeedCommand comes ``speed_offset_s``
     later (earlier if negative), so over a grid period two speed commands are in force,
@@ -346,8 +352,25 @@ def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path,
     grid = period * np.arange(n)
     # the last message at or before each grid time (with half a period of jitter allowed)
     idx = np.clip(np.searchsorted(t, grid + 0.5 * period, side="right") - 1, 0, t.size - 1)
-    front = np.asarray(cmd["front_axle_angle_cmd_deg"], float)[idx]
-    rear = np.asarray(cmd["rear_axle_angle_cmd_deg"], float)[idx]
+    front_all = np.asarray(cmd["front_axle_angle_cmd_deg"], float)
+    rear_all = np.asarray(cmd["rear_axle_angle_cmd_deg"], float)
+    front, rear = front_all[idx], rear_all[idx]
+    # A command missing from the log for at most MAX_INTERPOLATED_COMMANDS periods is most
+    # likely one the logger lost, not the tractor (CAN retransmits what no node
+    # acknowledged): its axle angles are interpolated between the messages either side,
+    # exact on a ramp, where holding the last one lags it by a period.  The speed command
+    # and MaxAcceleration, which step, are held.  A longer gap is held throughout, as the
+    # tractor holds a command until its watchdog.
+    due = grid + float(np.median(t - period * np.round(t / period)))  # when each would come
+    prev = np.clip(np.searchsorted(t, due + 0.5 * period, side="right") - 1, 0, t.size - 1)
+    nxt = np.minimum(prev + 1, t.size - 1)
+    lost = (np.abs(t[prev] - due) > 0.5 * period) & (t[prev] < due) & (nxt > prev) \
+        & (t[nxt] - t[prev] <= (MAX_INTERPOLATED_COMMANDS + 1.5) * period)
+    if lost.any():
+        a, b = prev[lost], nxt[lost]
+        frac = np.clip((due[lost] - t[a]) / (t[b] - t[a]), 0.0, 1.0)
+        front[lost] = front_all[a] + frac * (front_all[b] - front_all[a])
+        rear[lost] = rear_all[a] + frac * (rear_all[b] - rear_all[a])
     speed = np.asarray(cmd["speed_cmd_mps"], float)[idx]
     accel = np.asarray(cmd["max_accel_mps2"], float)[idx]
     ramped = limit_acceleration(grid, speed, np.where(np.isfinite(accel), accel, np.inf), v0=start_speed)
