@@ -428,3 +428,21 @@ def test_commands_the_logger_lost_are_interpolated_and_long_gaps_held():
         assert u[i, 0] == front[119] and u[i, 1] == rear[119]
     assert np.array_equal(u[keep, 0], front[keep])  # what the log holds, as it holds it
     assert u[100, 2] == 1.0 and u[101, 2] == 2.0  # the speed command held, not interpolated
+
+
+def test_sub_stages_longitudinal_and_lateral_before_the_joint_fit_reach_the_same_optimum(direct_fit):
+    """``--stages steering,longitudinal,lateral,joint``: each sub-stage fits its own
+    parameters on its own channels (the others held), and the joint refinement ends
+    where the default two-stage fit ends, within the accuracy goals."""
+    from gtrac_id.ident import FitOptions, fit
+
+    exp = direct_experiment(TRUE, seed=11)
+    r = fit([exp], FitOptions(fixed=dict(FIXES), progress=False,
+                              stages=("steering", "longitudinal", "lateral", "joint")))
+    done = [s["stage"] for s in r.solver["stages"]]
+    assert done[:4] == ["steering", "longitudinal", "lateral", "joint"], done
+    assert all(s["success"] for s in r.solver["stages"]), r.solver["stages"]
+    _check_goals({n: getattr(r.params, n) for n in GOALS}, "staged")
+    for n in GOALS:  # the same optimum as the two-stage fit: well within one std
+        a, b, s = getattr(r.params, n), getattr(direct_fit.params, n), direct_fit.std[n]
+        assert abs(a - b) <= 0.2 * s, (n, a, b, s)

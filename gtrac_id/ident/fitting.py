@@ -237,7 +237,11 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
         if stage == "joint" and pre is not None and pre.space.names == names and last is None:
             pb = pre  # its derivatives at the start point are already computed
         else:
-            pb = problem(names, channels if stage in ("joint", "vehicle")
+            # The lateral stage compares the speeds too: without them the engine speed and
+            # the CVT ratio are unobservable, every chain's start values of them a flat
+            # direction, and IPOPT runs out of iterations (100 on a 98 s run, against 14
+            # for the joint fit).  Only the lateral parameters are free there.
+            pb = problem(names, channels if stage in ("joint", "vehicle", "lateral")
                          else STAGE_CHANNELS[stage] + STAGE_CHANNELS["steering"])
         sol = pb.solve(_with_theta(pb, w_prev, params), **_solve_options(options))
         params = params.replace(**sol.theta)
@@ -259,7 +263,12 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             w = _with_theta(pb, w_prev, params)
             if w_prev is None:  # no vehicle solve asked for: evaluate at the start values
                 w = _init_steering_nodes(pb, w, traj)
-        ident2 = _identify(pb, w, params, options.identifiability_threshold, scale_by_residuals=True)
+        # At a point the solver did not converge to, the residuals measure the misfit, not
+        # the noise: judge identifiability by the sensitivities and the noise model alone
+        # (as at the start), or a far start's misfit makes well-determined parameters look
+        # unidentifiable and holds them where they are.
+        converged = last is not None and bool(stage_log[-1].get("success", True))
+        ident2 = _identify(pb, w, params, options.identifiability_threshold, scale_by_residuals=converged)
         # a steering parameter the steering stage determined well but the joint solve lost
         # (a rate limit pushed above every rate the axles reach has no gradient left) is
         # restarted once from the stage's estimate before anything is held
@@ -284,7 +293,8 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             stage_log.append({"stage": "joint (identifiable set)", **_stats(sol.stats)})
             if not retry or attempt == 1:
                 break
-            ident2 = _identify(pb, w, params, options.identifiability_threshold, scale_by_residuals=True)
+            ident2 = _identify(pb, w, params, options.identifiability_threshold,
+                               scale_by_residuals=bool(sol.stats.get("success", True)))
         ident = ident2 if ident is None or ident2.directions else ident
         try:
             cov = covariance(pb, w, robust=robust)
