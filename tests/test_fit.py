@@ -446,3 +446,12 @@ def test_sub_stages_longitudinal_and_lateral_before_the_joint_fit_reach_the_same
     for n in GOALS:  # the same optimum as the two-stage fit: well within one std
         a, b, s = getattr(r.params, n), getattr(direct_fit.params, n), direct_fit.std[n]
         assert abs(a - b) <= 0.2 * s, (n, a, b, s)
+
+
+def test_a_fit_that_does_not_converge_says_so():
+    """A solve cut off by its iteration limit is reported, never passed off as an optimum."""
+    from gtrac_id.ident import FitOptions, fit
+
+    r = fit([direct_experiment(TRUE, seed=11)], FitOptions(fixed=dict(FIXES), progress=False, max_iter=2))
+    assert not r.solver["stages"][-1]["success"]
+    assert any("without converging" in w and "--max-iter" in w for w in r.warnings), r.warnings

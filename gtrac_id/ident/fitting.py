@@ -385,6 +385,11 @@ def _result(exps, params, start, options, free, held, unused, steer_cov, cov, id
         line = f"{p} is not identifiable from these logs: held at its prior"
         if line not in warn:
             warn.append(line)
+    if stage_log and not stage_log[-1].get("success", True):
+        last = stage_log[-1]
+        warn.append(f"the {last['stage']} solve stopped after {last.get('iterations', '?')} iterations without "
+                    f"converging (IPOPT: {last.get('return_status', 'failed')}): the estimates and their std are not "
+                    "at an optimum; more iterations (--max-iter) or closer start values (--params) may help")
     iters = sum(int(s.get("iterations", 0)) for s in stage_log)
     solver = {"solver": "ipopt", "hessian": options.hessian, "covariance": options.covariance,
               "iterations": iters, "seconds": seconds,
