@@ -170,14 +170,13 @@ class RowParts:
         stride = matrix.strides[0] // matrix.itemsize
         names = set()
         for t, p, s, fi, chans in self.parts:
-            cis = [CHANNEL_INDEX[name] for name in chans]
+            cis = np.array([CHANNEL_INDEX[name] for name in chans], np.int64)
             names.update(chans)
             if ext is not None:
                 # one pass per message, GIL released (the decode goes on meanwhile)
                 fi = np.ascontiguousarray(fi, np.int64)
                 ext.scatter_part(rank, fi, np.ascontiguousarray(t, np.float64), int(p),
-                                 np.ascontiguousarray(s, np.uint8), time_s, pgn, sa, full, stride,
-                                 np.array(cis, np.int64),
+                                 np.ascontiguousarray(s, np.uint8), time_s, pgn, sa, full, stride, cis,
                                  tuple(np.ascontiguousarray(v, np.float64) for v in chans.values()))
                 rows = None
             else:
@@ -440,7 +439,7 @@ class _Slot:
         self.stride = stride
         self.flat = np.empty(len(CANONICAL_CHANNELS) * stride)
         self.filled = 0  # rows [0, filled) of every channel hold NaN (or dirty entries)
-        self.dirty: list[tuple[list[int], np.ndarray]] = []
+        self.dirty: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
 
     def matrix(self, n: int) -> np.ndarray:
         m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
@@ -455,7 +454,7 @@ class _Slot:
         ext = kernels.extension()
         for cis, rows, fi in self.dirty:
             if fi is not None and ext is not None:
-                ext.fill_nan(self.flat, self.stride, np.asarray(cis, np.int64), rows, fi)  # GIL released
+                ext.fill_nan(self.flat, self.stride, cis, rows, fi)  # GIL released
                 continue
             if fi is not None:
                 rows = rows[fi]

@@ -387,7 +387,7 @@ class ShootingProblem:
                 ys.append(ch.y[ok])
                 sig.append(np.full(m, ch.sigma))
                 ex.append(np.full(m, s.exp))
-                qu.append(np.full(m, float(getattr(ch, "quantum", 0.0))))
+                qu.append(np.full(m, float(ch.quantum)))
                 n += m
             if n == 0:
                 continue

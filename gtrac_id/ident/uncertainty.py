@@ -137,9 +137,9 @@ def _information_parts(pb: "ShootingProblem", w: np.ndarray):
     Fd = np.zeros((N, nq, nq))  # per interval (summed per segment below)
     Fc = np.zeros((max(N - 1, 0), nq, nq))
     for c, A, _, om, gd in sd.terms:
-        J = np.ascontiguousarray(G[:, :, c.row, :])
-        if nd:
-            J = np.concatenate([J, np.zeros(J.shape[:2] + (1,))], axis=2)
+        J = G[:, :, c.row, :]
+        # contiguous either way (interval_gram and the products below are 3x faster on it)
+        J = np.concatenate([J, np.zeros(J.shape[:2] + (1,))], axis=2) if nd else np.ascontiguousarray(J)
         diag, coupling = interval_gram(A, om, J)
         Fd += diag
         if N > 1:
@@ -230,14 +230,14 @@ def robust_information(pb: "ShootingProblem", w: np.ndarray, *, block_s: float |
 class _SampleParts:
     """Per-sample sums of one pass over the residuals (scaled parameters, delay last).
 
-    ``S`` (n_blocks, q): the dithered residuals' scores summed per block; ``blk_seg``
+    ``S`` (n_blocks, q) or None: the dithered residuals' scores summed per block; ``blk_seg``
     (n_blocks,): each block's segment; ``per_block``: integration steps per block;
     ``F_u`` (q, q): the undithered channels' share of the information; ``Q`` (q, q): the
     variance their rounding errors give the gradient; ``n_d``: the number of dithered
     residuals.
     """
 
-    S: np.ndarray
+    S: np.ndarray | None
     blk_seg: np.ndarray
     per_block: int
     F_u: np.ndarray
@@ -246,8 +246,9 @@ class _SampleParts:
 
 
 def _sample_parts(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, nd: int,
-                  block_s: float | None) -> _SampleParts:
-    """Each sample's sensitivity (initial state re-estimated), then the sums of :class:`_SampleParts`.
+                  block_s: float | None, *, scores: bool = True) -> _SampleParts:
+    """Each sample's sensitivity (initial state re-estimated), then the sums of :class:`_SampleParts`
+    (without ``scores`` the block scores ``S``, which only the robust covariance needs, are None).
 
     An undithered sample's error is its rounding error, uniform within one bit ``q``
     and the same for every sample of a *hold* (consecutive samples of a segment with the
@@ -271,7 +272,7 @@ def _sample_parts(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, n
     blk_first = np.concatenate([[0], np.cumsum(n_blk_seg)[:-1]])
     blk_of_step = blk_first[seg_of_step] + blk_local
     n_blocks = int(n_blk_seg.sum())
-    S = np.zeros((n_blocks, nq))
+    S = np.zeros((n_blocks, nq)) if scores else None
     F_u = np.zeros((nq, nq))
     Q = np.zeros((nq, nq))
     n_d = 0
@@ -282,15 +283,16 @@ def _sample_parts(pb: "ShootingProblem", sd, G: np.ndarray, gains: np.ndarray, n
         step = A.indices[A.indptr[:-1]]  # each sample's step (its first interpolation column)
         seg = seg_of_step[step]
         Jt = J[:, nx:] - np.einsum("ni,nij->nj", J[:, :nx], gains[seg])
-        q = getattr(c, "quantum", None)
-        und = np.zeros(step.size, bool) if q is None else q > 0
+        q = c.quantum
+        und = q > 0
         dith = ~und
-        if dith.any():
+        n_dith = int(dith.sum())
+        n_d += n_dith
+        if n_dith and S is not None:
             score = Jt[dith] * g1[dith, None]
-            P = sp.csr_matrix((np.ones(int(dith.sum())), (blk_of_step[step[dith]], np.arange(int(dith.sum())))),
-                              shape=(n_blocks, int(dith.sum())))
+            P = sp.csr_matrix((np.ones(n_dith), (blk_of_step[step[dith]], np.arange(n_dith))),
+                              shape=(n_blocks, n_dith))
             S += P @ score
-            n_d += int(dith.sum())
         if und.any():
             i = np.flatnonzero(und)
             a = Jt[i] * om[i, None]  # the gradient's change per unit of this sample's error
@@ -342,7 +344,7 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
     """
     w = np.asarray(w, float)
     F, sd, G, gains, nd = _information_parts(pb, w)
-    parts = _sample_parts(pb, sd, G, gains, nd, None)
+    parts = _sample_parts(pb, sd, G, gains, nd, None, scores=robust)
     names = pb.space.names
     n_s, n_th = pb.nx * pb.n_int, len(names)
     lo, hi = pb.space.bounds_scaled()
