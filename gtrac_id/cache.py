@@ -349,7 +349,8 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     import pyarrow.parquet as pq
 
     from gtrac_id.decoding import resampled_table, table_output
-    from gtrac_id.rows import TableWriter, rows_from_arrow
+    from gtrac_id.rows import rows_from_arrow
+    from gtrac_id.table_writer import TableWriter
 
     out, kind, tmp = table_output(out)
     try:

@@ -25,13 +25,12 @@ from gtrac_id.errors import UnreadableLogError
 from gtrac_id.rows import (
     CHANNEL_INDEX,
     ChannelRows,
-    MatrixPool,
     RowParts,
-    TableWriter,
     arrow_from_numpy,
     arrow_schema,
     empty_columns,
 )
+from gtrac_id.table_writer import MatrixPool, TableWriter
 
 #: NMEA 2000 GNSS Position Data: full resolution and the altitude.
 GNSS_POSITION_PGN = 129029
@@ -337,6 +336,7 @@ def decode_to_file(
     options: DecodeOptions | None = None,
     database: Database | None = None,
     compression: str = "lz4",
+    writer: str = "auto",
 ) -> dict:
     """Decode a log and write its canonical channels to parquet or CSV, streaming.
 
@@ -353,6 +353,11 @@ def decode_to_file(
         An already loaded database (default: the project DBC plus ``options.dbc``).
     compression : {'lz4', 'snappy', 'zstd', 'gzip', 'none'}
         Parquet codec (ignored for CSV).
+    writer : {'auto', 'process', 'thread'}
+        Where a native-rate decode writes its chunks while the next ones decode: in a
+        forked process (:mod:`gtrac_id.process_writer`; 'auto' chooses it on Linux when
+        this process runs a single thread, as the CLI's decode does) or in a thread of
+        this process (always for a resampled decode).  The file is the same.
 
     Returns
     -------
@@ -362,24 +367,30 @@ def decode_to_file(
         per channel; ``nodes``; ``messages`` (bus health per PGN and source address);
         ``transport`` (sessions completed, aborted, incomplete); ``time_span_s``.
     """
+    from gtrac_id.process_writer import ProcessTableWriter, SharedMatrixPool, process_writer_available
+
+    if writer not in ("auto", "process", "thread"):
+        raise ValueError(f"writer must be 'auto', 'process' or 'thread', not {writer!r}")
     out, kind, tmp = table_output(out)
-    # Two matrix buffers: one being filled while the other is queued or being written.
-    pool = MatrixPool(slots=2)
+    options = options or DecodeOptions()
+    in_process = rate_hz is None and (writer == "process" or (writer == "auto" and process_writer_available()))
+    # Thread: two matrix buffers, one being filled while the other is queued or written.
+    pool = SharedMatrixPool(options.chunk_frames) if in_process else MatrixPool(slots=2)
     stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)
     epoch = False if stream.format in RELATIVE_CLOCK_FORMATS else None
-    writer = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch, native=rate_hz is None)
+    if in_process:  # forked once the log is open and the DBC loaded
+        sink = ProcessTableWriter(tmp, kind, pool, compression=compression, epoch=epoch)
+    else:
+        sink = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch, native=rate_hz is None)
     try:
         if rate_hz is None:
             for parts in stream.iter_parts():
-                writer.put(parts)  # assembled, converted and written in the writer thread
+                sink.put(parts)  # assembled here (process) or in the writer thread, and written
         else:
-            writer.put(resampled_table(stream, rate_hz))
-        writer.close()
+            sink.put(resampled_table(stream, rate_hz))
+        sink.close()
     except BaseException:
-        try:
-            writer.close()
-        except BaseException:
-            pass
+        sink.abort()
         tmp.unlink(missing_ok=True)
         raise
     tmp.replace(out)

@@ -1,4 +1,4 @@
-"""Channel rows of a decoded chunk, their Arrow form, and the background table writer.
+"""Channel rows of a decoded chunk and their Arrow and parquet form.
 
 A chunk's rows are a dense (channels x rows) float64 matrix, NaN where a row's message
 does not carry a channel: the layout of the decoded table itself, which parquet writes
@@ -9,21 +9,21 @@ memory is touched once (fresh pages cost more than the fill) and stays flat.
 
 from __future__ import annotations
 
-import queue
-import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gtrac_id import kernels
 from gtrac_id.channels import CANONICAL_CHANNELS
 
+if TYPE_CHECKING:
+    from gtrac_id.table_writer import MatrixPool
+
 __all__ = [
     "ChannelRows",
     "RowParts",
-    "MatrixPool",
-    "TableWriter",
     "arrow_schema",
     "arrow_from_numpy",
     "empty_columns",
@@ -321,6 +321,31 @@ def _pandas_column(field) -> dict:
 _PANDAS_VERSION: list[str] = []
 
 
+def _installed_pandas_version() -> str:
+    """The installed pandas's version, without importing pandas (0.2 s) or
+    importlib.metadata (20 ms and a scan of site-packages, in the decode's writer
+    start-up): from the name of the ``pandas-X.Y.Z.dist-info`` folder beside the package;
+    "2.0.0" (the layout of pandas 2) where pandas is absent."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("pandas")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or not spec.submodule_search_locations:
+        return "2.0.0"
+    site = Path(list(spec.submodule_search_locations)[0]).parent
+    found = sorted(site.glob("pandas-*.dist-info"))
+    if len(found) == 1:
+        return found[0].name[len("pandas-"):-len(".dist-info")]
+    try:  # several or none (an unusual install): ask the metadata
+        from importlib.metadata import version
+
+        return version("pandas")
+    except Exception:  # noqa: BLE001 - unreadable metadata: the layout of pandas 2
+        return "2.0.0"
+
+
 def pandas_metadata(schema) -> bytes:
     """The ``pandas`` schema metadata of a table of this schema, without importing pandas.
 
@@ -333,12 +358,7 @@ def pandas_metadata(schema) -> bytes:
     import pyarrow as pa
 
     if not _PANDAS_VERSION:  # the version the layout is written for: the installed pandas
-        try:
-            from importlib.metadata import version
-
-            _PANDAS_VERSION.append(version("pandas"))
-        except Exception:  # noqa: BLE001 - pandas absent: the layout of pandas 2
-            _PANDAS_VERSION.append("2.0.0")
+        _PANDAS_VERSION.append(_installed_pandas_version())
     doc = {
         "index_columns": [],
         "column_indexes": [],
@@ -425,178 +445,3 @@ def parquet_writer_options(schema) -> dict:
     # (1M-frame decode); pages still close near the 1 MiB default.
     opts["write_batch_size"] = 65536
     return opts
-
-
-class _Slot:
-    """One reusable matrix buffer of a :class:`MatrixPool`: ``flat`` holds a
-    (channels x ``stride``) matrix, NaN except at the ``dirty`` entries that the last
-    chunk wrote: (channel indices, row indices, None), or (channel indices, rank,
-    frame indices) for rows ``rank[frame indices]``."""
-
-    __slots__ = ("flat", "stride", "dirty", "filled")
-
-    def __init__(self, stride: int) -> None:
-        self.stride = stride
-        self.flat = np.empty(len(CANONICAL_CHANNELS) * stride)
-        self.filled = 0  # rows [0, filled) of every channel hold NaN (or dirty entries)
-        self.dirty: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
-
-    def matrix(self, n: int) -> np.ndarray:
-        m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
-        if n > self.filled:  # first use of these rows: NaN (the headroom is touched only if used)
-            m[:, self.filled: n] = np.nan
-            self.filled = n
-        return m[:, :n]
-
-    def reset(self) -> None:
-        """Back to all NaN, by writing NaN only where the last chunk wrote values."""
-        m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
-        ext = kernels.extension()
-        for cis, rows, fi in self.dirty:
-            if fi is not None and ext is not None:
-                ext.fill_nan(self.flat, self.stride, cis, rows, fi)  # GIL released
-                continue
-            if fi is not None:
-                rows = rows[fi]
-            for ci in cis:
-                m[ci, rows] = np.nan
-        self.dirty.clear()
-
-
-class MatrixPool:
-    """Hands out NaN-filled (channels x rows) matrices, reusing a few buffers.
-
-    With ``slots=0`` every matrix is new (for callers that keep the rows).  With
-    ``slots=k``, at most k buffers exist: :meth:`take` waits until one is given back with
-    :meth:`release` (the writer thread does so once a chunk is written).  A buffer's
-    rows are filled with NaN once, when a chunk first uses them; on release only the
-    entries the chunk wrote are set back to NaN (about a tenth of the matrix on a G-trac bus: most rows carry a
-    few of the channels), which saves filling ~200 MB per million frames.
-    """
-
-    def __init__(self, slots: int = 0) -> None:
-        self.slots = slots
-        self._made = 0
-        self._free: queue.Queue = queue.Queue()
-
-    def take(self, n: int) -> tuple[np.ndarray, _Slot | None]:
-        """A NaN-filled matrix of shape (len(CANONICAL_CHANNELS), n), each channel's row
-        contiguous, and the buffer to :meth:`release` when it is no longer used (None
-        with slots=0).  Whoever writes into the matrix records the entries in the
-        buffer's ``dirty`` list (:meth:`RowParts.build` does)."""
-        rows = len(CANONICAL_CHANNELS)
-        if self.slots == 0:
-            return np.full((rows, n), np.nan), None
-        if self._made < self.slots and self._free.empty():
-            slot = _Slot(n + n // 8 + 1)  # headroom: chunks differ a little in rows
-            self._made += 1
-        else:
-            slot = self._free.get()
-            if slot.stride < n:
-                slot = _Slot(n + n // 8 + 1)
-        return slot.matrix(n), slot
-
-    def release(self, buffer: _Slot | None) -> None:
-        """Give a buffer from :meth:`take` back for reuse (set back to NaN first)."""
-        if buffer is not None:
-            buffer.reset()
-            self._free.put(buffer)
-
-
-class TableWriter:
-    """Write Arrow tables to parquet or CSV in a background thread.
-
-    ``put(rows)`` hands a chunk over (blocking while the previous one is still queued),
-    so converting and writing a chunk overlaps with reading and decoding the next.
-    Once written, a chunk's matrix buffer goes back to ``pool``.
-    """
-
-    def __init__(self, path: Path, kind: str, pool: MatrixPool | None = None, compression: str = "lz4",
-                 epoch: bool | None = None, native: bool = False) -> None:
-        self.path = path
-        self.kind = kind
-        self.pool = pool
-        self.compression = compression
-        # ``native``: the tables will be in :func:`arrow_schema`, so the file can be opened
-        # (schema, pandas metadata, writer) in the thread before the first chunk is decoded.
-        self.native = native
-        # Parquet gets the ``time`` column (:func:`parquet_table`); ``epoch`` None: from
-        # the first row's time (:data:`EPOCH_MIN_S`), False: the log's clock is not epoch.
-        self.epoch = epoch
-        self._queue: queue.Queue = queue.Queue(maxsize=1)
-        self._error: BaseException | None = None
-        self._writer = None
-        self._thread = threading.Thread(target=self._run, name="gtrac-id-writer", daemon=True)
-        self._thread.start()
-
-    def _open(self, schema):
-        if self.kind == ".parquet":
-            import pyarrow.parquet as pq
-
-            # No dictionary pages for the float channels (they rarely repeat).  LZ4
-            # (LZ4_RAW) by default: measured on a 1M-frame decode it is the fastest
-            # codec (0.39 s against snappy 0.47, zstd 0.49, none 0.46 with 200 MB of
-            # output) and pyarrow, pandas, polars, DuckDB and Spark 3.3+ read it.
-            return pq.ParquetWriter(self.path, schema, compression=self.compression, **parquet_writer_options(schema))
-        import pyarrow.csv as pacsv
-
-        return pacsv.CSVWriter(self.path, schema)
-
-    def _run(self) -> None:
-        try:  # the writer's imports (and file) while the main thread reads the first chunk
-            if self.kind == ".parquet":
-                import pyarrow.parquet  # noqa: F401
-
-                if self.native:
-                    self._writer = self._open(parquet_schema())
-        except BaseException as exc:  # handed to the caller in put() / close()
-            self._error = exc
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self._error is not None:
-                continue
-            table = None
-            if isinstance(item, RowParts):
-                try:
-                    item = item.build()
-                except BaseException as exc:
-                    self._error = exc
-                    continue
-            try:
-                table = item.to_arrow() if isinstance(item, ChannelRows) else item
-                if self.kind == ".parquet":
-                    table = parquet_table(table, self._is_epoch(table))
-                if self._writer is None:
-                    self._writer = self._open(table.schema)
-                self._writer.write_table(table)
-            except BaseException as exc:  # handed to the caller in close()
-                self._error = exc
-            finally:
-                if isinstance(item, ChannelRows) and self.pool is not None:
-                    del table
-                    self.pool.release(item.buffer)
-
-    def _is_epoch(self, table) -> bool:
-        if self.epoch is None and table.num_rows and "time" not in table.column_names:
-            self.epoch = bool(table.column("time_s")[0].as_py() >= EPOCH_MIN_S)
-        return bool(self.epoch)
-
-    def put(self, item) -> None:
-        """Queue a RowParts, a ChannelRows or a pyarrow Table for writing."""
-        if self._error is not None:
-            raise self._error
-        self._queue.put(item)
-
-    def close(self) -> None:
-        """Write what is queued, close the file and re-raise a writer error."""
-        self._queue.put(None)
-        self._thread.join()
-        if self._writer is None and self._error is None:
-            self._writer = self._open(parquet_schema() if self.kind == ".parquet" else arrow_schema())
-        if self._writer is not None:
-            self._writer.close()
-        if self._error is not None:
-            raise self._error
-

@@ -1,0 +1,196 @@
+"""The decode's writer process writes exactly what the writer thread writes, and fails loudly.
+
+The CLI's decode forks its writer (gtrac_id.process_writer) when it runs on Linux as a
+single thread; these tests force each writer and compare the files, cell by cell (NaN
+equal to NaN), and the summaries, on chunk sizes that cut transport sessions and reuse
+every shared buffer many times.  Then the failures: a file the child cannot create, a
+child killed halfway, an abort by the caller, and a chunk larger than the buffers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from gtrac_id.can.dbc import load_database
+from gtrac_id.can.io import write_log
+from gtrac_id.channels import CANONICAL_CHANNELS
+from gtrac_id.decoding import DecodeOptions, decode_to_file
+from gtrac_id.rows import ChannelRows
+from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the writer process is Linux-only")
+
+from gtrac_id.process_writer import (  # noqa: E402
+    ProcessTableWriter,
+    SharedMatrixPool,
+    WriterProcessError,
+    process_writer_available,
+)
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    frames, _ = synthetic_bus(load_database(), SyntheticDrive(duration_s=12.0, setpoint_period_s=4.0))
+    path = tmp_path_factory.mktemp("pw") / "bus.log"
+    write_log(path, [frames])
+    return path
+
+
+def assert_same_file(a: Path, b: Path) -> None:
+    ta, tb = pq.read_table(a), pq.read_table(b)
+    assert ta.schema.equals(tb.schema, check_metadata=True)
+    assert ta.num_rows == tb.num_rows > 0
+    for name in ta.column_names:
+        x, y = ta.column(name).to_numpy(), tb.column(name).to_numpy()
+        np.testing.assert_array_equal(x, y, err_msg=name)  # NaN equals NaN here
+
+
+@pytest.mark.parametrize("chunk_frames", [211, 65536])
+def test_process_and_thread_writers_write_the_same_file(log, tmp_path, chunk_frames):
+    opts = DecodeOptions(chunk_frames=chunk_frames)
+    s_thread = decode_to_file(log, tmp_path / "thread.parquet", options=opts, writer="thread")
+    s_proc = decode_to_file(log, tmp_path / "process.parquet", options=opts, writer="process")
+    assert_same_file(tmp_path / "thread.parquet", tmp_path / "process.parquet")
+    assert json.dumps(s_thread, sort_keys=True, default=str) == json.dumps(s_proc, sort_keys=True, default=str)
+    assert not (tmp_path / "process.parquet.partial").exists()
+    if chunk_frames == 211:  # many chunks: every buffer went round many times
+        assert pq.ParquetFile(tmp_path / "process.parquet").metadata.num_row_groups > 10
+
+
+def test_csv_through_the_writer_process(log, tmp_path):
+    opts = DecodeOptions(chunk_frames=5000)
+    decode_to_file(log, tmp_path / "t.csv", options=opts, writer="thread")
+    decode_to_file(log, tmp_path / "p.csv", options=opts, writer="process")
+    assert (tmp_path / "t.csv").read_bytes() == (tmp_path / "p.csv").read_bytes()
+
+
+def test_the_cli_decode_forks_its_writer_and_writes_the_same(log, tmp_path):
+    """The real entry point, as a user runs it: single-threaded, so the writer process is
+    chosen ('auto'); the file equals the thread writer's."""
+    exe = Path(sys.executable).with_name("gtrac-id")
+    probe = ("import os, sys; os.environ['OPENBLAS_NUM_THREADS'] = '1'; import gtrac_id.decoding; "
+             "from gtrac_id.process_writer import process_writer_available as a; print(a())")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "True", r.stderr  # what the CLI's decode finds
+    r = subprocess.run([str(exe), "decode", str(log), "-o", str(tmp_path / "cli.parquet"), "-q"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    decode_to_file(log, tmp_path / "thread.parquet", writer="thread")
+    assert_same_file(tmp_path / "cli.parquet", tmp_path / "thread.parquet")
+
+
+def test_auto_keeps_the_thread_in_a_threaded_process():
+    # pytest's process runs OpenBLAS's threads at least, or the check itself is wrong
+    assert len(os.listdir("/proc/self/task")) > 1
+    assert not process_writer_available()
+
+
+def _rows(n: int, seed: int = 0) -> ChannelRows:
+    rng = np.random.default_rng(seed)
+    m = np.full((len(CANONICAL_CHANNELS), n), np.nan)
+    m[rng.integers(0, len(CANONICAL_CHANNELS), n), np.arange(n)] = rng.normal(size=n)
+    return ChannelRows(1.7e9 + np.arange(n) * 0.01, np.full(n, 61444, np.uint32),
+                       np.zeros(n, np.uint8), m, frozenset())
+
+
+def test_a_chunk_larger_than_the_buffers_goes_through_in_parts(tmp_path):
+    pool = SharedMatrixPool(100, slots=2)
+    w = ProcessTableWriter(tmp_path / "x.parquet", ".parquet", pool)
+    parts = [_rows(250, 1), _rows(40, 2), _rows(0, 3), _rows(130, 4)]
+    for r in parts:
+        w.put(r)
+    w.close()
+    t = pq.read_table(tmp_path / "x.parquet")
+    assert t.num_rows == 420
+    want = np.concatenate([r.matrix for r in parts], axis=1)
+    for i, name in enumerate(CANONICAL_CHANNELS):
+        np.testing.assert_array_equal(t.column(name).to_numpy(), want[i], err_msg=name)
+    np.testing.assert_array_equal(t.column("time_s").to_numpy(), np.concatenate([r.time_s for r in parts]))
+    # 250 rows in three parts of <= 100, 40 in one, none for 0, 130 in two: two buffers
+    # reused four times, each set back to NaN in between (the values above say so)
+    assert pq.ParquetFile(tmp_path / "x.parquet").metadata.num_row_groups == 6
+
+
+def test_a_file_the_child_cannot_write_raises_its_error_here(tmp_path):
+    pool = SharedMatrixPool(100)
+    w = ProcessTableWriter(tmp_path / "no" / "such" / "x.parquet", ".parquet", pool)
+    with pytest.raises(OSError) as info:
+        for _ in range(5):
+            w.put(_rows(100))
+        w.close()
+    assert info.value.errno == 2  # ENOENT, as pyarrow raised it in the child
+    cause = str(info.value.__cause__)  # the child's traceback, for --debug
+    assert "in _child" in cause and "No such file or directory" in cause
+    with pytest.raises(ChildProcessError):
+        os.waitpid(w._pid, os.WNOHANG)  # reaped
+
+
+def test_a_killed_writer_is_an_error_naming_the_file(tmp_path):
+    pool = SharedMatrixPool(100)
+    out = tmp_path / "x.parquet"
+    w = ProcessTableWriter(out, ".parquet", pool)
+    w.put(_rows(50))
+    os.kill(w._pid, signal.SIGKILL)
+    with pytest.raises(WriterProcessError, match="killed by signal 9") as info:
+        for _ in range(10):
+            w.put(_rows(50))
+        w.close()
+    assert info.value.path == str(out)
+
+
+def test_abort_stops_the_writer(tmp_path, log):
+    pool = SharedMatrixPool(100)
+    w = ProcessTableWriter(tmp_path / "x.parquet", ".parquet", pool)
+    w.put(_rows(80))
+    w.abort()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(w._pid, os.WNOHANG)
+    w.abort()  # twice is harmless
+
+
+def test_a_failed_decode_leaves_no_partial_file(tmp_path):
+    bad = tmp_path / "bad.log"
+    bad.write_bytes(b"")
+    with pytest.raises(Exception):
+        decode_to_file(bad, tmp_path / "o.parquet", writer="process")
+    assert not list(tmp_path.glob("o.parquet*"))
+
+
+def test_unknown_writer_is_refused(log, tmp_path):
+    with pytest.raises(ValueError, match="writer must be"):
+        decode_to_file(log, tmp_path / "o.parquet", writer="fork")
+
+
+def test_the_direct_parquet_writer_writes_what_pyarrow_parquet_writes(tmp_path):
+    """parquet_file_writer skips pyarrow.parquet's import; the bytes must not change."""
+    from gtrac_id.rows import parquet_schema, parquet_table, parquet_writer_options
+    from gtrac_id.table_writer import parquet_file_writer
+
+    table = parquet_table(_rows(3000, 7).to_arrow(), True)
+    opts = dict(compression="lz4", **parquet_writer_options(table.schema))
+    w = parquet_file_writer(tmp_path / "direct.parquet", parquet_schema(), **opts)
+    assert type(w).__module__ == "pyarrow._parquet"  # the fast path, on the pyarrow CI installs
+    w.write_table(table)
+    w.write_table(table)
+    w.close()
+    with pq.ParquetWriter(tmp_path / "public.parquet", parquet_schema(), **opts) as w:
+        w.write_table(table)
+        w.write_table(table)
+    assert (tmp_path / "direct.parquet").read_bytes() == (tmp_path / "public.parquet").read_bytes()
+
+
+def test_pandas_version_of_the_metadata_is_the_installed_one():
+    from importlib.metadata import version
+
+    from gtrac_id.rows import _installed_pandas_version
+
+    assert _installed_pandas_version() == version("pandas")
