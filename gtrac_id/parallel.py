@@ -186,6 +186,10 @@ class _Progress:
         if show:  # tqdm is imported only for a bar that is shown (30-40 ms of a decode's start-up)
             from tqdm import tqdm
 
+            # No monitor thread (it only retunes bars that stall): a process with a second
+            # thread may not fork, and a decode then writes from a thread, not a process
+            # (gtrac_id.process_writer), 10 % slower.
+            tqdm.monitor_interval = 0
             self.bar = tqdm(total=sum(sizes), unit="B", unit_scale=True, unit_divisor=1024, desc=desc,
                             file=sys.stderr, dynamic_ncols=True)
             self.bar.set_postfix_str(f"0/{self.total} logs", refresh=False)

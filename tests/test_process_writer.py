@@ -194,3 +194,15 @@ def test_pandas_version_of_the_metadata_is_the_installed_one():
     from gtrac_id.rows import _installed_pandas_version
 
     assert _installed_pandas_version() == version("pandas")
+
+
+def test_a_progress_bar_starts_no_thread():
+    """A decode at a terminal shows a tqdm bar; its monitor thread would make the process
+    multi-threaded, and the decode could not fork its writer."""
+    import threading
+
+    from gtrac_id.parallel import map_logs
+
+    before = threading.active_count()
+    seen = map_logs(lambda _: threading.active_count(), ["a"], jobs=1, progress=True)
+    assert seen == [before]
