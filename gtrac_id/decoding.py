@@ -378,9 +378,15 @@ def decode_to_file(
     pool = SharedMatrixPool(options.chunk_frames) if in_process else MatrixPool(slots=2)
     stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)
     epoch = False if stream.format in RELATIVE_CLOCK_FORMATS else None
+    sink = None
     if in_process:  # forked once the log is open and the DBC loaded
-        sink = ProcessTableWriter(tmp, kind, pool, compression=compression, epoch=epoch)
-    else:
+        try:
+            sink = ProcessTableWriter(tmp, kind, pool, compression=compression, epoch=epoch)
+        except OSError:  # no fork here and now (process limit, memory): the thread
+            if writer == "process":
+                raise
+            pool = stream.pool = MatrixPool(slots=2)
+    if sink is None:
         sink = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch, native=rate_hz is None)
     try:
         if rate_hz is None:

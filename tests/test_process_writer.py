@@ -206,3 +206,19 @@ def test_a_progress_bar_starts_no_thread():
     before = threading.active_count()
     seen = map_logs(lambda _: threading.active_count(), ["a"], jobs=1, progress=True)
     assert seen == [before]
+
+
+def test_no_fork_possible_falls_back_to_the_thread(log, tmp_path, monkeypatch):
+    import gtrac_id.process_writer as pw
+
+    def no_fork():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(pw, "process_writer_available", lambda: True)
+    monkeypatch.setattr(pw.os, "fork", no_fork)
+    decode_to_file(log, tmp_path / "auto.parquet")  # 'auto': the thread writes it
+    decode_to_file(log, tmp_path / "thread.parquet", writer="thread")
+    assert_same_file(tmp_path / "auto.parquet", tmp_path / "thread.parquet")
+    with pytest.raises(OSError):
+        decode_to_file(log, tmp_path / "forced.parquet", writer="process")
+    assert not list(tmp_path.glob("forced.parquet*"))
