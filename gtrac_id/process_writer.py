@@ -125,8 +125,10 @@ class SharedMatrixPool:
 
     def clear(self, k: int, n: int) -> None:
         """Set the first ``n`` rows of buffer ``k``'s matrix back to NaN (the writer
-        process does it once they are written: a dense fill there, 2 ms a chunk, costs
-        less than the parent's sparse reset, 1.3 ms, where the parent is the busier)."""
+        process does it once they are written).  A dense fill, 1.8 ms a chunk: the
+        parent's sparse reset takes 1.3 ms but the parent is the busier process, and a
+        sparse reset here, from index lists the parent would share, measured no faster
+        (the matrix's cache lines come from the parent's core either way)."""
         self.views(k)[0].reshape(len(CANONICAL_CHANNELS), self.stride)[:, :n] = np.nan
 
     def release(self, buffer: _Slot | None) -> None:
