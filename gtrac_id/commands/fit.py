@@ -33,8 +33,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
                    help="held-out logs: simulate them with the fitted parameters and report their RMSE")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="threads for the model evaluations (default: the cores; the result is the same)")
-    p.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact", "limited-memory"),
-                   help="IPOPT's Hessian: structured Gauss-Newton (default), CasADi's exact one, or L-BFGS")
+    p.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "newton", "exact", "limited-memory"),
+                   help="IPOPT's Hessian: structured Gauss-Newton (default; dynamic-lugre's vehicle stages add "
+                        "the model's curvature, as 'newton' does for every model), CasADi's exact one, or L-BFGS")
     p.add_argument("--covariance", default="robust", choices=("robust", "gauss-newton"),
                    help="parameter covariance: sandwich with a Newey-West window, which widens where the "
                         "residuals are correlated (default), or the Gauss-Newton s^2 (J'WJ)^-1")

@@ -18,7 +18,7 @@ import numpy as np
 
 from gtrac_id.errors import UsageError
 from gtrac_id.ident.experiments import Experiment, load_experiment
-from gtrac_id.ident.results import STEPS_PER_PERIOD, FitOptions, FitResult, check_model
+from gtrac_id.ident.results import STEPS_PER_PERIOD, FitOptions, FitResult, check_model, vehicle_hessian
 from gtrac_id.ident.shooting import CHANNEL_OUTPUT, ShootingProblem
 from gtrac_id.ident.stages import (
     STAGE_CHANNELS,
@@ -79,9 +79,10 @@ def _start_params(options: FitOptions) -> Params:
     return start.check()
 
 
-def _solve_options(options: FitOptions) -> dict[str, Any]:
-    return {"hessian": options.hessian, "max_iter": options.max_iter, "tol": options.tol,
-            "ipopt": options.ipopt, "verbose": options.verbose}
+def _solve_options(options: FitOptions, model: str | None = None) -> dict[str, Any]:
+    """IPOPT settings of a solve; ``model``: the vehicle stages' level (None: the steering stage)."""
+    return {"hessian": vehicle_hessian(options.hessian, model) if model else options.hessian,
+            "max_iter": options.max_iter, "tol": options.tol, "ipopt": options.ipopt, "verbose": options.verbose}
 
 
 def _init_steering_nodes(pb: ShootingProblem, w: np.ndarray, traj: SteeringTrajectory) -> np.ndarray:
@@ -243,7 +244,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             # for the joint fit).  Only the lateral parameters are free there.
             pb = problem(names, channels if stage in ("joint", "vehicle", "lateral")
                          else STAGE_CHANNELS[stage] + STAGE_CHANNELS["steering"])
-        sol = pb.solve(_with_theta(pb, w_prev, params), **_solve_options(options))
+        sol = pb.solve(_with_theta(pb, w_prev, params), **_solve_options(options, model_name))
         params = params.replace(**sol.theta)
         delay = sol.delay_s
         w_prev = sol.w
@@ -286,7 +287,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
                 params = params.replace(**retry)
             final_names = [n for n in final_names if n not in held]
             pb = problem(final_names, channels)
-            sol = pb.solve(_with_theta(pb, w, params), **_solve_options(options))
+            sol = pb.solve(_with_theta(pb, w, params), **_solve_options(options, model_name))
             params = params.replace(**sol.theta)
             delay = sol.delay_s
             w = sol.w
@@ -324,7 +325,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
 
 
 def _stats(st: dict[str, Any]) -> dict[str, Any]:
-    return {k: st[k] for k in ("iterations", "return_status", "success", "seconds") if k in st}
+    return {k: st[k] for k in ("iterations", "return_status", "success", "seconds", "objective") if k in st}
 
 
 #: Residual variance at the start above which the start is taken as far from the data.
@@ -391,7 +392,8 @@ def _result(exps, params, start, options, free, held, unused, steer_cov, cov, id
                     f"converging (IPOPT: {last.get('return_status', 'failed')}): the estimates and their std are not "
                     "at an optimum; more iterations (--max-iter) or closer start values (--params) may help")
     iters = sum(int(s.get("iterations", 0)) for s in stage_log)
-    solver = {"solver": "ipopt", "hessian": options.hessian, "covariance": options.covariance,
+    hessian = vehicle_hessian(options.hessian, MODEL_NAMES.get(options.model, options.model))
+    solver = {"solver": "ipopt", "hessian": hessian, "covariance": options.covariance,
               "iterations": iters, "seconds": seconds,
               "stages": stage_log, "command_delay_s": float(delay),
               "command_delay_std_s": (cov.delay_std_s if cov is not None and cov.delay_std_s is not None

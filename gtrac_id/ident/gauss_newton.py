@@ -13,7 +13,12 @@ interval's start state and the free parameters, and from these
   parameters, plus the command delay when it is free), assembled with batched
   matrix products, never a dense ``n_w x n_w`` matrix,
 
-all cached for the iterate.  :func:`callbacks` wraps them as ``casadi.Callback`` functions
+all cached for the iterate.  With ``second_order`` (the ``newton`` Hessian, which the
+LuGre fit uses) a second mapped function adds each interval's exact curvature: that of
+its end state weighted by the continuity multipliers and that of its outputs weighted
+by the loss gradient of their residuals (:meth:`StructuredDerivatives.lagrangian_hessian_values`);
+about twice the Jacobian sweep's cost, and it turns Gauss-Newton's cycling near a LuGre
+optimum into quadratic convergence.  :func:`callbacks` wraps them as ``casadi.Callback`` functions
 for ``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag`` options; IPOPT keeps its
 globalisation, bounds and inequality handling.  CasADi's own automatic Hessian of the
 same NLP (``hessian="exact"``) costs about 10 times the Jacobian sweep per iterate on
@@ -61,8 +66,9 @@ class _Pattern:
 class StructuredDerivatives:
     """Gradient, constraint Jacobian and Gauss-Newton Hessian of a :class:`ShootingProblem`."""
 
-    def __init__(self, pb: "ShootingProblem") -> None:
+    def __init__(self, pb: "ShootingProblem", *, second_order: bool = False) -> None:
         self.pb = pb
+        self.second_order = bool(second_order)
         nx, nth = pb.nx, len(pb.space.names)
         self.nz = nx + nth
         b, T = pb.space.embed()
@@ -80,6 +86,16 @@ class StructuredDerivatives:
                           ca.densify(ca.jacobian(ca.vec(Y), z))])
         N = pb.n_int
         self.jmap = jf.map(N, "thread", pb.threads) if pb.threads > 1 else jf.map(N)
+        self.hmap = None
+        if self.second_order:
+            # the curvature Gauss-Newton leaves out, per interval: that of the end state
+            # weighted by the continuity multipliers and of the outputs weighted by the
+            # residuals' loss gradient, d2(lam^T x_end + sum(c .* Y))/dz2 (nz, nz)
+            lam = ca.SX.sym("lam", nx)
+            cY = ca.SX.sym("cY", Y.shape[0], Y.shape[1])
+            H, _ = ca.hessian(ca.dot(lam, xe) + ca.dot(ca.vec(cY), ca.vec(Y)), z)
+            hf = ca.Function("interval_hess", [x, U, D, th, lam, cY], [ca.densify(H)])
+            self.hmap = hf.map(N, "thread", pb.threads) if pb.threads > 1 else hf.map(N)
         self._buffers()
         self.n_s = nx * N
         self.n_th = nth
@@ -284,8 +300,9 @@ class StructuredDerivatives:
         v2 = -np.ones(cont.size * pb.nx)
         return np.concatenate([J1.ravel(), v2, self._g_lin.ravel()])
 
-    def hessian_values(self, w: np.ndarray) -> np.ndarray:
-        """Gauss-Newton Hessian of the (scaled) objective, every entry of the full pattern."""
+    def _gn_blocks(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The Gauss-Newton Hessian's blocks (objective unscaled): per interval (N, nz, nz),
+        couplings (N-1, nz, nz), delay column (N, nz) and the delay's own entry."""
         self._point(w)
         pb = self.pb
         N, Mn, nz = pb.n_int, pb.steps_per_int, self.nz
@@ -310,10 +327,56 @@ class StructuredDerivatives:
         for name, (_, std) in pb.priors.items():  # the prior's curvature sits in the parameter block once
             j = pb.space.names.index(name)
             Hd[0, nx + j, nx + j] += (scale[j] / std) ** 2
+        return Hd, Hc, hzd, hdd
+
+    def _assemble(self, Hd: np.ndarray, Hc: np.ndarray, hzd: np.ndarray, hdd: float) -> np.ndarray:
         parts = [Hd.ravel(), Hc.ravel(), Hc.ravel()]  # the coupling block and its transpose
         if self.i_d is not None:
             parts += [hzd.ravel(), hzd.ravel(), [hdd]]
-        return np.concatenate(parts)[self._h_upper] * pb.obj_scale
+        return np.concatenate(parts)[self._h_upper]
+
+    def hessian_values(self, w: np.ndarray) -> np.ndarray:
+        """Gauss-Newton Hessian of the (scaled) objective, every entry of the full pattern."""
+        return self._assemble(*self._gn_blocks(w)) * self.pb.obj_scale
+
+    def lagrangian_hessian_values(self, w: np.ndarray, obj_factor: float, lam_g: np.ndarray) -> np.ndarray:
+        """The Hessian of IPOPT's Lagrangian ``obj_factor f + lam_g^T g``, every entry of the pattern.
+
+        Gauss-Newton alone (``obj_factor`` times :meth:`hessian_values`) unless the
+        derivatives were built with ``second_order``: then the curvature of the interval
+        end states (weighted by the continuity multipliers ``lam_g``) and of the outputs
+        (weighted by the loss gradient of their residuals) is added per interval.  The
+        residual weights of the first-order part stay the IRLS ones, so only the model's
+        nonlinearity enters beyond Gauss-Newton.
+        """
+        Hd, Hc, hzd, hdd = self._gn_blocks(w)
+        if self.hmap is None:
+            return self._assemble(Hd, Hc, hzd, hdd) * (obj_factor * self.pb.obj_scale)
+        from gtrac_id.ident.shooting import _DELAY_SCALE_S
+
+        pb = self.pb
+        N, Mn, nx, nz = pb.n_int, pb.steps_per_int, pb.nx, self.nz
+        f = obj_factor * pb.obj_scale
+        Hd *= f
+        Hc *= f
+        hzd *= f
+        hdd *= f
+        cY = np.zeros((len(pb.channel_names), N * Mn))
+        for c, A, v, _, gd in self.terms:
+            cY[c.row] = f * (A.T @ v)
+            if gd is not None:  # the delay's interpolation moves with the outputs, too
+                u = (-(_DELAY_SCALE_S / pb.h) * f * (c.B.T @ v)).reshape(N, Mn)
+                hzd += np.einsum("nk,nkz->nz", u, self.JY[:, :, c.row, :])
+        lam = np.zeros((nx, N))
+        n_c = pb.cont.size
+        lam[:, pb.cont] = (np.asarray(lam_g, float).reshape(-1)[:n_c * nx].reshape(n_c, nx) / pb.x_scale).T
+        X = self.S
+        th_s = np.asarray(w[self.n_s:self.n_s + self.n_th], float)
+        H2 = np.asarray(self.hmap(X, ca.DM(pb.U), ca.DM(pb.D), th_s, lam, cY))
+        H2 = H2.reshape(nz, N, nz).transpose(1, 0, 2)
+        sc = np.concatenate([pb.x_scale, np.ones(self.n_th)])  # node variables are scaled
+        Hd += H2 * sc[None, :, None] * sc[None, None, :]
+        return self._assemble(Hd, Hc, hzd, hdd)
 
     def hessian(self, w: np.ndarray) -> sp.csc_matrix:
         """The upper triangle of the Gauss-Newton Hessian as a scipy sparse matrix."""
@@ -398,7 +461,7 @@ def callbacks(sd: StructuredDerivatives) -> dict[str, ca.Callback]:
         return [sd.constraints(w), sd.j_pattern.dm(sd.jacobian_values(w))]
 
     def hess(w, arg):
-        return [sd.h_pattern.dm(float(arg[2]) * sd.hessian_values(w))]
+        return [sd.h_pattern.dm(sd.lagrangian_hessian_values(w, float(arg[2]), np.asarray(arg[3])))]
 
     return {
         "grad_f": _Fn("gn_grad_f", xin, [("f", dense(1, 1)), ("grad_f_x", dense(n_w, 1))], grad_f),

@@ -11,7 +11,7 @@ import numpy as np
 
 from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES, Params, params_document, save_params
 
-__all__ = ["FitOptions", "FitResult", "write_params"]
+__all__ = ["NEWTON_MODELS", "FitOptions", "FitResult", "vehicle_hessian", "write_params"]
 
 
 @dataclass
@@ -34,7 +34,9 @@ class FitOptions:
     stages : tuple of str
         Of ``steering``, ``longitudinal``, ``lateral``, ``joint`` (in this order).
     hessian : str
-        ``gauss-newton`` (structured, one Jacobian sweep per iterate), ``exact``
+        ``gauss-newton`` (structured, one Jacobian sweep per iterate; for
+        ``dynamic-lugre`` the vehicle stages add the second-order terms, see
+        :func:`vehicle_hessian`), ``newton`` (those terms for every model), ``exact``
         (CasADi's automatic Hessian: small problems only) or ``limited-memory`` (L-BFGS).
     max_iter, tol : int, float
         IPOPT's iteration limit (per solve) and tolerance.
@@ -207,6 +209,23 @@ def _jsonable(x: Any) -> Any:
 def write_params(path: str | Path, result: FitResult) -> Path:
     """Write a fit's ``gtrac-id/params/1`` file (:meth:`FitResult.save`); returns the path."""
     return result.save(path)
+
+
+#: Models whose vehicle stages take the structured Newton Hessian where ``gauss-newton``
+#: is asked for (:func:`vehicle_hessian`).
+NEWTON_MODELS = ("dynamic-lugre",)
+
+
+def vehicle_hessian(hessian: str, model: str) -> str:
+    """The Hessian a vehicle stage of ``model`` uses when ``hessian`` is asked for.
+
+    ``gauss-newton`` becomes ``newton`` (Gauss-Newton plus the model's second-order
+    terms, :meth:`gtrac_id.ident.gauss_newton.StructuredDerivatives.lagrangian_hessian_values`)
+    for the LuGre model: its bristle states make the continuity constraints curved
+    enough that Gauss-Newton steps cycle near the optimum instead of converging
+    (measured in benchmarks/fit_lugre.py); the other levels keep Gauss-Newton.
+    """
+    return "newton" if hessian == "gauss-newton" and model in NEWTON_MODELS else hessian
 
 
 #: RK4 steps per command period by model, where ``steps_per_period`` is None.

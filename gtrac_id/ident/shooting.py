@@ -42,6 +42,7 @@ from gtrac_id.model.vehicle import DEFAULT_OPTIONS, OUTPUT_NAMES, ModelOptions, 
 
 __all__ = [
     "CHANNEL_OUTPUT",
+    "HIDDEN_STATES",
     "STATE_SCALE",
     "STEERING_STATES",
     "ParamSpace",
@@ -63,6 +64,9 @@ STATE_SCALE: dict[str, float] = {
 #: The model output each measured channel is compared with (GNSS positions are the
 #: antenna's; every other channel has the output of its own name).
 CHANNEL_OUTPUT: dict[str, str] = {"x_m": "antenna_x_m", "y_m": "antenna_y_m"}
+
+#: States no channel measures, started at their quasi-steady values (:meth:`ShootingProblem.relax_hidden`).
+HIDDEN_STATES = ("lugre_zx_front_m", "lugre_zy_front_m", "lugre_zx_rear_m", "lugre_zy_rear_m")
 
 #: The steering sub-model: states and outputs of the two axle actuators.
 STEERING_STATES = ("front_axle_angle_rad", "rear_axle_angle_rad")
@@ -464,11 +468,19 @@ class ShootingProblem:
         cols = []
         for s, t in zip(self.segments, self.node_times()):
             cols.append(self.experiments[s.exp].state_guess(self.state_names, t, params))
-        S0 = np.hstack(cols) / self.x_scale[:, None]
+        X0 = self.relax_hidden(np.hstack(cols), params)
+        S0 = X0 / self.x_scale[:, None]
         parts = [S0.reshape(-1, order="F"), self.space.start_scaled()]
         if self.free_delay:
             parts.append([0.0])
         return np.concatenate(parts)
+
+    def relax_hidden(self, X: np.ndarray, params: Params, *, seconds: float = 0.3, step_s: float = 1e-3) -> np.ndarray:
+        """Node states ``X`` (n_x, n_int, physical) with the hidden (LuGre bristle) states
+        quasi-steady: :func:`gtrac_id.ident.bristles.relax_hidden_states`."""
+        from gtrac_id.ident.bristles import relax_hidden_states
+
+        return relax_hidden_states(self, X, params, seconds=seconds, step_s=step_s)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         n_s = self.nx * self.n_int
@@ -514,18 +526,18 @@ class ShootingProblem:
             "ipopt.mu_strategy": "adaptive",
         }
         keep = None
-        if hessian in ("gauss-newton", "limited-memory", "lbfgs"):
+        if hessian in ("gauss-newton", "newton", "limited-memory", "lbfgs"):
             from gtrac_id.ident.gauss_newton import StructuredDerivatives, callbacks
 
-            self.derivatives = StructuredDerivatives(self)
+            self.derivatives = StructuredDerivatives(self, second_order=hessian == "newton")
             keep = callbacks(self.derivatives)
             opts["grad_f"], opts["jac_g"] = keep["grad_f"], keep["jac_g"]
-            if hessian == "gauss-newton":
+            if hessian in ("gauss-newton", "newton"):
                 opts["hess_lag"] = keep["hess_lag"]
         elif hessian != "exact":
             from gtrac_id.errors import UsageError
 
-            raise UsageError(f"unknown hessian '{hessian}' (expected gauss-newton, exact or limited-memory)")
+            raise UsageError(f"unknown hessian '{hessian}' (expected gauss-newton, newton, exact or limited-memory)")
         for k, v in dict(ipopt or {}).items():
             opts[k if k.startswith("ipopt.") else f"ipopt.{k}"] = v
         nlp = {"x": self.w_sym, "f": self.f_sym, "g": self.g_sym}
