@@ -138,35 +138,33 @@ class SharedMatrixPool:
             self._free.append(buffer)
 
 
-class _ChildTraceback(Exception):
-    """The writer process's traceback, as the cause of the error raised here."""
-
-    def __str__(self) -> str:
-        return f'\n"""\n{self.args[0]}"""'
-
-
 def _describe(exc: BaseException) -> bytes:
     """An exception of the child in a form that crosses processes (our own errors pickle
-    without their path, others may not pickle at all)."""
-    name = type(exc).__name__
-    gtrac = isinstance(exc, GtracError) and getattr(errors, name, None) is type(exc)
+    without their path, others may not pickle at all), as gtrac_id.parallel carries a
+    worker's: the nearest class of gtrac_id.errors, message, path, traceback."""
+    from gtrac_id.parallel import _errors_class_name
+
+    gtrac = _errors_class_name(exc) if isinstance(exc, GtracError) else ""
     errno = exc.errno if isinstance(exc, OSError) else None
     strerror = exc.strerror if isinstance(exc, OSError) else None
     filename = exc.filename if isinstance(exc, OSError) else None
     message = exc.message if isinstance(exc, GtracError) else str(exc)
     path = exc.path if isinstance(exc, GtracError) else None
-    return pickle.dumps((name, gtrac, message, path, errno, strerror, filename, traceback.format_exc()))
+    return pickle.dumps((type(exc).__name__, gtrac, message, path, errno, strerror, filename,
+                         traceback.format_exc()))
 
 
 def _rebuild(payload: bytes) -> BaseException:
+    from gtrac_id.parallel import _RemoteTraceback
+
     name, gtrac, message, path, errno, strerror, filename, tb = pickle.loads(payload)
     if gtrac:
-        exc: BaseException = getattr(errors, name)(message, path)
+        exc: BaseException = getattr(errors, gtrac)(message, path)
     elif errno is not None:
         exc = OSError(errno, strerror, filename)
     else:
         exc = RuntimeError(f"{name} in the writer process: {message}")
-    exc.__cause__ = _ChildTraceback(tb)
+    exc.__cause__ = _RemoteTraceback(tb)  # the child's traceback, shown by --debug
     return exc
 
 
