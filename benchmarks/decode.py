@@ -52,14 +52,27 @@ def run_timed(cmd: list[str], env: dict | None = None) -> tuple[float, int, str]
     return wall, int(usage.ru_maxrss), out.decode()
 
 
-_RSS_PROBE = (
-    "import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
-    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r.returncode)"
-)
+_RSS_PROBE = """
+import ctypes, os, resource, subprocess, sys
+# A subreaper: processes the command leaves behind (the decode's writer process, which
+# the decode does not wait for once the file is closed) come back to this launcher, which
+# waits for every one of them, so that their peak RSS is counted too.
+if sys.platform.startswith("linux"):
+    ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+r = subprocess.run(sys.argv[1:])
+while True:
+    try:
+        os.wait()
+    except ChildProcessError:
+        break
+print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+sys.exit(r.returncode)
+"""
 
 
 def peak_rss_mb(cmd: list[str]) -> float:
-    """Peak RSS of a command, MB, measured by a small launcher process.
+    """Peak RSS of a command and every process it starts, MB (the largest of them),
+    measured by a small launcher process.
 
     A child forked from this (large) benchmark process would report this process's pages
     as its own until it execs; the launcher is small, so its child's figure is honest.

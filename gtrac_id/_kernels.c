@@ -19,9 +19,8 @@
  * the raw value is in the signal's missing range or the signal lies beyond the
  * row's payload length.
  *
- * scatter_part: one message's samples into the rows of a chunk's channel matrix (the
- * assembly of gtrac_id.rows.RowParts.build), in the writer thread; fill_nan undoes it
- * when the matrix is reused.
+ * assemble_rows: a chunk's channel matrix from its decoded samples (the assembly of
+ * gtrac_id.rows.RowParts.build), in the writer process or thread.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -420,94 +419,174 @@ f1:
 
 /* ------------------------------------------------------------------ row assembly */
 
-/* scatter_part(rank, fi, t, pgn, sa, time_out, pgn_out, sa_out, matrix, stride, cis, values)
- * One message's samples into a chunk's rows: row = rank[fi[j]]; time, PGN and source
- * there, and values[c][j] into matrix[cis[c] * stride + row].  Returns None. */
-static PyObject *scatter_part(PyObject *self, PyObject *args)
+/* assemble_rows(frames, parts, time_out, pgn_out, sa_out, matrix, stride) -> rows
+ *
+ * A chunk's (channels x rows) matrix from its decoded samples (gtrac_id.rows.RowParts):
+ * ``parts`` is a tuple of (t, pgn, sa, fi, cis, values) per message: sample times
+ * (float64, n), the PGN (int), sources (uint8, n), the index in the chunk of each
+ * sample's frame (int64, n, below ``frames``), the channel indices (int64, k) and a
+ * tuple of k float64 arrays of n values.  A sample's row is the rank of its frame
+ * among the frames that carry a sample, so rows are in bus order without a sort.
+ * Every cell of rows [0, rows) is written: each channel's row of the matrix is set to
+ * NaN and then given its samples, one channel at a time, so that a channel's values
+ * (512 kB for 65,536 rows) stay in the core's cache between the two passes and the
+ * matrix needs no reset between chunks.  GIL released for the passes.
+ */
+#define MAX_PARTS 4096
+#define MAX_VALUES 64
+
+typedef struct {
+    Py_buffer t, sa, fi, cis;
+    Py_buffer v[MAX_VALUES];
+    int nv, got;
+    uint32_t pgn;
+    Py_ssize_t n;
+} part_view;
+
+static void release_part(part_view *pv)
 {
-    PyObject *o_rank, *o_fi, *o_t, *o_sa, *o_tout, *o_pout, *o_saout, *o_mat, *o_cis, *o_vals;
+    Py_buffer *fixed[4] = {&pv->t, &pv->sa, &pv->fi, &pv->cis};
+    for (int i = 0; i < pv->got && i < 4; i++)
+        PyBuffer_Release(fixed[i]);
+    for (int i = 0; i < pv->nv; i++)
+        PyBuffer_Release(&pv->v[i]);
+}
+
+static int get_part(PyObject *item, part_view *pv)
+{
+    PyObject *o_t, *o_sa, *o_fi, *o_cis, *o_vals;
     unsigned long pgn;
-    Py_ssize_t stride;
-    if (!PyArg_ParseTuple(args, "OOOkOOOOOnOO", &o_rank, &o_fi, &o_t, &pgn, &o_sa, &o_tout, &o_pout,
-                          &o_saout, &o_mat, &stride, &o_cis, &o_vals))
+    pv->got = pv->nv = 0;
+    if (!PyTuple_Check(item) || !PyArg_ParseTuple(item, "OkOOOO", &o_t, &pgn, &o_sa, &o_fi, &o_cis, &o_vals)) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_TypeError, "assemble_rows: a part must be (t, pgn, sa, fi, cis, values)");
+        return -1;
+    }
+    pv->pgn = (uint32_t)pgn;
+    PyObject *objs[4] = {o_t, o_sa, o_fi, o_cis};
+    Py_buffer *fixed[4] = {&pv->t, &pv->sa, &pv->fi, &pv->cis};
+    for (; pv->got < 4; pv->got++)
+        if (get_buf(objs[pv->got], fixed[pv->got], 0, 0, "assemble_rows") < 0)
+            return -1;
+    pv->n = pv->fi.len / 8;
+    if (!PyTuple_Check(o_vals) || PyTuple_GET_SIZE(o_vals) != pv->cis.len / 8 || PyTuple_GET_SIZE(o_vals) > MAX_VALUES) {
+        PyErr_SetString(PyExc_ValueError, "assemble_rows: values must be a tuple of one array per channel index (at most 64)");
+        return -1;
+    }
+    if (pv->t.len < pv->n * 8 || pv->sa.len < pv->n) {
+        PyErr_SetString(PyExc_ValueError, "assemble_rows: times, sources and frame indices differ in length");
+        return -1;
+    }
+    for (Py_ssize_t c = 0; c < PyTuple_GET_SIZE(o_vals); c++) {
+        if (get_buf(PyTuple_GET_ITEM(o_vals, c), &pv->v[c], 0, pv->n * 8, "assemble_rows values") < 0)
+            return -1;
+        pv->nv++;
+    }
+    return 0;
+}
+
+static PyObject *assemble_rows(PyObject *self, PyObject *args)
+{
+    Py_ssize_t frames, stride;
+    PyObject *o_parts, *o_tout, *o_pout, *o_saout, *o_mat;
+    if (!PyArg_ParseTuple(args, "nOOOOOn", &frames, &o_parts, &o_tout, &o_pout, &o_saout, &o_mat, &stride))
         return NULL;
-    if (!PyTuple_Check(o_vals)) {
-        PyErr_SetString(PyExc_TypeError, "values must be a tuple");
+    if (!PyTuple_Check(o_parts) || PyTuple_GET_SIZE(o_parts) > MAX_PARTS || frames < 0 || stride < 0) {
+        PyErr_SetString(PyExc_ValueError, "assemble_rows: parts must be a tuple of at most 4096, frames and stride >= 0");
         return NULL;
     }
-    Py_ssize_t nv = PyTuple_GET_SIZE(o_vals);
-    if (nv > 64) {
-        PyErr_SetString(PyExc_ValueError, "at most 64 channels per message");
-        return NULL;
+    Py_ssize_t np_ = PyTuple_GET_SIZE(o_parts), got = 0, rows = 0;
+    part_view *pv = PyMem_Calloc(np_ ? np_ : 1, sizeof(part_view));
+    int64_t *rank = PyMem_Malloc((frames ? frames : 1) * sizeof(int64_t));
+    Py_buffer vto, vpo, vso, vm;
+    Py_buffer *outs[4] = {&vto, &vpo, &vso, &vm};
+    PyObject *oobjs[4] = {o_tout, o_pout, o_saout, o_mat};
+    int gotout = 0;
+    if (pv == NULL || rank == NULL) {
+        PyErr_NoMemory();
+        goto done;
     }
-    Py_buffer vr, vf, vt, vs, vto, vpo, vso, vm, vc;
-    Py_buffer vv[64];
-    Py_buffer *fixed[9] = {&vr, &vf, &vt, &vs, &vto, &vpo, &vso, &vm, &vc};
-    PyObject *objs[9] = {o_rank, o_fi, o_t, o_sa, o_tout, o_pout, o_saout, o_mat, o_cis};
-    int wr[9] = {0, 0, 0, 0, 1, 1, 1, 1, 0};
-    int got = 0, gotv = 0;
-    for (; got < 9; got++)
-        if (get_buf(objs[got], fixed[got], wr[got], 0, "scatter") < 0)
-            goto fail;
-    Py_ssize_t n = vf.len / 8, nrank = vr.len / 8, nrows = vto.len / 8;
-    if (vt.len < n * 8 || vs.len < n || vc.len < nv * 8 || vpo.len < nrows * 4 || vso.len < nrows ||
-        stride < nrows) {
-        PyErr_SetString(PyExc_ValueError, "scatter: array sizes do not match");
-        goto fail;
-    }
-    const int64_t *cis = (const int64_t *)vc.buf;
-    Py_ssize_t nmat = vm.len / 8;
-    for (; gotv < nv; gotv++) {
-        if (get_buf(PyTuple_GET_ITEM(o_vals, gotv), &vv[gotv], 0, n * 8, "values") < 0)
-            goto fail;
-        if (cis[gotv] < 0 || (cis[gotv] + 1) * stride > nmat) {
-            gotv++;
-            PyErr_SetString(PyExc_ValueError, "scatter: channel index out of range");
-            goto fail;
+    for (; got < np_; got++)
+        if (get_part(PyTuple_GET_ITEM(o_parts, got), &pv[got]) < 0) {
+            got++;
+            goto done;
+        }
+    for (; gotout < 4; gotout++)
+        if (get_buf(oobjs[gotout], outs[gotout], 1, 0, "assemble_rows out") < 0)
+            goto done;
+    memset(rank, 0, (frames ? frames : 1) * sizeof(int64_t));
+    for (Py_ssize_t p = 0; p < np_; p++) {
+        const int64_t *fi = (const int64_t *)pv[p].fi.buf;
+        for (Py_ssize_t j = 0; j < pv[p].n; j++) {
+            if (fi[j] < 0 || fi[j] >= frames) {
+                PyErr_SetString(PyExc_IndexError, "assemble_rows: frame index out of range");
+                goto done;
+            }
+            rank[fi[j]] = 1; /* two samples of one frame (none are): the later one's row */
         }
     }
-    const int64_t *rank = (const int64_t *)vr.buf, *fi = (const int64_t *)vf.buf;
-    for (Py_ssize_t j = 0; j < n; j++) {
-        if (fi[j] < 0 || fi[j] >= nrank || rank[fi[j]] < 0 || rank[fi[j]] >= nrows) {
-            PyErr_SetString(PyExc_IndexError, "scatter: row out of range");
-            goto fail;
-        }
+    for (Py_ssize_t f = 0; f < frames; f++) { /* carried -> rank (-1: no sample) */
+        int64_t c = rank[f];
+        rank[f] = c ? rows : -1;
+        rows += c;
+    }
+    Py_ssize_t nchan = stride ? vm.len / 8 / stride : 0;
+    if (rows > stride || vto.len < rows * 8 || vpo.len < rows * 4 || vso.len < rows || (rows && nchan == 0)) {
+        PyErr_SetString(PyExc_ValueError, "assemble_rows: the outputs are smaller than the chunk's rows");
+        goto done;
+    }
+    for (Py_ssize_t p = 0; p < np_; p++) {
+        const int64_t *cis = (const int64_t *)pv[p].cis.buf;
+        for (int c = 0; c < pv[p].nv; c++)
+            if (cis[c] < 0 || cis[c] >= nchan) {
+                PyErr_SetString(PyExc_ValueError, "assemble_rows: channel index out of range");
+                goto done;
+            }
     }
     {
-        const double *t = (const double *)vt.buf;
-        const uint8_t *sa = (const uint8_t *)vs.buf;
         double *tout = (double *)vto.buf, *mat = (double *)vm.buf;
         uint32_t *pout = (uint32_t *)vpo.buf;
         uint8_t *saout = (uint8_t *)vso.buf;
-        const double *vals[64];
-        for (Py_ssize_t c = 0; c < nv; c++)
-            vals[c] = (const double *)vv[c].buf;
         Py_BEGIN_ALLOW_THREADS
-        for (Py_ssize_t j = 0; j < n; j++) {
-            int64_t r = rank[fi[j]];
-            tout[r] = t[j];
-            pout[r] = (uint32_t)pgn;
-            saout[r] = sa[j];
+        for (Py_ssize_t p = 0; p < np_; p++) {
+            const int64_t *fi = (const int64_t *)pv[p].fi.buf;
+            const double *t = (const double *)pv[p].t.buf;
+            const uint8_t *sa = (const uint8_t *)pv[p].sa.buf;
+            for (Py_ssize_t j = 0; j < pv[p].n; j++) {
+                int64_t r = rank[fi[j]];
+                tout[r] = t[j];
+                pout[r] = pv[p].pgn;
+                saout[r] = sa[j];
+            }
         }
-        for (Py_ssize_t c = 0; c < nv; c++) {
-            double *dst = mat + cis[c] * stride;
-            const double *src = vals[c];
-            for (Py_ssize_t j = 0; j < n; j++)
-                dst[rank[fi[j]]] = src[j];
+        for (Py_ssize_t ch = 0; ch < nchan; ch++) {
+            double *dst = mat + ch * stride;
+            for (Py_ssize_t r = 0; r < rows; r++)
+                dst[r] = NAN;
+            for (Py_ssize_t p = 0; p < np_; p++) {
+                const int64_t *cis = (const int64_t *)pv[p].cis.buf;
+                for (int c = 0; c < pv[p].nv; c++) {
+                    if (cis[c] != ch)
+                        continue;
+                    const int64_t *fi = (const int64_t *)pv[p].fi.buf;
+                    const double *src = (const double *)pv[p].v[c].buf;
+                    for (Py_ssize_t j = 0; j < pv[p].n; j++)
+                        dst[rank[fi[j]]] = src[j];
+                }
+            }
         }
         Py_END_ALLOW_THREADS
     }
-    for (int i = 0; i < gotv; i++)
-        PyBuffer_Release(&vv[i]);
-    for (int i = 0; i < got; i++)
-        PyBuffer_Release(fixed[i]);
-    Py_RETURN_NONE;
-fail:
-    for (int i = 0; i < gotv; i++)
-        PyBuffer_Release(&vv[i]);
-    for (int i = 0; i < got; i++)
-        PyBuffer_Release(fixed[i]);
-    return NULL;
+done:
+    for (int i = 0; i < gotout; i++)
+        PyBuffer_Release(outs[i]);
+    for (Py_ssize_t p = 0; p < got; p++)
+        release_part(&pv[p]);
+    PyMem_Free(pv);
+    PyMem_Free(rank);
+    if (PyErr_Occurred())
+        return NULL;
+    return PyLong_FromSsize_t(rows);
 }
 
 /* epoch_ns(time_s, out): epoch seconds (float64) -> int64 nanoseconds to the
@@ -548,52 +627,6 @@ static PyObject *epoch_ns(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* fill_nan(matrix, stride, cis, rank, fi): undo a scatter_part, matrix[cis[c] * stride +
- * rank[fi[j]]] = NaN for every channel c and sample j (a reused chunk matrix back to all
- * NaN by touching only what the chunk wrote).  GIL released.  Returns None. */
-static PyObject *fill_nan(PyObject *self, PyObject *args)
-{
-    PyObject *o_mat, *o_cis, *o_rank, *o_fi;
-    Py_ssize_t stride;
-    if (!PyArg_ParseTuple(args, "OnOOO", &o_mat, &stride, &o_cis, &o_rank, &o_fi))
-        return NULL;
-    Py_buffer vm, vc, vr, vf;
-    Py_buffer *views[4] = {&vm, &vc, &vr, &vf};
-    PyObject *objs[4] = {o_mat, o_cis, o_rank, o_fi};
-    int got = 0;
-    for (; got < 4; got++)
-        if (get_buf(objs[got], views[got], got == 0, 0, "fill_nan") < 0)
-            goto done;
-    {
-        Py_ssize_t nmat = vm.len / 8, nc = vc.len / 8, nrank = vr.len / 8, n = vf.len / 8;
-        const int64_t *cis = (const int64_t *)vc.buf, *rank = (const int64_t *)vr.buf, *fi = (const int64_t *)vf.buf;
-        for (Py_ssize_t c = 0; c < nc; c++)
-            if (stride < 0 || cis[c] < 0 || (cis[c] + 1) * stride > nmat) {
-                PyErr_SetString(PyExc_ValueError, "fill_nan: channel index out of range");
-                goto done;
-            }
-        for (Py_ssize_t j = 0; j < n; j++)
-            if (fi[j] < 0 || fi[j] >= nrank || rank[fi[j]] < 0 || rank[fi[j]] >= stride) {
-                PyErr_SetString(PyExc_IndexError, "fill_nan: row out of range");
-                goto done;
-            }
-        double *mat = (double *)vm.buf;
-        Py_BEGIN_ALLOW_THREADS
-        for (Py_ssize_t c = 0; c < nc; c++) {
-            double *dst = mat + cis[c] * stride;
-            for (Py_ssize_t j = 0; j < n; j++)
-                dst[rank[fi[j]]] = NAN;
-        }
-        Py_END_ALLOW_THREADS
-    }
-done:
-    for (int i = 0; i < got; i++)
-        PyBuffer_Release(views[i]);
-    if (PyErr_Occurred())
-        return NULL;
-    Py_RETURN_NONE;
-}
-
 static PyMethodDef methods[] = {
     {"candump_lines", candump_lines, METH_VARARGS,
      "candump_lines(buf, p, end, k, name, row0, cap, ts, ids, flags, dlc, data, fast, "
@@ -601,9 +634,8 @@ static PyMethodDef methods[] = {
     {"decode_signals", decode_signals, METH_VARARGS,
      "decode_signals(data, width, idx, lengths, plan, nsig, out) -> None"},
     {"epoch_ns", epoch_ns, METH_VARARGS, "epoch_ns(time_s, out) -> None"},
-    {"fill_nan", fill_nan, METH_VARARGS, "fill_nan(matrix, stride, cis, rank, fi) -> None"},
-    {"scatter_part", scatter_part, METH_VARARGS,
-     "scatter_part(rank, fi, t, pgn, sa, time_out, pgn_out, sa_out, matrix, stride, cis, values) -> None"},
+    {"assemble_rows", assemble_rows, METH_VARARGS,
+     "assemble_rows(frames, parts, time_out, pgn_out, sa_out, matrix, stride) -> rows"},
     {NULL, NULL, 0, NULL},
 };
 

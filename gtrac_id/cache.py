@@ -350,7 +350,7 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
 
     from gtrac_id.decoding import resampled_table, table_output
     from gtrac_id.rows import rows_from_arrow
-    from gtrac_id.table_writer import TableWriter
+    from gtrac_id.table_writer import TableWriter, publish
 
     out, kind, tmp = table_output(out)
     try:
@@ -370,7 +370,7 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
                         writer.put(rg.drop_columns(["time"]) if kind == ".csv" else rg)
             finally:
                 writer.close()
-        os.replace(tmp, out)
+        publish(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
 

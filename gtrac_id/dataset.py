@@ -151,6 +151,7 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
     import pyarrow.parquet as pq
 
     from gtrac_id.rows import arrow_from_numpy, parquet_schema, parquet_writer_options
+    from gtrac_id.table_writer import publish
 
     src = pq.ParquetFile(table)
     base = src.schema_arrow
@@ -173,7 +174,7 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
                 log = pa.DictionaryArray.from_arrays(arrow_from_numpy(np.zeros(n, np.int32), pa.int32()), dictionary)
                 writer.write_table(pa.Table.from_arrays([*rg.columns, log], schema=schema))
                 rows += n
-        os.replace(tmp, dest)
+        publish(tmp, dest)
     finally:
         tmp.unlink(missing_ok=True)
     return rows

@@ -30,7 +30,7 @@ from gtrac_id.rows import (
     arrow_schema,
     empty_columns,
 )
-from gtrac_id.table_writer import MatrixPool, TableWriter
+from gtrac_id.table_writer import MatrixPool, TableWriter, publish
 
 #: NMEA 2000 GNSS Position Data: full resolution and the altitude.
 GNSS_POSITION_PGN = 129029
@@ -367,31 +367,32 @@ def decode_to_file(
         per channel; ``nodes``; ``messages`` (bus health per PGN and source address);
         ``transport`` (sessions completed, aborted, incomplete); ``time_span_s``.
     """
-    from gtrac_id.process_writer import ProcessTableWriter, SharedMatrixPool, process_writer_available
+    from gtrac_id.process_writer import ProcessTableWriter, SharedChunkBuffers, process_writer_available
 
     if writer not in ("auto", "process", "thread"):
         raise ValueError(f"writer must be 'auto', 'process' or 'thread', not {writer!r}")
     out, kind, tmp = table_output(out)
     options = options or DecodeOptions()
     in_process = rate_hz is None and (writer == "process" or (writer == "auto" and process_writer_available()))
-    # Thread: two matrix buffers, one being filled while the other is queued or written.
-    pool = SharedMatrixPool(options.chunk_frames) if in_process else MatrixPool(slots=2)
+    # Thread: two matrix buffers, one being filled while the other is queued or written
+    # (the writer process assembles the matrices in its own memory).
+    pool = MatrixPool(slots=2)
     stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)
     epoch = False if stream.format in RELATIVE_CLOCK_FORMATS else None
     sink = None
     if in_process:  # forked once the log is open and the DBC loaded
         try:
-            sink = ProcessTableWriter(tmp, kind, pool, compression=compression, epoch=epoch)
+            sink = ProcessTableWriter(tmp, kind, SharedChunkBuffers(options.chunk_frames), compression=compression,
+                                      epoch=epoch)
         except OSError:  # no fork here and now (process limit, memory): the thread
             if writer == "process":
                 raise
-            pool = stream.pool = MatrixPool(slots=2)
     if sink is None:
         sink = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch, native=rate_hz is None)
     try:
         if rate_hz is None:
             for parts in stream.iter_parts():
-                sink.put(parts)  # assembled here (process) or in the writer thread, and written
+                sink.put(parts)  # assembled and written by the writer process or thread
         else:
             sink.put(resampled_table(stream, rate_hz))
         sink.close()
@@ -399,5 +400,5 @@ def decode_to_file(
         sink.abort()
         tmp.unlink(missing_ok=True)
         raise
-    tmp.replace(out)
+    publish(tmp, out)
     return stream.summary

@@ -48,6 +48,7 @@ import numpy as np
 
 from gtrac_id.channels import MESSAGE_CHANNELS
 from gtrac_id.rows import COLUMN_UNITS
+from gtrac_id.table_writer import publish
 
 __all__ = ["GROUP_TOPICS", "LOCATION_TOPIC", "RAW_TOPIC", "LOCATION_FIX_SCHEMA", "group_schema", "cdr_frames",
            "decode_to_mcap"]
@@ -352,7 +353,7 @@ def decode_to_mcap(path: str | Path, out: str | Path, *, options: Any = None, da
                 for ns, data in _location_messages(fixes):
                     w.add(LOCATION_TOPIC, ns, data)
             w.finish()
-        tmp.replace(out)
+        publish(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
     summary = stream.summary

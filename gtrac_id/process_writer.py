@@ -5,18 +5,20 @@ and assembling and writing them.  As two threads of one process they share one G
 each waits for the other's Python (and the writer's ``import pyarrow``, 50 ms, holds it
 while the first chunks decode).  Here the writer is a child process forked once the log
 is open: it imports pyarrow while the parent decodes, and then writes while the parent
-decodes the next chunk, each on its own core.  On a 1M-frame candump log the whole
-decode took 0.33 s against 0.39 s with the writer thread (best of six, alternating, on a
-quiet 2-core machine; README 'Speed and memory').
+decodes the next chunk, each on its own core.
 
-The chunks cross without a copy: the parent assembles each one's (channels x rows)
-matrix, times, PGNs and sources directly in one of :data:`SLOTS` buffers of an anonymous
-shared mapping made before the fork, and sends the child the buffer's number and row
-count down a pipe (8 bytes); the child writes the rows with the same
-:class:`~gtrac_id.table_writer.TableSink` the writer thread uses and sends the number
-back (4 bytes) when the buffer is free again.  A chunk with more rows than a buffer holds
-goes through the buffers a part at a time.  A failure of the child comes back as the
-error it raised; a child that died is an error of its own.
+What crosses is each chunk's decoded samples, compact (:class:`~gtrac_id.rows.RowParts`:
+per message the times, sources, frame indices and channel values), packed by the parent
+into one of :data:`SLOTS` buffers of an anonymous shared mapping made before the fork;
+a short description of the packing goes down a pipe, and the child assembles the
+chunk's (channels x rows) matrix in its own memory, writes it with the same
+:class:`~gtrac_id.table_writer.TableSink` the writer thread uses, and sends the buffer's
+number back (4 bytes) when it is free again.  The compact samples are about a sixth of
+the NaN-filled matrix, and the matrix never leaves the core that writes it: assembling
+it in shared memory for the child made the parent's part of the work twice as slow as
+the same assembly alone (the cache lines crossed cores twice a chunk).  A chunk whose
+samples do not fit in a buffer goes through a range of its frames at a time.  A failure
+of the child comes back as the error it raised; a child that died is an error of its own.
 
 Forking is safe only from a process that runs a single thread, so
 :func:`process_writer_available` allows it only on Linux and only when this process has
@@ -40,20 +42,27 @@ import numpy as np
 from gtrac_id import errors
 from gtrac_id.channels import CANONICAL_CHANNELS
 from gtrac_id.errors import GtracError
-from gtrac_id.rows import ChannelRows, RowParts
-from gtrac_id.table_writer import TableSink, _Slot
+from gtrac_id.rows import CHANNEL_INDEX, ChannelRows, RowParts
+from gtrac_id.table_writer import MatrixPool, TableSink
 
-__all__ = ["SLOTS", "WriterProcessError", "SharedMatrixPool", "ProcessTableWriter", "process_writer_available"]
+__all__ = ["SLOTS", "WriterProcessError", "SharedChunkBuffers", "ProcessTableWriter", "process_writer_available"]
 
 #: Buffers shared with the writer process: three let the parent run two chunks ahead,
-#: which covers the child's start-up (2 buffers: 0.39 s, 3: 0.34 s, 4: 0.33 s on a 1M-frame
-#: decode; each buffer is 13.6 MB at the default 65,536-frame chunks).
+#: which covers the child's start-up (measured with the matrices in shared memory: 2
+#: buffers 0.39 s, 3: 0.34 s, 4: 0.33 s on a 1M-frame decode).
 SLOTS = 3
 
 _CLOSED = -1  # reply: the file is complete
 _FAILED = -2  # reply: an error follows (4-byte length, pickled description)
-_COMMAND = struct.Struct("<ii")  # buffer number (-1: close), rows
+_COMMAND = struct.Struct("<iiI")  # buffer number (-1: close), frames, bytes of the packing that follow
 _REPLY = struct.Struct("<i")
+#: Bytes per buffer beyond the samples' own: each message's sources are padded to 8 bytes.
+_HEADROOM = 4096
+
+#: Writer processes that had closed their file but not yet exited when the decode
+#: returned: reaped without waiting by the next writer (their exit takes 4-5 ms, the
+#: decode need not wait for it).
+_UNREAPED: list[int] = []
 
 
 class WriterProcessError(GtracError):
@@ -72,70 +81,108 @@ def process_writer_available() -> bool:
         return False
 
 
-class SharedMatrixPool:
-    """:class:`~gtrac_id.table_writer.MatrixPool`'s interface over buffers in memory
-    shared with a :class:`ProcessTableWriter`, which hands them back once written.
+def _padded(n: int) -> int:
+    return -(-n // 8) * 8
+
+
+def packed_size(parts: list) -> int:
+    """Bytes the samples of ``parts`` (RowParts.parts) take in a buffer: per message its
+    times and frame indices (8 bytes each), channel values (8 each) and sources (1 each,
+    padded to 8)."""
+    return sum(8 * len(p[0]) * (2 + len(p[4])) + _padded(len(p[0])) for p in parts)
+
+
+class SharedChunkBuffers:
+    """Buffers, in memory shared with a :class:`ProcessTableWriter`'s child, that chunks'
+    decoded samples (:class:`~gtrac_id.rows.RowParts`) are packed into for the child.
 
     Parameters
     ----------
-    rows : int
-        Rows each buffer holds (the decode's frames per chunk: a chunk has at most one
-        row per frame).
+    frames : int
+        Frames per chunk of the decode: a buffer holds the samples of that many frames
+        (each frame carries at most one sample, of at most every canonical channel).
     slots : int
         Number of buffers.
     """
 
-    def __init__(self, rows: int, slots: int = SLOTS) -> None:
-        self.stride = max(1, int(rows))
-        n = len(CANONICAL_CHANNELS)
-        # per buffer: the matrix, time_s, pgn, source_address; 64-byte aligned
-        self._layout = (8 * n * self.stride, 8 * self.stride, 4 * self.stride, self.stride)
-        self._size = -(-sum(self._layout) // 64) * 64
-        self._map = mmap.mmap(-1, self._size * slots)  # anonymous and shared: seen by the child
-        self.buffers = [_Slot(self.stride, self.views(k)[0], index=k) for k in range(slots)]
-        self._free = list(reversed(self.buffers))
+    def __init__(self, frames: int, slots: int = SLOTS) -> None:
+        self.frames = max(1, int(frames))
+        self.slot_bytes = _padded(self.frames * (17 + 8 * len(CANONICAL_CHANNELS)) + _HEADROOM)
+        self._map = mmap.mmap(-1, self.slot_bytes * slots)  # anonymous and shared: seen by the child
+        self._f64 = np.frombuffer(self._map, np.float64)
+        self._i64 = np.frombuffer(self._map, np.int64)
+        self._u8 = np.frombuffer(self._map, np.uint8)
+        self.slots = slots
+        self._free = list(range(slots - 1, -1, -1))
         self.writer: ProcessTableWriter | None = None
 
-    def views(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Buffer ``k``'s flat matrix (channels x stride, float64), time_s (stride,
-        float64), pgn (stride, uint32) and source_address (stride, uint8)."""
-        off = k * self._size
-        out = []
-        for size, dtype in zip(self._layout, (np.float64, np.float64, np.uint32, np.uint8)):
-            out.append(np.frombuffer(self._map, dtype, size // np.dtype(dtype).itemsize, off))
-            off += size
-        return tuple(out)
-
-    def rows(self, k: int, n: int) -> ChannelRows:
-        """The first ``n`` rows of buffer ``k`` as ChannelRows (no copy)."""
-        flat, time_s, pgn, sa = self.views(k)
-        matrix = flat.reshape(len(CANONICAL_CHANNELS), self.stride)[:, :n]
-        return ChannelRows(time_s[:n], pgn[:n], sa[:n], matrix, frozenset())
-
-    def take(self, n: int) -> tuple[np.ndarray, _Slot | None]:
-        """A NaN-filled (channels x n) matrix and its buffer, waiting for the writer to
-        hand one back if none is free; a private matrix (buffer None) if ``n`` rows do
-        not fit in a buffer."""
-        if n > self.stride:
-            return np.full((len(CANONICAL_CHANNELS), n), np.nan), None
+    def take(self) -> int:
+        """A free buffer's number, waiting for the writer to hand one back if none is."""
         while not self._free:
             self.writer.wait_reply()
-        slot = self._free.pop()
-        return slot.matrix(n), slot
+        return self._free.pop()
 
-    def clear(self, k: int, n: int) -> None:
-        """Set the first ``n`` rows of buffer ``k``'s matrix back to NaN (the writer
-        process does it once they are written).  A dense fill, 1.8 ms a chunk: the
-        parent's sparse reset takes 1.3 ms but the parent is the busier process, and a
-        sparse reset here, from index lists the parent would share, measured no faster
-        (the matrix's cache lines come from the parent's core either way)."""
-        self.views(k)[0].reshape(len(CANONICAL_CHANNELS), self.stride)[:, :n] = np.nan
+    def release(self, k: int) -> None:
+        """Buffer ``k`` is free again (the writer process has written its rows)."""
+        self._free.append(k)
 
-    def release(self, buffer: _Slot | None) -> None:
-        """A buffer is free again (the writer process has set it back to NaN)."""
-        if buffer is not None:
-            buffer.dirty.clear()
-            self._free.append(buffer)
+    def pack(self, k: int, parts: list) -> list[tuple]:
+        """Copy the samples of ``parts`` into buffer ``k``; return where each message's
+        arrays are: (pgn, n, channel indices, byte offsets of times, frame indices,
+        values (channels x n) and sources).  ``packed_size(parts)`` must fit."""
+        at = k * self.slot_bytes
+        end = at + self.slot_bytes
+        where = []
+        for t, pgn, sa, fi, chans in parts:
+            n = len(t)
+            if at + 8 * n * (2 + len(chans)) + _padded(n) > end:
+                raise ValueError(f"the samples of a chunk do not fit in a {self.slot_bytes}-byte buffer")
+            w = at // 8
+            self._f64[w: w + n] = t
+            self._i64[w + n: w + 2 * n] = fi
+            values_at = at + 16 * n
+            w += 2 * n
+            for v in chans.values():
+                self._f64[w: w + n] = v
+                w += n
+            sa_at = w * 8
+            self._u8[sa_at: sa_at + n] = sa
+            cis = tuple(CHANNEL_INDEX[name] for name in chans)
+            where.append((int(pgn), n, cis, at, at + 8 * n, values_at, sa_at))
+            at = sa_at + _padded(n)
+        return where
+
+    def parts(self, where: list[tuple]) -> list:
+        """RowParts.parts over a buffer's memory (no copy), from :meth:`pack`'s result."""
+        parts = []
+        for pgn, n, cis, t_at, fi_at, values_at, sa_at in where:
+            values = np.frombuffer(self._map, np.float64, n * len(cis), values_at).reshape(len(cis), n)
+            parts.append((np.frombuffer(self._map, np.float64, n, t_at), pgn,
+                          np.frombuffer(self._map, np.uint8, n, sa_at),
+                          np.frombuffer(self._map, np.int64, n, fi_at),
+                          {CANONICAL_CHANNELS[ci]: values[j] for j, ci in enumerate(cis)}))
+        return parts
+
+
+def parts_between(parts: list, start: int, stop: int) -> list:
+    """The samples of RowParts.parts whose frames are in [start, stop), frame indices
+    counted from ``start`` (a chunk cut into ranges of frames gives the same rows)."""
+    out = []
+    for t, pgn, sa, fi, chans in parts:
+        sel = (fi >= start) & (fi < stop)
+        if sel.any():
+            out.append((t[sel], pgn, sa[sel], fi[sel] - start, {k: v[sel] for k, v in chans.items()}))
+    return out
+
+
+def parts_of_rows(rows: ChannelRows) -> list:
+    """ChannelRows as RowParts.parts (one per PGN, every channel; row i is frame i)."""
+    out = []
+    for pgn in np.unique(rows.pgn):
+        sel = np.flatnonzero(rows.pgn == pgn)
+        out.append((rows.time_s[sel], int(pgn), rows.source_address[sel], sel.astype(np.int64),
+                    {name: rows.matrix[i, sel] for i, name in enumerate(CANONICAL_CHANNELS)}))
+    return out
 
 
 def _describe(exc: BaseException) -> bytes:
@@ -178,21 +225,31 @@ def _read_exactly(fd: int, n: int) -> bytes:
     return data
 
 
-def _child(pool: SharedMatrixPool, sink: TableSink, commands: int, replies: int) -> None:
-    """The writer process: write the buffers it is sent, then close the file.  Never
-    returns (``os._exit``: the parent's atexit handlers, buffers and files are its own)."""
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _child(buffers: SharedChunkBuffers, sink: TableSink, commands: int, replies: int) -> None:
+    """The writer process: assemble and write the chunks it is sent, then close the file.
+    Never returns (``os._exit``: the parent's atexit handlers, buffers and files are its own)."""
     status = 1
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent ends this process
         try:
             if sink.kind == ".parquet":
                 sink.open()  # pyarrow's import and the file while the parent decodes
+            # one matrix buffer of this process's own, set back to NaN where each chunk wrote
+            matrices = MatrixPool(slots=1)
             while True:
-                k, n = _COMMAND.unpack(_read_exactly(commands, _COMMAND.size))
+                k, frames, size = _COMMAND.unpack(_read_exactly(commands, _COMMAND.size))
                 if k < 0:
                     break
-                sink.write(pool.rows(k, n))
-                pool.clear(k, n)
+                where = pickle.loads(_read_exactly(commands, size))
+                rows = RowParts(buffers.parts(where), frames, matrices).build()
+                sink.write(rows)
+                matrices.release(rows.buffer)  # reads the shared buffer: before handing it back
                 os.write(replies, _REPLY.pack(k))
             sink.close()
             os.write(replies, _REPLY.pack(_CLOSED))
@@ -211,27 +268,28 @@ class ProcessTableWriter:
     """Write a native-rate decode's chunks to parquet or CSV from a forked process.
 
     The same interface as :class:`~gtrac_id.table_writer.TableWriter`: :meth:`put` a
-    chunk (:class:`~gtrac_id.rows.RowParts` assembled into ``pool``'s shared buffers, or
-    ChannelRows), :meth:`close` at the end; :meth:`abort` after an error of the caller.
-    Check :func:`process_writer_available` first.
+    chunk (:class:`~gtrac_id.rows.RowParts`, or ChannelRows), :meth:`close` at the end;
+    :meth:`abort` after an error of the caller.  Check :func:`process_writer_available`
+    first.
 
     Parameters
     ----------
     path : Path
         The file to write (the caller renames it when complete).
     kind : {'.parquet', '.csv'}
-    pool : SharedMatrixPool
-        The buffers the chunks are assembled in (the decode's ChannelStream pool).
+    buffers : SharedChunkBuffers
+        The shared buffers the chunks are packed into (made before this writer).
     compression : str
         Parquet codec.
     epoch : bool, optional
         As for :class:`~gtrac_id.table_writer.TableSink`.
     """
 
-    def __init__(self, path: Path, kind: str, pool: SharedMatrixPool, compression: str = "lz4",
+    def __init__(self, path: Path, kind: str, buffers: SharedChunkBuffers, compression: str = "lz4",
                  epoch: bool | None = None) -> None:
-        self.pool = pool
-        pool.writer = self
+        _reap_exited()
+        self.buffers = buffers
+        buffers.writer = self
         self.path = path
         sink = TableSink(path, kind, compression, epoch)
         commands_r, commands_w = os.pipe()
@@ -240,7 +298,7 @@ class ProcessTableWriter:
         if pid == 0:
             os.close(commands_w)
             os.close(replies_r)
-            _child(pool, sink, commands_r, replies_w)
+            _child(buffers, sink, commands_r, replies_w)
         os.close(commands_r)
         os.close(replies_w)
         self._pid = pid
@@ -250,29 +308,28 @@ class ProcessTableWriter:
         self._done = False
 
     def put(self, item) -> None:
-        """Hand over a chunk: RowParts (assembled here, in a shared buffer) or ChannelRows."""
+        """Hand over a chunk: RowParts (packed into a shared buffer) or ChannelRows."""
         if self._error is not None:
             raise self._error
-        rows = item.build() if isinstance(item, RowParts) else item
-        slot = rows.buffer
-        if isinstance(slot, _Slot) and slot.index >= 0:
-            self._send(slot, rows.time_s, rows.pgn, rows.source_address, len(rows))
-            return
-        # more rows than a buffer holds (or rows from elsewhere): a buffer's rows at a time
-        for start in range(0, len(rows), self.pool.stride):
-            stop = min(len(rows), start + self.pool.stride)
-            matrix, slot = self.pool.take(stop - start)
-            matrix[:] = rows.matrix[:, start:stop]
-            self._send(slot, rows.time_s[start:stop], rows.pgn[start:stop], rows.source_address[start:stop],
-                       stop - start)
+        if isinstance(item, RowParts):
+            self._send(item.parts, item.n_frames)
+        else:
+            self._send(parts_of_rows(item), len(item))
 
-    def _send(self, slot: _Slot, time_s: np.ndarray, pgn: np.ndarray, sa: np.ndarray, n: int) -> None:
-        _, t, p, s = self.pool.views(slot.index)
-        t[:n] = time_s
-        p[:n] = pgn
-        s[:n] = sa
+    def _send(self, parts: list, frames: int) -> None:
+        if not parts:
+            return
+        if packed_size(parts) > self.buffers.slot_bytes:
+            if frames < 2:
+                raise ValueError(f"one frame's samples do not fit in a {self.buffers.slot_bytes}-byte buffer")
+            half = frames // 2  # more frames than a buffer was made for: a range at a time
+            self._send(parts_between(parts, 0, half), half)
+            self._send(parts_between(parts, half, frames), frames - half)
+            return
+        k = self.buffers.take()
+        where = pickle.dumps(self.buffers.pack(k, parts), pickle.HIGHEST_PROTOCOL)
         try:
-            os.write(self._commands, _COMMAND.pack(slot.index, n))
+            _write_all(self._commands, _COMMAND.pack(k, frames, len(where)) + where)
         except BrokenPipeError:  # the child is gone: its last reply says why
             while True:
                 self.wait_reply()  # raises its error, or that it died
@@ -291,7 +348,7 @@ class ProcessTableWriter:
             self._reap()
             raise self._error
         if code >= 0:
-            self.pool.release(self.pool.buffers[code])
+            self.buffers.release(code)
         return code
 
     def close(self) -> None:
@@ -300,10 +357,10 @@ class ProcessTableWriter:
             raise self._error
         if self._done:
             return
-        os.write(self._commands, _COMMAND.pack(-1, 0))
+        os.write(self._commands, _COMMAND.pack(-1, 0, 0))
         while self.wait_reply() != _CLOSED:
             pass
-        self._reap()
+        self._reap(wait=False)  # the file is closed: the child's exit is its own business
 
     def abort(self) -> None:
         """Stop the writer process (after an error here); the file is left incomplete."""
@@ -320,8 +377,9 @@ class ProcessTableWriter:
         return WriterProcessError(f"the writer process {how} before the output was complete (out of memory?)",
                                   self.path)
 
-    def _reap(self) -> int:
-        """Wait for the child and close the pipes (once); its exit status (-signal)."""
+    def _reap(self, wait: bool = True) -> int:
+        """Close the pipes and wait for the child (once); its exit status (-signal).
+        ``wait=False``: a child still exiting is left to :func:`_reap_exited` (status 0)."""
         if self._done:
             return self._status
         self._done = True
@@ -330,6 +388,21 @@ class ProcessTableWriter:
                 os.close(fd)
             except OSError:
                 pass
-        _, status = os.waitpid(self._pid, 0)
-        self._status = os.waitstatus_to_exitcode(status)
+        pid, status = os.waitpid(self._pid, 0 if wait else os.WNOHANG)
+        if pid == 0:
+            _UNREAPED.append(self._pid)
+            self._status = 0
+        else:
+            self._status = os.waitstatus_to_exitcode(status)
         return self._status
+
+
+def _reap_exited() -> None:
+    """Reap the earlier writer processes that have exited since (never waits)."""
+    for pid in list(_UNREAPED):
+        try:
+            done, _ = os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            done = pid
+        if done:
+            _UNREAPED.remove(pid)

@@ -155,41 +155,45 @@ class RowParts:
     def build(self) -> ChannelRows:
         """Rows in bus order: each sample's row is the rank of its frame among the
         chunk's frames that carry channels (no sort needed)."""
+        names = frozenset(name for p in self.parts for name in p[4])
+        ext = kernels.extension()
+        if ext is not None:
+            # one pass per channel, GIL released; writes every cell, so the buffer
+            # needs no NaN beforehand and no reset afterwards
+            parts = tuple((np.ascontiguousarray(t, np.float64), int(p), np.ascontiguousarray(s, np.uint8),
+                           np.ascontiguousarray(fi, np.int64),
+                           np.fromiter((CHANNEL_INDEX[name] for name in chans), np.int64, len(chans)),
+                           tuple(np.ascontiguousarray(v, np.float64) for v in chans.values()))
+                          for t, p, s, fi, chans in self.parts)
+            rows = sum(len(p[3]) for p in parts)  # at most: frames with two samples (none) share a row
+            matrix, buffer = self.pool.take(rows, fill=False)
+            time_s = np.empty(rows)
+            pgn = np.empty(rows, np.uint32)
+            sa = np.empty(rows, np.uint8)
+            full = matrix if buffer is None else buffer.flat  # (channels x stride), C-contiguous
+            stride = matrix.strides[0] // matrix.itemsize
+            total = ext.assemble_rows(self.n_frames, parts, time_s, pgn, sa, full, stride)
+            return ChannelRows(time_s[:total], pgn[:total], sa[:total], matrix[:, :total], names, buffer)
         carried = np.zeros(self.n_frames, bool)
         for p in self.parts:
             carried[p[3]] = True
         rank = np.cumsum(carried, dtype=np.int64) - 1
-        total = int(rank[-1]) + 1
+        total = int(rank[-1]) + 1 if self.n_frames else 0
         time_s = np.empty(total)
         pgn = np.empty(total, np.uint32)
         sa = np.empty(total, np.uint8)
         matrix, buffer = self.pool.take(total)
-        ext = kernels.extension()
-        # the (channels x stride) C-contiguous array behind ``matrix``
-        full = matrix if buffer is None else buffer.flat
-        stride = matrix.strides[0] // matrix.itemsize
-        names = set()
         for t, p, s, fi, chans in self.parts:
-            cis = np.array([CHANNEL_INDEX[name] for name in chans], np.int64)
-            names.update(chans)
-            if ext is not None:
-                # one pass per message, GIL released (the decode goes on meanwhile)
-                fi = np.ascontiguousarray(fi, np.int64)
-                ext.scatter_part(rank, fi, np.ascontiguousarray(t, np.float64), int(p),
-                                 np.ascontiguousarray(s, np.uint8), time_s, pgn, sa, full, stride, cis,
-                                 tuple(np.ascontiguousarray(v, np.float64) for v in chans.values()))
-                rows = None
-            else:
-                rows = rank[fi]
-                time_s[rows] = t
-                pgn[rows] = p
-                sa[rows] = s
-                for ci, v in zip(cis, chans.values()):
-                    matrix[ci, rows] = v
+            rows = rank[fi]
+            time_s[rows] = t
+            pgn[rows] = p
+            sa[rows] = s
+            cis = [CHANNEL_INDEX[name] for name in chans]
+            for ci, v in zip(cis, chans.values()):
+                matrix[ci, rows] = v
             if buffer is not None:
-                # what to set back to NaN when the buffer is reused (rows as rank[fi])
-                buffer.dirty.append((cis, rank, fi) if rows is None else (cis, rows, None))
-        return ChannelRows(time_s, pgn, sa, matrix, frozenset(names), buffer)
+                buffer.dirty.append((cis, rows))  # what to set back to NaN when the buffer is reused
+        return ChannelRows(time_s, pgn, sa, matrix, names, buffer)
 
 
 def arrow_from_numpy(values: np.ndarray, type_):
@@ -397,7 +401,7 @@ def parquet_schema(schema=None):
     return out.with_metadata({b"pandas": pandas_metadata(out)})
 
 
-def parquet_table(table, epoch: bool):
+def parquet_table(table, epoch: bool, schema=None):
     """A decoded table in :func:`parquet_schema` (adds ``time``; a table that has it already
     is only given the schema's metadata).
 
@@ -408,10 +412,12 @@ def parquet_table(table, epoch: bool):
     epoch : bool
         Whether ``time_s`` holds epoch seconds (then ``time`` is that instant in UTC,
         else null: a clock from the start of a recording is no UTC time).
+    schema : pyarrow.Schema, optional
+        ``parquet_schema(table.schema)``, when the caller has it already.
     """
     import pyarrow as pa
 
-    schema = parquet_schema(table.schema)
+    schema = parquet_schema(table.schema) if schema is None else schema
     if "time" not in table.column_names:
         at = table.column_names.index("time_s") + 1
         if epoch and table.num_rows:
@@ -428,13 +434,16 @@ def parquet_table(table, epoch: bool):
 def parquet_writer_options(schema) -> dict:
     """Encodings of decoded parquet files, for ``pyarrow.parquet.ParquetWriter``.
 
-    Dictionary pages only for the message columns (the float channels rarely repeat:
-    dictionary pages for all of them cost 3x the write and 25 % more bytes), and
-    ``time`` delta-encoded: its int64 nanoseconds grow by a few milliseconds a row, which
-    LZ4 alone leaves at 8 bytes (+40 % file size, measured) and delta packing at about 1
-    (+1.5 %), at no measurable cost in time.
+    Dictionary pages only for the dataset's ``log`` column (one string per file).  Not
+    for the float channels (they rarely repeat: dictionary pages for all of them cost 3x
+    the write and 25 % more bytes), nor for ``pgn`` and ``source_address``: their values
+    repeat in the bus's cycle, which LZ4 finds in plain pages, 36-38 kB for a 1M-frame
+    decode against 55-58 kB as dictionary pages, at 1.5 ms against 6.7 ms each.
+    ``time`` is delta-encoded: its int64 nanoseconds grow by a few milliseconds a row,
+    which LZ4 alone leaves at 8 bytes (+40 % file size, measured) and delta packing at
+    about 1 (+1.5 %), at no measurable cost in time.
     """
-    opts: dict = {"use_dictionary": [n for n in ("pgn", "source_address", "log") if n in schema.names]}
+    opts: dict = {"use_dictionary": [n for n in ("log",) if n in schema.names]}
     # Min/max statistics only for the time and message columns (what a reader filters
     # row groups on): for the 25 NaN-rich channel columns they cost a fifth of the write
     # (1M-frame decode: 0.165 s of CPU with all statistics, 0.134 s with these four).

@@ -10,13 +10,13 @@ assembled in, reusing a few buffers so the memory stays flat.
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from gtrac_id import kernels
 from gtrac_id.channels import CANONICAL_CHANNELS
 from gtrac_id.rows import (
     EPOCH_MIN_S,
@@ -28,28 +28,48 @@ from gtrac_id.rows import (
     parquet_writer_options,
 )
 
-__all__ = ["MatrixPool", "TableSink", "TableWriter", "parquet_file_writer"]
+__all__ = ["MatrixPool", "TableSink", "TableWriter", "parquet_file_writer", "publish"]
+
+
+def publish(tmp: str | Path, out: str | Path) -> None:
+    """Give a complete output, written under the temporary name ``tmp``, its name ``out``,
+    replacing the file a previous run left there.
+
+    The old file is unlinked first instead of renamed over: on ext4 (``auto_da_alloc``,
+    the default) a rename over an existing file makes the kernel allocate and start
+    writing back the new file's blocks before the rename returns, 10-14 ms of a 14 MB
+    decode output that the page cache would otherwise write in the background.  A
+    half-written file is still never found at ``out``; for the microseconds between the
+    unlink and the rename no file is.
+    """
+    try:
+        os.unlink(out)
+    except FileNotFoundError:
+        pass
+    except OSError:  # a folder, or a file Windows keeps open: os.replace says what is wrong
+        pass
+    os.replace(tmp, out)
 
 
 class _Slot:
-    """One reusable matrix buffer of a :class:`MatrixPool`: ``flat`` holds a
-    (channels x ``stride``) matrix, NaN except at the ``dirty`` entries that the last
-    chunk wrote: (channel indices, row indices, None), or (channel indices, rank,
-    frame indices) for rows ``rank[frame indices]``."""
+    """One reusable matrix buffer of a :class:`MatrixPool`: ``flat`` holds a (channels x
+    ``stride``) matrix whose rows [0, ``filled``) are NaN except at the ``dirty`` entries
+    the last chunk wrote (channel indices, row indices)."""
 
-    __slots__ = ("flat", "stride", "dirty", "filled", "index")
+    __slots__ = ("flat", "stride", "dirty", "filled")
 
-    def __init__(self, stride: int, flat: np.ndarray | None = None, index: int = -1) -> None:
+    def __init__(self, stride: int) -> None:
         self.stride = stride
-        # ``flat``: memory to use (shared with the writer process, see process_writer.py)
-        self.flat = np.empty(len(CANONICAL_CHANNELS) * stride) if flat is None else flat
-        self.index = index  # the buffer's number in a shared pool (-1: private)
-        self.filled = 0  # rows [0, filled) of every channel hold NaN (or dirty entries)
-        self.dirty: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
+        self.flat = np.empty(len(CANONICAL_CHANNELS) * stride)
+        self.filled = 0
+        self.dirty: list[tuple[list[int], np.ndarray]] = []
 
-    def matrix(self, n: int) -> np.ndarray:
+    def matrix(self, n: int, fill: bool = True) -> np.ndarray:
         m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
-        if n > self.filled:  # first use of these rows: NaN (the headroom is touched only if used)
+        if not fill:  # the caller writes every cell of the n rows (kernels.assemble_rows)
+            self.filled = 0
+            self.dirty.clear()
+        elif n > self.filled:  # first use of these rows: NaN (the headroom is touched only if used)
             m[:, self.filled: n] = np.nan
             self.filled = n
         return m[:, :n]
@@ -57,27 +77,22 @@ class _Slot:
     def reset(self) -> None:
         """Back to all NaN, by writing NaN only where the last chunk wrote values."""
         m = self.flat.reshape(len(CANONICAL_CHANNELS), self.stride)
-        ext = kernels.extension()
-        for cis, rows, fi in self.dirty:
-            if fi is not None and ext is not None:
-                ext.fill_nan(self.flat, self.stride, cis, rows, fi)  # GIL released
-                continue
-            if fi is not None:
-                rows = rows[fi]
+        for cis, rows in self.dirty:
             for ci in cis:
                 m[ci, rows] = np.nan
         self.dirty.clear()
 
 
 class MatrixPool:
-    """Hands out NaN-filled (channels x rows) matrices, reusing a few buffers.
+    """Hands out (channels x rows) matrices, reusing a few buffers.
 
     With ``slots=0`` every matrix is new (for callers that keep the rows).  With
     ``slots=k``, at most k buffers exist: :meth:`take` waits until one is given back with
-    :meth:`release` (the writer thread does so once a chunk is written).  A buffer's
-    rows are filled with NaN once, when a chunk first uses them; on release only the
-    entries the chunk wrote are set back to NaN (about a tenth of the matrix on a G-trac bus: most rows carry a
-    few of the channels), which saves filling ~200 MB per million frames.
+    :meth:`release` (the writer thread does so once a chunk is written).  The compiled
+    assembly (``kernels.assemble_rows``) writes every cell of a chunk's rows, so it
+    takes its matrix unfilled; the numpy one writes only the samples, into a NaN-filled
+    matrix: a buffer's rows are filled with NaN once, when a chunk first uses them, and
+    on release only the entries the chunk wrote are set back to NaN.
     """
 
     def __init__(self, slots: int = 0) -> None:
@@ -85,14 +100,14 @@ class MatrixPool:
         self._made = 0
         self._free: queue.Queue = queue.Queue()
 
-    def take(self, n: int) -> tuple[np.ndarray, _Slot | None]:
-        """A NaN-filled matrix of shape (len(CANONICAL_CHANNELS), n), each channel's row
-        contiguous, and the buffer to :meth:`release` when it is no longer used (None
-        with slots=0).  Whoever writes into the matrix records the entries in the
-        buffer's ``dirty`` list (:meth:`RowParts.build` does)."""
+    def take(self, n: int, fill: bool = True) -> tuple[np.ndarray, _Slot | None]:
+        """A matrix of shape (len(CANONICAL_CHANNELS), n), each channel's row contiguous,
+        NaN-filled unless ``fill`` is False, and the buffer to :meth:`release` when it is
+        no longer used (None with slots=0).  Whoever writes samples into a filled matrix
+        records them in the buffer's ``dirty`` list (:meth:`RowParts.build` does)."""
         rows = len(CANONICAL_CHANNELS)
         if self.slots == 0:
-            return np.full((rows, n), np.nan), None
+            return (np.full((rows, n), np.nan) if fill else np.empty((rows, n))), None
         if self._made < self.slots and self._free.empty():
             slot = _Slot(n + n // 8 + 1)  # headroom: chunks differ a little in rows
             self._made += 1
@@ -100,7 +115,7 @@ class MatrixPool:
             slot = self._free.get()
             if slot.stride < n:
                 slot = _Slot(n + n // 8 + 1)
-        return slot.matrix(n), slot
+        return slot.matrix(n, fill), slot
 
     def release(self, buffer: _Slot | None) -> None:
         """Give a buffer from :meth:`take` back for reuse (set back to NaN first)."""
@@ -151,6 +166,7 @@ class TableSink:
         self.compression = compression
         self.epoch = epoch
         self._writer = None
+        self._schemas = None  # (a table's schema, its parquet_schema)
 
     def open(self, schema=None) -> None:
         """Open the file with ``schema`` (default: the native decoded table's), once."""
@@ -174,7 +190,10 @@ class TableSink:
         already in :func:`parquet_schema`)."""
         table = item.to_arrow() if isinstance(item, ChannelRows) else item
         if self.kind == ".parquet":
-            table = parquet_table(table, self._is_epoch(table))
+            if self._schemas is None or not self._schemas[0].equals(table.schema, check_metadata=True):
+                # made once: with its pandas metadata it is 0.3 ms a chunk
+                self._schemas = (table.schema, parquet_schema(table.schema))
+            table = parquet_table(table, self._is_epoch(table), self._schemas[1])
         self.open(table.schema)
         self._writer.write_table(table)
 

@@ -353,3 +353,78 @@ def test_epoch_ns_kernel_equals_numpy():
         odd_ref = epoch_ns(np.array([1.7e9, np.nan]))
     assert np.array_equal(a, b) and np.array_equal(odd, odd_ref)
     assert a[0] == round(t[0] * 1e6) * 1000
+
+
+# ------------------------------------------------------------------ row assembly
+
+def _random_parts(rng, frames: int) -> list:
+    """RowParts.parts of one chunk: disjoint frame sets per message (some unsorted, one
+    empty), a few random channels each, NaN among the values."""
+    from gtrac_id.channels import CANONICAL_CHANNELS
+
+    carried = rng.permutation(frames)[: int(rng.integers(frames // 2, frames))]
+    parts = []
+    for i, sel in enumerate(np.split(carried, np.sort(rng.integers(0, carried.size, 6)))):
+        fi = (np.sort(sel) if i % 2 else sel).astype(np.int64)
+        chans = rng.choice(len(CANONICAL_CHANNELS), int(rng.integers(1, 6)), replace=False)
+        values = {CANONICAL_CHANNELS[c]: np.where(rng.random(fi.size) < 0.1, np.nan, rng.normal(size=fi.size))
+                  for c in chans}
+        parts.append((rng.normal(size=fi.size), 61000 + i, rng.integers(0, 256, fi.size).astype(np.uint8), fi,
+                      values))
+    return parts
+
+
+@needs_ext
+@pytest.mark.parametrize("seed", range(6))
+def test_row_assembly_kernel_equals_numpy(seed):
+    """RowParts.build: the compiled assembly writes every cell (a reused buffer full of
+    another chunk's values included) and gives the numpy assembly's rows bit for bit."""
+    from gtrac_id.rows import RowParts
+    from gtrac_id.table_writer import MatrixPool
+
+    rng = np.random.default_rng(seed)
+    frames = int(rng.integers(1, 700))
+    pool = MatrixPool(slots=1)
+    with _path(True):
+        m, slot = pool.take(frames, fill=False)
+        m[:] = 7.0  # what an earlier chunk left in the buffer
+        pool.release(slot)
+        parts = _random_parts(rng, frames)
+        a = RowParts(parts, frames, pool).build()
+    with _path(False):
+        b = RowParts(parts, frames, MatrixPool()).build()
+    assert len(a) == len(b) == sum(len(p[0]) for p in parts)
+    assert a.carried == b.carried
+    for name in ("time_s", "pgn", "source_address"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(a.matrix.view(np.uint64), b.matrix.view(np.uint64))
+    # the numpy path after the kernel's use of the same buffer: NaN-filled again
+    with _path(False):
+        pool.release(a.buffer)
+        c = RowParts(parts, frames, pool).build()
+    assert np.array_equal(c.matrix.view(np.uint64), b.matrix.view(np.uint64))
+
+
+@needs_ext
+def test_row_assembly_kernel_refuses_bad_arguments():
+    ext = kernels._ext
+    n = 4
+    t, sa, fi = np.zeros(n), np.zeros(n, np.uint8), np.arange(n, dtype=np.int64)
+    out = (np.empty(n), np.empty(n, np.uint32), np.empty(n, np.uint8), np.empty(3 * n))
+
+    def part(fi=fi, cis=np.array([1]), values=(np.zeros(n),)):
+        return (t, 61444, sa, fi, cis, values)
+
+    assert ext.assemble_rows(n, (part(),), *out, n) == n
+    with pytest.raises(IndexError):  # a frame index beyond the chunk
+        ext.assemble_rows(n, (part(fi=np.arange(1, n + 1, dtype=np.int64)),), *out, n)
+    with pytest.raises(ValueError):  # a channel the matrix does not have
+        ext.assemble_rows(n, (part(cis=np.array([3])),), *out, n)
+    with pytest.raises(ValueError):  # one value array for two channel indices
+        ext.assemble_rows(n, (part(cis=np.array([0, 1])),), *out, n)
+    with pytest.raises(ValueError):  # more rows than the outputs hold
+        ext.assemble_rows(n, (part(),), np.empty(2), out[1], out[2], out[3], n)
+    with pytest.raises(ValueError):  # values shorter than the samples
+        ext.assemble_rows(n, (part(values=(np.zeros(2),)),), *out, n)
+    with pytest.raises(TypeError):
+        ext.assemble_rows(n, ((t, 61444),), *out, n)

@@ -31,7 +31,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="th
 
 from gtrac_id.process_writer import (  # noqa: E402
     ProcessTableWriter,
-    SharedMatrixPool,
+    SharedChunkBuffers,
     WriterProcessError,
     process_writer_available,
 )
@@ -103,7 +103,7 @@ def _rows(n: int, seed: int = 0) -> ChannelRows:
 
 
 def test_a_chunk_larger_than_the_buffers_goes_through_in_parts(tmp_path):
-    pool = SharedMatrixPool(100, slots=2)
+    pool = SharedChunkBuffers(100, slots=2)
     w = ProcessTableWriter(tmp_path / "x.parquet", ".parquet", pool)
     parts = [_rows(250, 1), _rows(40, 2), _rows(0, 3), _rows(130, 4)]
     for r in parts:
@@ -115,13 +115,16 @@ def test_a_chunk_larger_than_the_buffers_goes_through_in_parts(tmp_path):
     for i, name in enumerate(CANONICAL_CHANNELS):
         np.testing.assert_array_equal(t.column(name).to_numpy(), want[i], err_msg=name)
     np.testing.assert_array_equal(t.column("time_s").to_numpy(), np.concatenate([r.time_s for r in parts]))
-    # 250 rows in three parts of <= 100, 40 in one, none for 0, 130 in two: two buffers
-    # reused four times, each set back to NaN in between (the values above say so)
-    assert pq.ParquetFile(tmp_path / "x.parquet").metadata.num_row_groups == 6
+    # 250 rows in ranges of <= 100 (halved: 62, 63, 62, 63), 40 in one, none for 0, 130
+    # in two: two buffers reused five times, the child's matrix set back to NaN in
+    # between (the values above say so)
+    meta = pq.ParquetFile(tmp_path / "x.parquet").metadata
+    sizes = [meta.row_group(i).num_rows for i in range(meta.num_row_groups)]
+    assert sizes == [62, 63, 62, 63, 40, 65, 65]
 
 
 def test_a_file_the_child_cannot_write_raises_its_error_here(tmp_path):
-    pool = SharedMatrixPool(100)
+    pool = SharedChunkBuffers(100)
     w = ProcessTableWriter(tmp_path / "no" / "such" / "x.parquet", ".parquet", pool)
     with pytest.raises(OSError) as info:
         for _ in range(5):
@@ -135,7 +138,7 @@ def test_a_file_the_child_cannot_write_raises_its_error_here(tmp_path):
 
 
 def test_a_killed_writer_is_an_error_naming_the_file(tmp_path):
-    pool = SharedMatrixPool(100)
+    pool = SharedChunkBuffers(100)
     out = tmp_path / "x.parquet"
     w = ProcessTableWriter(out, ".parquet", pool)
     w.put(_rows(50))
@@ -148,7 +151,7 @@ def test_a_killed_writer_is_an_error_naming_the_file(tmp_path):
 
 
 def test_abort_stops_the_writer(tmp_path, log):
-    pool = SharedMatrixPool(100)
+    pool = SharedChunkBuffers(100)
     w = ProcessTableWriter(tmp_path / "x.parquet", ".parquet", pool)
     w.put(_rows(80))
     w.abort()
@@ -222,3 +225,71 @@ def test_no_fork_possible_falls_back_to_the_thread(log, tmp_path, monkeypatch):
     with pytest.raises(OSError):
         decode_to_file(log, tmp_path / "forced.parquet", writer="process")
     assert not list(tmp_path.glob("forced.parquet*"))
+
+
+def test_a_chunk_of_more_frames_than_the_buffers_goes_through_in_ranges(log, tmp_path):
+    """RowParts of 2,000 frames into buffers made for 60 (the worst case: every channel
+    in every frame): cut into ranges of frames, whose rows put together are the chunk's
+    own rows."""
+    from gtrac_id.decoding import ChannelStream
+    from gtrac_id.process_writer import packed_size, parts_between
+    from gtrac_id.rows import RowParts
+
+    chunk = next(ChannelStream(log, DecodeOptions(chunk_frames=2000)).iter_parts())
+    buffers = SharedChunkBuffers(60)
+    assert packed_size(chunk.parts) > 3 * buffers.slot_bytes
+    w = ProcessTableWriter(tmp_path / "x.parquet", ".parquet", buffers)
+    w.put(chunk)
+    w.close()
+    meta = pq.ParquetFile(tmp_path / "x.parquet").metadata
+    assert meta.num_row_groups >= 4  # 2000 frames in halves of halves
+    want = RowParts(chunk.parts, chunk.n_frames, chunk.pool).build()
+    t = pq.read_table(tmp_path / "x.parquet")
+    assert t.num_rows == len(want)
+    np.testing.assert_array_equal(t.column("time_s").to_numpy(), want.time_s)
+    np.testing.assert_array_equal(t.column("pgn").to_numpy(), want.pgn)
+    for i, name in enumerate(CANONICAL_CHANNELS):
+        np.testing.assert_array_equal(t.column(name).to_numpy(), want.matrix[i], err_msg=name)
+    # a range's frame indices count from its start
+    part = parts_between(chunk.parts, 1000, 1500)
+    assert all(0 <= p[3].min() and p[3].max() < 500 for p in part)
+    assert sum(len(p[0]) for p in part) == sum(int(((p[3] >= 1000) & (p[3] < 1500)).sum()) for p in chunk.parts)
+
+
+def test_the_decode_does_not_wait_for_the_writer_to_exit(log, tmp_path):
+    """Once the child has closed the file the decode returns; a child still exiting is
+    reaped, without waiting, by the next writer."""
+    import time
+
+    import gtrac_id.process_writer as pw
+
+    w = ProcessTableWriter(tmp_path / "a.parquet", ".parquet", SharedChunkBuffers(100))
+    w.put(_rows(50))
+    w.close()
+    assert pq.read_table(tmp_path / "a.parquet").num_rows == 50  # complete at close()
+    first = w._pid
+    deadline = time.monotonic() + 10
+    while first in pw._UNREAPED and time.monotonic() < deadline:
+        time.sleep(0.01)
+        ProcessTableWriter(tmp_path / "b.parquet", ".parquet", SharedChunkBuffers(10)).close()
+    assert first not in pw._UNREAPED
+    with pytest.raises(ChildProcessError):
+        os.waitpid(first, os.WNOHANG)  # reaped, by close() or by a later writer
+
+
+def test_publish_replaces_the_old_output(tmp_path):
+    from gtrac_id.table_writer import publish
+
+    out, tmp = tmp_path / "o.parquet", tmp_path / "o.parquet.partial"
+    out.write_bytes(b"old")
+    tmp.write_bytes(b"new")
+    publish(tmp, out)
+    assert out.read_bytes() == b"new" and not tmp.exists()
+    tmp.write_bytes(b"newer")
+    publish(tmp, tmp_path / "fresh.parquet")  # nothing there before
+    assert (tmp_path / "fresh.parquet").read_bytes() == b"newer"
+    (tmp_path / "folder").mkdir()
+    tmp.write_bytes(b"x")
+    with pytest.raises(OSError):  # a folder is not replaced: os.replace's own error
+        publish(tmp, tmp_path / "folder")
+    assert (tmp_path / "folder").is_dir() and tmp.exists()
