@@ -43,7 +43,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import traceback
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -138,8 +137,12 @@ def _call(func: Callable[[Any], Any], path: Any) -> Any:
     try:
         return func(path)
     except GtracError as exc:
+        import traceback  # here: 3 ms of every command's start otherwise
+
         return _Failed(_errors_class_name(exc), exc.message, exc.path, traceback.format_exc())
     except Exception as exc:  # noqa: BLE001 - any bug of one log is reported with its name
+        import traceback
+
         return _Failed("", f"{type(exc).__name__}: {exc}", None, traceback.format_exc())
 
 

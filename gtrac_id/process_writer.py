@@ -34,7 +34,6 @@ import pickle
 import signal
 import struct
 import sys
-import traceback
 from pathlib import Path
 
 import numpy as np
@@ -189,6 +188,8 @@ def _describe(exc: BaseException) -> bytes:
     """An exception of the child in a form that crosses processes (our own errors pickle
     without their path, others may not pickle at all), as gtrac_id.parallel carries a
     worker's: the nearest class of gtrac_id.errors, message, path, traceback."""
+    import traceback
+
     from gtrac_id.parallel import _errors_class_name
 
     gtrac = _errors_class_name(exc) if isinstance(exc, GtracError) else ""
@@ -238,6 +239,9 @@ def _child(buffers: SharedChunkBuffers, sink: TableSink, commands: int, replies:
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent ends this process
         try:
+            # pyarrow pickles with cloudpickle when it is installed (dask brings it),
+            # 3 ms of this process's start for nothing: it pickles nothing here
+            sys.modules.setdefault("cloudpickle", None)
             if sink.kind == ".parquet":
                 sink.open()  # pyarrow's import and the file while the parent decodes
             # one matrix buffer of this process's own, set back to NaN where each chunk wrote

@@ -49,13 +49,17 @@ these attributes therefore gets the J1939 rule everywhere.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
+
+try:  # CPython's builtin BLAKE2: ``import hashlib`` loads OpenSSL, 2.5 ms of every decode's start
+    from _blake2 import blake2b
+except ImportError:  # another Python
+    from hashlib import blake2b
 
 from gtrac_id import __version__
 from gtrac_id.errors import DbcError
@@ -407,11 +411,11 @@ def load_database(extra_dbc_paths: Iterable[str | os.PathLike] = (), *, use_cach
         p = Path(p)
         files.append((str(p), _read_bytes(p)))
 
-    h = hashlib.sha256()
+    h = blake2b(digest_size=16)
     h.update(f"gtrac-id {__version__} schema {_CACHE_SCHEMA}\0".encode())
     for _, data in files:
-        h.update(hashlib.sha256(data).digest())
-    key = h.hexdigest()[:32]
+        h.update(blake2b(data, digest_size=32).digest())
+    key = h.hexdigest()
     cache_file = cache_dir() / f"dbc-{key}.json"
 
     if use_cache:
