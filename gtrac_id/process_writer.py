@@ -392,7 +392,10 @@ class ProcessTableWriter:
                 os.close(fd)
             except OSError:
                 pass
-        pid, status = os.waitpid(self._pid, 0 if wait else os.WNOHANG)
+        try:
+            pid, status = os.waitpid(self._pid, 0 if wait else os.WNOHANG)
+        except ChildProcessError:  # reaped already (SIGCHLD ignored by the program): no status
+            pid, status = self._pid, 0
         if pid == 0:
             _UNREAPED.append(self._pid)
             self._status = 0
