@@ -244,8 +244,7 @@ def _child(buffers: SharedChunkBuffers, sink: TableSink, commands: int, replies:
             sys.modules.setdefault("cloudpickle", None)
             if sink.kind == ".parquet":
                 sink.open()  # pyarrow's import and the file while the parent decodes
-            # one matrix buffer of this process's own, set back to NaN where each chunk wrote
-            matrices = MatrixPool(slots=1)
+            matrices = MatrixPool(slots=1)  # one matrix buffer of this process's own, reused
             while True:
                 k, frames, size = _COMMAND.unpack(_read_exactly(commands, _COMMAND.size))
                 if k < 0:
@@ -253,7 +252,7 @@ def _child(buffers: SharedChunkBuffers, sink: TableSink, commands: int, replies:
                 where = pickle.loads(_read_exactly(commands, size))
                 rows = RowParts(buffers.parts(where), frames, matrices).build()
                 sink.write(rows)
-                matrices.release(rows.buffer)  # reads the shared buffer: before handing it back
+                matrices.release(rows.buffer)  # for the next chunk
                 os.write(replies, _REPLY.pack(k))
             sink.close()
             os.write(replies, _REPLY.pack(_CLOSED))
@@ -387,6 +386,7 @@ class ProcessTableWriter:
         if self._done:
             return self._status
         self._done = True
+        self.buffers.writer = None  # no reference cycle keeps the shared mapping alive
         for fd in (self._commands, self._replies):
             try:
                 os.close(fd)
