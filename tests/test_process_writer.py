@@ -66,6 +66,21 @@ def test_process_and_thread_writers_write_the_same_file(log, tmp_path, chunk_fra
         assert pq.ParquetFile(tmp_path / "process.parquet").metadata.num_row_groups > 10
 
 
+def test_a_relative_clock_log_through_the_writer_process(log, tmp_path):
+    """ASC counts from the start of the recording: the child writes a null ``time``, as the
+    thread does."""
+    from gtrac_id.can.io import read_log
+
+    asc = tmp_path / "bus.asc"
+    write_log(asc, read_log(log))
+    opts = DecodeOptions(chunk_frames=3000)
+    decode_to_file(asc, tmp_path / "thread.parquet", options=opts, writer="thread")
+    decode_to_file(asc, tmp_path / "process.parquet", options=opts, writer="process")
+    assert_same_file(tmp_path / "thread.parquet", tmp_path / "process.parquet")
+    t = pq.read_table(tmp_path / "process.parquet")
+    assert t.num_rows > 0 and t.column("time").null_count == t.num_rows
+
+
 def test_csv_through_the_writer_process(log, tmp_path):
     opts = DecodeOptions(chunk_frames=5000)
     decode_to_file(log, tmp_path / "t.csv", options=opts, writer="thread")
