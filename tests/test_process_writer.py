@@ -66,6 +66,21 @@ def test_process_and_thread_writers_write_the_same_file(log, tmp_path, chunk_fra
         assert pq.ParquetFile(tmp_path / "process.parquet").metadata.num_row_groups > 10
 
 
+def test_the_writer_process_with_the_numpy_kernels(log, tmp_path):
+    """Without the compiled assembly the child fills its matrix with NaN and sets back
+    only what each chunk wrote: the same file."""
+    from gtrac_id import kernels
+
+    opts = DecodeOptions(chunk_frames=500)
+    decode_to_file(log, tmp_path / "compiled.parquet", options=opts, writer="process")
+    previous = kernels.set_enabled(False)
+    try:
+        decode_to_file(log, tmp_path / "numpy.parquet", options=opts, writer="process")
+    finally:
+        kernels.set_enabled(previous)
+    assert_same_file(tmp_path / "compiled.parquet", tmp_path / "numpy.parquet")
+
+
 def test_a_relative_clock_log_through_the_writer_process(log, tmp_path):
     """ASC counts from the start of the recording: the child writes a null ``time``, as the
     thread does."""
