@@ -111,7 +111,6 @@ class SharedChunkBuffers:
         self._f64 = np.frombuffer(self._map, np.float64)
         self._i64 = np.frombuffer(self._map, np.int64)
         self._u8 = np.frombuffer(self._map, np.uint8)
-        self.slots = slots
         self._free = list(range(slots - 1, -1, -1))
         self.writer: ProcessTableWriter | None = None
 

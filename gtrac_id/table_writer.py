@@ -44,9 +44,7 @@ def publish(tmp: str | Path, out: str | Path) -> None:
     """
     try:
         os.unlink(out)
-    except FileNotFoundError:
-        pass
-    except OSError:  # a folder, or a file Windows keeps open: os.replace says what is wrong
+    except OSError:  # none there; or a folder, a file Windows keeps open: os.replace says what is wrong
         pass
     os.replace(tmp, out)
 
