@@ -453,4 +453,8 @@ def parquet_writer_options(schema) -> dict:
     # Values handed to the encoders 64 Ki at a time instead of 1 Ki: 15 % less write time
     # (1M-frame decode); pages still close near the 1 MiB default.
     opts["write_batch_size"] = 65536
+    # Data page format 1.0, said here rather than left to pyarrow's default (2.0 since
+    # pyarrow 27): the files stay the same across pyarrow versions and readable by
+    # every parquet reader, and the direct writer and pyarrow.parquet's agree.
+    opts["data_page_version"] = "1.0"
     return opts

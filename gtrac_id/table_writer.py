@@ -135,7 +135,7 @@ def parquet_file_writer(path: Path, schema, **options):
         from pyarrow import _parquet
 
         return _parquet.ParquetWriter(str(path), schema, version="2.6", use_deprecated_int96_timestamps=False,
-                                      writer_engine_version="V2", data_page_version="1.0",
+                                      writer_engine_version="V2",
                                       use_compliant_nested_type=True, store_schema=True, **options)
     except (ImportError, AttributeError, TypeError):
         import pyarrow.parquet as pq

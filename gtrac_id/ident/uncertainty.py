@@ -352,12 +352,10 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
     at_bound = np.flatnonzero((th_s - lo <= bound_tol * np.maximum(1.0, np.abs(lo)))
                               | (hi - th_s <= bound_tol * np.maximum(1.0, np.abs(hi))))
     free = np.setdiff1d(np.arange(F.shape[0]), at_bound)  # a parameter at its bound is conditioned on
-    C = np.zeros_like(F)
     if free.size:
         lam, V = np.linalg.eigh(np.nan_to_num(F[np.ix_(free, free)], nan=0.0, posinf=0.0, neginf=0.0))
         # an unidentifiable direction keeps an enormous (not an infinite) variance
         lam = np.maximum(lam, 1e-14 * max(float(lam.max()), 1e-300))
-        C[np.ix_(free, free)] = (V / lam) @ V.T
     # the residual variance of the dithered channels (an undithered channel's residual
     # is its rounding error, weighted as a whole bit: it says nothing about the noise)
     n_seg_states = pb.nx * len(pb.segments)
@@ -367,12 +365,16 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
     dof = max(1, (parts.n_d or pb.n_res) - F.shape[0] - n_seg_states)
     s2 = chi2 / dof
     scale = np.concatenate([pb.space.scale, [0.01] if pb.free_delay else []])
+    C = np.zeros_like(F)
     if free.size:
-        Cf = C[np.ix_(free, free)]
         Qf = parts.Q[np.ix_(free, free)]
-        gn = Cf @ (s2 * (F - parts.F_u)[np.ix_(free, free)] + Qf) @ Cf if parts.Q.any() else s2 * Cf
-        gn = 0.5 * (gn + gn.T)
-        C = np.zeros_like(F)
+        # s^2 F_d + Q with F_d = F - F_u, F with its floored eigenvalues: an unidentifiable
+        # direction keeps its enormous variance through the sandwich too
+        if parts.Q.any():
+            Fd = (V * lam) @ V.T - parts.F_u[np.ix_(free, free)]
+            gn = _sandwich(V, lam, s2 * Fd + Qf)
+        else:
+            gn = s2 * _sandwich(V, lam, None)
         C[np.ix_(free, free)] = gn
         if robust:
             # the larger of the two (in the Loewner order): the sandwich where the residuals'
@@ -381,13 +383,28 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
             # the scores of an optimum sum to zero, and with few informative moments they
             # cancel within the window)
             M = _robust_meat(pb, parts, None)[np.ix_(free, free)] + Qf
-            diff = Cf @ M @ Cf - gn
-            lam, V = np.linalg.eigh(0.5 * (diff + diff.T))
-            C[np.ix_(free, free)] = gn + (V * np.maximum(lam, 0.0)) @ V.T
+            diff = _sandwich(V, lam, M) - gn
+            mu, W = np.linalg.eigh(0.5 * (diff + diff.T))
+            C[np.ix_(free, free)] = gn + (W * np.maximum(mu, 0.0)) @ W.T
     Cp = C * np.outer(scale, scale)
     delay_std = float(np.sqrt(max(Cp[-1, -1], 0.0))) if pb.free_delay else None
     Cp = Cp[:n_th, :n_th]
     return Covariance(tuple(names), Cp, float(s2), int(dof), tuple(names[j] for j in at_bound if j < n_th), delay_std)
+
+
+def _sandwich(V: np.ndarray, lam: np.ndarray, A: np.ndarray | None) -> np.ndarray:
+    """``F^-1 A F^-1`` for ``F = V diag(lam) V^T`` (``A`` None: ``F^-1``), positive semidefinite.
+
+    Formed in ``F``'s eigenbasis, ``V (V^T A V / lam_i lam_j) V^T``: with a nearly
+    singular ``F`` (an unidentifiable combination, variance 1e14 times the best) the
+    products of the inverse in the parameters' own basis lose every digit to rounding
+    and come out indefinite; in the eigenbasis each entry is divided exactly once.  The
+    rounding left is clipped: a covariance has no negative eigenvalue.
+    """
+    inner = np.diag(1.0 / lam) if A is None else (V.T @ A @ V) / np.outer(lam, lam)
+    mu, W = np.linalg.eigh(0.5 * (inner + inner.T))
+    B = V @ W
+    return (B * np.maximum(mu, 0.0)) @ B.T
 
 
 def correlation(C: np.ndarray) -> np.ndarray:
@@ -482,14 +499,21 @@ def identifiability(cov: Covariance, values: Sequence[float], scales: Sequence[f
         v = V[:, k] * np.sign(V[np.argmax(np.abs(V[:, k])), k])
         comp = {names[keep[j]]: float(v[j]) for j in np.argsort(-np.abs(v)) if abs(v[j]) >= component}
         directions.append({"relative_std": float(np.sqrt(lam[k])), "parameters": comp})
+    # Holding parameters conditions the rest on them: in the information (precision)
+    # domain that is deleting their rows and columns, where the covariance's Schur
+    # complement of a nearly singular problem overflows (entries of 1e150 and more, whose
+    # products LAPACK cannot take).  The information is the inverse of the relative
+    # covariance through its eigen-decomposition, each eigenvalue floored at 1e-16 of the
+    # largest (an exactly determined direction has a finite, huge precision).
+    info = (V / np.maximum(lam, max(float(lam.max(initial=0.0)) * 1e-16, 1e-300))) @ V.T
+    info = 0.5 * (info + info.T)
     held: list[int] = []
     active = list(range(len(keep)))
-    C = Cr.copy()
     while active:
-        sub = C[np.ix_(active, active)]
-        lam_s, V_s = np.linalg.eigh(sub)
-        k = int(np.argmax(lam_s))
-        if np.sqrt(max(lam_s[k], 0.0)) <= threshold:
+        sub = info[np.ix_(active, active)]
+        mu_s, V_s = np.linalg.eigh(sub)
+        k = int(np.argmin(mu_s))  # the least precise direction: the largest variance
+        if mu_s[k] > 0 and 1.0 / np.sqrt(mu_s[k]) <= threshold:
             break
         comp = np.abs(V_s[:, k])
         # of the parameters that share the direction about equally, hold the one that is
@@ -498,8 +522,5 @@ def identifiability(cov: Covariance, values: Sequence[float], scales: Sequence[f
         pref = [j for j in near if names[keep[j]] in HOLD_PREFERENCE]
         j = min(pref, key=lambda j: HOLD_PREFERENCE.index(names[keep[j]])) if pref else active[int(np.argmax(comp))]
         held.append(j)
-        # condition the rest on the held parameter (Schur complement of the covariance)
-        cj = C[:, j:j + 1]
-        C = C - cj @ cj.T / max(C[j, j], 1e-300)
         active.remove(j)
     return Identifiability(tuple(names[i] for i in keep), sv, directions, tuple(names[keep[j]] for j in held))
