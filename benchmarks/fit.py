@@ -78,8 +78,8 @@ def scenario(duration: float) -> Scenario:
 
 def make_problem(exp, names, start: Params, n_int_max: int | None = None) -> ShootingProblem:
     M = 10
-    k0 = int(np.ceil(1.5 / exp.period_s))
-    n_int = (exp.t_cmd.size - 1 - k0) // M
+    k0 = int(np.ceil(1.5 / exp.step_s))
+    n_int = (exp.t_grid.size - 1 - k0) // M
     if n_int_max is not None:
         n_int = min(n_int, n_int_max)
     names = tuple(n for n in PARAM_NAMES if n in names)

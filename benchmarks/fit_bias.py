@@ -138,7 +138,7 @@ class Bench:
         k = np.clip(np.searchsorted(cmd["time_s"], t_steer + 1e-9, side="right") - 1, 0, None)
         names = ("front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg", "speed_cmd_mps", "max_accel_mps2")
         cmds = {"time_s": t_steer - t_steer[0], **{n: q[n][k] for n in names}}
-        return experiment_from_run("cmd", {}, cmds).u[: like.t_cmd.size]
+        return experiment_from_run("cmd", {}, cmds).u[: like.t_grid.size]
 
     def direct(self, like: Experiment, *, seed: int | None, quantised: tuple[str, ...] = (),
                sigma_from: Experiment | None = None) -> Experiment:
@@ -183,7 +183,7 @@ class Bench:
             for name, tt, val in (("x_m", tx, e), ("y_m", ty, n)):
                 val = np.interp(tt, t, val)
                 chans[name] = Channel(name, tt, val, 0.0)
-        exp = Experiment("direct", like.t_cmd.copy(), self.exact_inputs(like), chans, like.t0_epoch_s)
+        exp = Experiment("direct", like.t_grid.copy(), self.exact_inputs(like), chans, like.t0_epoch_s)
         for name, ch in exp.channels.items():
             # the fit's own noise estimate, or (noise-free data) the noisy log's
             ch.sigma = (sigma_from.channels[name].sigma if sigma_from is not None

@@ -399,35 +399,63 @@ def test_kinematic_model_fit_recovers_its_parameters():
     assert abs(r.params.mass_kg / TRUE.mass_kg - 1) < 0.02
 
 
-def test_commands_the_logger_lost_are_interpolated_and_long_gaps_held():
-    """A SteerCommand missing from the log for one or two periods (a logger drop: the
-    tractor got it) takes the ramp's value from its neighbours; a longer gap holds the
-    last command, as the tractor would; the speed command is held either way."""
-    from gtrac_id.ident.experiments import MAX_INTERPOLATED_COMMANDS, _uniform_commands
+def test_commands_the_logger_lost_are_interpolated_and_long_gaps_cut():
+    """A stretch of up to 0.25 s without a SteerCommand (a logger drop: the tractor got
+    them) takes the ramp's values from its neighbours; the speed command is held; a
+    longer stretch is a gap the fit does not bridge.  Each command acts from its logged
+    time: a frame stamped 0.3 ms late moves 0.3/20 of its cell to the previous command."""
+    from gtrac_id.ident.experiments import COMMAND_GAP_S, grid_commands
 
     period = 0.02
-    k = np.arange(200)
-    t = k * period + np.where(k % 7 == 3, 0.0003, 0.0)  # bus jitter: every 7th frame 0.3 ms late
+    k = np.arange(400)
+    late = np.where(k % 7 == 3, 0.0003, 0.0)  # bus jitter: every 7th frame 0.3 ms late
+    t = k * period + late
     front = 0.5 * k * period  # a 0.5 deg/s ramp
     rear = -0.25 * k * period
     speed = np.where(k < 100, 1.0, 2.0)
     keep = np.ones(k.size, bool)
     keep[[40]] = False  # one lost
     keep[[60, 61]] = False  # two lost
-    keep[120:123] = False  # three: held
+    keep[120:130] = False  # ten in a row (0.22 s): still the logger's
     keep[100] = False  # the speed step's frame: held at the old speed
+    keep[200:215] = False  # 0.32 s: a gap
     cmd = {"time_s": t[keep], "front_axle_angle_cmd_deg": front[keep], "rear_axle_angle_cmd_deg": rear[keep],
            "speed_cmd_mps": speed[keep], "max_accel_mps2": np.full(keep.sum(), np.inf)}
-    grid, u = _uniform_commands(cmd, 1.0, "test")
-    assert MAX_INTERPOLATED_COMMANDS == 2 and grid.size == k.size
-    for i in (40, 60, 61):
-        # exact on the ramp up to the jitter of the neighbours' times
-        assert abs(u[i, 0] - front[i]) < 0.5 * 0.0006 + 1e-12, (i, u[i, 0], front[i])
-        assert abs(u[i, 1] - rear[i]) < 0.25 * 0.0006 + 1e-12
-    for i in (120, 121, 122):
-        assert u[i, 0] == front[119] and u[i, 1] == rear[119]
-    assert np.array_equal(u[keep, 0], front[keep])  # what the log holds, as it holds it
-    assert u[100, 2] == 1.0 and u[101, 2] == 2.0  # the speed command held, not interpolated
+    g = grid_commands(cmd, 1.0, "test")
+    assert g.t.size == k.size and g.period_s == pytest.approx(period)
+    assert COMMAND_GAP_S == 0.25 and g.gaps == (pytest.approx((t[199], t[215])),)
+    # what the log holds, each from its own time: the cell's mean of the hold
+    step = 0.5 * period  # the ramp's step per command, deg
+    expect = front - step * late / period
+    ok = keep & (k < 199)
+    assert np.abs(g.u[ok, 0] - expect[ok]).max() < 1e-12
+    for i in [40, 60, 61, *range(120, 130)]:
+        # interpolated on the ramp, up to the jitter of the neighbours' times
+        assert abs(g.u[i, 0] - front[i]) < 0.5 * 0.0006 + 1e-12, (i, g.u[i, 0], front[i])
+        assert abs(g.u[i, 1] - rear[i]) < 0.25 * 0.0006 + 1e-12
+    # the speed command held, not interpolated: 1 over cell 100; cell 101's frame came 0.3 ms late
+    assert g.u[100, 2] == 1.0 and g.u[101, 2] == pytest.approx(2.0 - 0.3 / 20) and g.u[102, 2] == 2.0
+
+
+def test_mixed_command_rates_share_one_grid_and_drift_is_the_log_s_own_time():
+    """Logs with 10, 20, 50 and 100 ms command periods and a logger clock 200 ppm fast all
+    give inputs on the one 20 ms grid whose cell means are the commands' hold."""
+    from gtrac_id.ident.experiments import GRID_STEP_S, grid_commands
+
+    for period in (0.01, 0.02, 0.05, 0.1):
+        t = np.arange(0.0, 30.0, period) * (1 + 200e-6)
+        front = np.sin(0.5 * t)
+        cmd = {"time_s": t, "front_axle_angle_cmd_deg": front, "rear_axle_angle_cmd_deg": -front,
+               "speed_cmd_mps": np.full(t.size, 2.0), "max_accel_mps2": np.full(t.size, np.nan)}
+        g = grid_commands(cmd, 2.0, "test")
+        assert g.period_s == pytest.approx(period * (1 + 200e-6)) and not g.gaps
+        assert np.allclose(np.diff(g.t), GRID_STEP_S)
+        # the hold's mean over each cell, from a fine evaluation of the hold itself
+        fine = np.arange(0.0, g.t[-1] + GRID_STEP_S, 1e-5) + 0.5e-5
+        held = front[np.clip(np.searchsorted(t, fine, side="right") - 1, 0, t.size - 1)]
+        mean = held[: (fine.size // 2000) * 2000].reshape(-1, 2000).mean(axis=1)
+        n = min(mean.size, g.t.size)
+        assert np.abs(g.u[:n, 0] - mean[:n]).max() < 2e-3 * period / 0.02 + 1e-6, period
 
 
 def test_sub_stages_longitudinal_and_lateral_before_the_joint_fit_reach_the_same_optimum(direct_fit):

@@ -47,7 +47,7 @@ def experiment(lugre_log):
 
 
 def _small_problem(exp, *, free_delay: bool, n_int: int = 3) -> ShootingProblem:
-    k0 = int(np.ceil(8.0 / exp.period_s))  # in the steering chirp at 2 m/s
+    k0 = int(np.ceil(8.0 / exp.step_s))  # in the steering chirp at 2 m/s
     return ShootingProblem([exp], [Segment(0, k0, n_int)], "dynamic-lugre", ParamSpace(NAMES, bench.TRUE.to_vector()),
                            CHANNELS, M=2, n_sub=4, delay_s=bench.COMMAND_DELAY_S, free_delay=free_delay, huber_k=None)
 

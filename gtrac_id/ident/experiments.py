@@ -3,11 +3,11 @@
 An :class:`Experiment` holds what one log tells the fit:
 
 - the **inputs**: the automation computer's commands (GTRAC_SteerCommand and
-  GTRAC_SpeedCommand, :func:`gtrac_id.simulation.replay_commands`) on a uniform grid of
-  the command period (a dropped message holds the previous command, as the tractor
-  does), the speed command ramped by its MaxAcceleration
-  (:func:`gtrac_id.model.simulate.limit_acceleration`), since the model's input is the
-  speed controller's setpoint;
+  GTRAC_SpeedCommand, :func:`gtrac_id.simulation.replay_commands`), each acting from its
+  logged time, averaged over the cells of one fit grid (:data:`GRID_STEP_S`) whatever the
+  log's command period or its logger's timing (:func:`grid_commands`), the speed command
+  ramped by its MaxAcceleration (:func:`gtrac_id.model.simulate.limit_acceleration`),
+  since the model's input is the speed controller's setpoint;
 - the **measurements**: every canonical channel the fit compares, at the times the
   messages carried them (no resampling: the model is interpolated to the sample times
   instead), in the model's conventions (heading and course unwrapped, engine torque in
@@ -39,6 +39,11 @@ __all__ = [
     "experiment_from_run",
     "noise_std",
     "undithered",
+    "GRID_STEP_S",
+    "COMMAND_GAP_S",
+    "GridCommands",
+    "grid_commands",
+    "median_period_s",
 ]
 
 #: Channels the fit can compare with model outputs (:data:`gtrac_id.model.OUTPUT_NAMES`).
@@ -87,6 +92,20 @@ CHANNEL_RESOLUTION: dict[str, float] = {
     "sog_mps": 0.01,
 }
 
+#: The fit's time grid, s: every log's inputs are averaged over cells of this length and
+#: the model is integrated on it, whatever the log's own command period.  20 ms is the
+#: G-trac's command period (can-interface.md).
+GRID_STEP_S = 0.02
+
+#: A stretch without a logged command longer than this, s (or than 2.5 of the log's own
+#: command periods, whichever is longer), is not bridged: the tractor's watchdog stops it
+#: after 0.2 s without a command (can-interface.md), and after a logger overflow what it
+#: was commanded is unknown, so no shooting chain spans it.  Shorter runs of missing
+#: commands are the logger's losses (CAN retransmits what no node acknowledged, so the
+#: tractor got them).
+COMMAND_GAP_S = 0.25
+
+
 #: Course over ground is compared only above this speed (m/s): below it the direction
 #: of a slow antenna is mostly noise.
 COURSE_MIN_SPEED_MPS = 0.5
@@ -133,11 +152,13 @@ class Experiment:
     ----------
     name : str
         A label (the log's path as given).
-    t_cmd : ndarray, shape (n,)
-        Uniform command grid, s (the command period apart), starting at 0.
+    t_grid : ndarray, shape (n,)
+        The fit grid, s from the first command, :data:`GRID_STEP_S` apart, starting at 0.
     u : ndarray, shape (n, 3)
-        Inputs held on ``[t_cmd[k], t_cmd[k+1])``: front and rear axle angle commands
-        (deg) and the ramped, signed speed command (m/s), :data:`gtrac_id.model.INPUT_NAMES`.
+        Inputs over each cell ``[t_grid[k], t_grid[k+1])``: front and rear axle angle
+        commands (deg) and the ramped, signed speed command (m/s),
+        :data:`gtrac_id.model.INPUT_NAMES`, each its mean over the cell
+        (:func:`grid_commands`).
     channels : dict of str to Channel
         The measured channels (a subset of :data:`FIT_CHANNELS`).
     t0_epoch_s : float
@@ -146,25 +167,31 @@ class Experiment:
         Test name from a manifest, if known.
     warnings : list of str
         What was missing or left out, one line each.
+    command_period_s : float
+        The log's own command period, s (:func:`median_period_s`).
+    gaps : tuple of (float, float)
+        Stretches without commands that the fit does not bridge, s.
     """
 
     name: str
-    t_cmd: np.ndarray
+    t_grid: np.ndarray
     u: np.ndarray
     channels: dict[str, Channel]
     t0_epoch_s: float = 0.0
     test: str | None = None
     warnings: list[str] = field(default_factory=list)
+    command_period_s: float = GRID_STEP_S
+    gaps: tuple[tuple[float, float], ...] = ()
 
     @property
-    def period_s(self) -> float:
-        """The command period, s."""
-        return float(self.t_cmd[1] - self.t_cmd[0]) if self.t_cmd.size > 1 else 0.02
+    def step_s(self) -> float:
+        """The grid step, s."""
+        return float(self.t_grid[1] - self.t_grid[0]) if self.t_grid.size > 1 else GRID_STEP_S
 
     @property
     def duration_s(self) -> float:
-        """End of the last command period, s."""
-        return float(self.t_cmd[-1] + self.period_s)
+        """End of the last grid cell, s."""
+        return float(self.t_grid[-1] + self.step_s)
 
     def speed_at(self, t: np.ndarray) -> np.ndarray:
         """Measured longitudinal speed, m/s, at times ``t``: radar, else wheel speed, else SOG."""
@@ -173,21 +200,33 @@ class Experiment:
                 return self.channels[name].at(t)
         raise UsageError("the log has no speed channel (ground, wheel or GNSS speed)", self.name)
 
+    def windows(self) -> list[tuple[float, float]]:
+        """The stretches of the grid between :attr:`gaps`, s: where the inputs are known."""
+        edges = [0.0]
+        for a, b in self.gaps:
+            edges += [a, b]
+        edges.append(self.duration_s)
+        return [(float(a), float(b)) for a, b in zip(edges[::2], edges[1::2]) if b > a]
+
     def moving_windows(self, min_speed_mps: float, min_duration_s: float) -> list[tuple[float, float]]:
         """Time windows (s) where the measured speed stays above ``min_speed_mps``.
 
         The speed is smoothed over 0.5 s first so that noise does not cut windows; a
-        window shorter than ``min_duration_s`` is dropped.
+        window never spans a gap of the commands (:attr:`gaps`), and one shorter than
+        ``min_duration_s`` is dropped.
         """
-        t = self.t_cmd
+        t = self.t_grid
+        h = self.step_s
         v = np.abs(self.speed_at(t))
-        k = max(1, int(round(0.5 / self.period_s)))
+        k = max(1, int(round(0.5 / h)))
         v = np.convolve(v, np.ones(k) / k, mode="same")
         moving = v >= min_speed_mps
+        for a, b in self.gaps:  # no cell that ends after a gap's start and starts before its end
+            moving &= ~((t + h > a) & (t < b))
         out = []
         edges = np.flatnonzero(np.diff(np.concatenate([[0], moving.astype(int), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):
-            t_a, t_b = t[a], t[b - 1] + self.period_s
+            t_a, t_b = t[a], t[b - 1] + h
             if t_b - t_a >= min_duration_s:
                 out.append((float(t_a), float(t_b)))
         return out
@@ -324,62 +363,134 @@ def _channel(name: str, t: np.ndarray, y: np.ndarray) -> Channel:
     return Channel(name, t, y, noise_std(t, y, res), res if undithered(t, y, res) else 0.0)
 
 
-#: The longest run of commands missing from a log that is taken as lost by the logger and
-#: interpolated (the axle angles; see :func:`_uniform_commands`), in command periods.
-MAX_INTERPOLATED_COMMANDS = 2
+def median_period_s(t: np.ndarray) -> float:
+    """The log's own command period, s: the median of the positive spacings of ``t``.
+
+    Equal stamps (a USB logger stamps a burst of frames with one time) are left out, so a
+    burst does not make the period zero.
+    """
+    d = np.diff(np.asarray(t, float))
+    d = d[d > 1e-9]
+    return float(np.median(d)) if d.size else 0.0
 
 
-def _uniform_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path,
-                      speed_offset_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Commands on a uniform grid of the command period (zero-order hold; axle angles of
-    up to :data:`MAX_INTERPOLATED_COMMANDS` missing commands interpolated).
+@dataclass(frozen=True)
+class GridCommands:
+    """The model inputs of one log on the fit grid.
 
-    The grid is the SteerCommand's.  The cycle's SpeedCommand comes ``speed_offset_s``
-    later (earlier if negative), so over a grid period two speed commands are in force,
-    one before it arrives and one after: the speed input of the period is their
-    time-weighted mean, which keeps the integral of the setpoint exact (the error left
-    is second order in the offset; a ramp's setpoint is then exact at the period's middle).
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Cell starts, s from the first command, ``GRID_STEP_S`` apart.
+    u : ndarray, shape (n, 3)
+        Each input's mean over its cell ``[t[k], t[k] + step)``.
+    period_s : float
+        The log's own command period, s.
+    gaps : tuple of (float, float)
+        Stretches without a logged command that are not bridged, s (the last command
+        before, the next one after).
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    period_s: float
+    gaps: tuple[tuple[float, float], ...]
+
+
+def _cell_means(t_change: np.ndarray, values: np.ndarray, before: float, grid: np.ndarray, step: float) -> np.ndarray:
+    """Mean over each cell ``[grid[k], grid[k] + step)`` of the piecewise-constant signal
+    that is ``values[j]`` from ``t_change[j]`` on (``before`` before the first): the
+    zero-order hold on the logged time axis, integrated exactly.
+
+    Each cell's mean is the value held at its start plus, for every change inside it,
+    the step times the part of the cell after the change, so a held value comes back
+    bit for bit (a running integral would lose digits over an hour's log).
+    """
+    j = np.searchsorted(t_change, grid, side="right") - 1
+    mean = np.where(j >= 0, values[np.maximum(j, 0)], before)
+    jumps = np.diff(np.concatenate([[before], values]))
+    k = np.floor((t_change - grid[0]) / step).astype(np.int64)
+    inside = (k >= 0) & (k < grid.size) & (t_change > grid[np.clip(k, 0, grid.size - 1)]) & (jumps != 0)
+    k = k[inside]
+    part = (grid[k] + step - t_change[inside]) / step
+    return mean + np.bincount(k, jumps[inside] * part, minlength=grid.size)
+
+
+def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed_offset_s: float = 0.0,
+                  step_s: float = GRID_STEP_S) -> GridCommands:
+    """The logged commands as the model's inputs on the fit grid.
+
+    Each command acts from its logged time (a zero-order hold on the log's time axis, as
+    the tractor acts on each message when it arrives), whatever the log's command period
+    and however unevenly the logger stamped it (jitter, bursts of equal stamps, drift,
+    quantised stamps); the model's input over a grid cell is the hold's mean over the
+    cell, so the integral of every command is exact.  The speed command is ramped by its
+    MaxAcceleration first (:func:`gtrac_id.model.simulate.limit_acceleration`) and acts
+    ``speed_offset_s`` after its cycle's SteerCommand.
+
+    Missing commands: a stretch of up to :data:`COMMAND_GAP_S` without a logged command
+    is the logger's loss, not the tractor's (CAN retransmits what no node acknowledged):
+    the axle angles of the commands due in it are interpolated between the messages
+    either side, exact on a ramp where holding the last one lags by the gap; the speed
+    command and MaxAcceleration, which step, are held.  A longer stretch is a gap
+    (:attr:`GridCommands.gaps`) the fit does not bridge.
+
+    Parameters
+    ----------
+    cmd : mapping of str to ndarray, each shape (m,)
+        ``time_s`` (s from the first command) and the commands as
+        :func:`gtrac_id.simulation.replay_commands` returns them.
+    start_speed : float
+        Speed setpoint before the first command, m/s.
+    path : str or Path
+        The log, for messages.
+    speed_offset_s : float
+        When each cycle's SpeedCommand comes after its SteerCommand, s.
+    step_s : float
+        The grid step, s.
     """
     from gtrac_id.model.simulate import limit_acceleration
 
     t = np.asarray(cmd["time_s"], float)
+    order = np.argsort(t, kind="stable")  # a logger that reorders slightly: hold by time
+    t = t[order]
     if t.size < 10:
-        raise UsageError(f"only {t.size} steer commands in the log: too short to fit", path)
-    period = round(float(np.median(np.diff(t))), 6)  # logs stamp in microseconds at best
+        raise UsageError(f"only {t.size} steer commands in the log: too short to fit (at least 10 s of "
+                         "commands are needed)", path)
+    period = median_period_s(t)
     if not period > 0:
-        raise UsageError("the steer commands have no period (equal timestamps)", path)
-    n = int(np.floor(t[-1] / period + 1e-6)) + 1
-    grid = period * np.arange(n)
-    # the last message at or before each grid time (with half a period of jitter allowed)
-    idx = np.clip(np.searchsorted(t, grid + 0.5 * period, side="right") - 1, 0, t.size - 1)
-    front_all = np.asarray(cmd["front_axle_angle_cmd_deg"], float)
-    rear_all = np.asarray(cmd["rear_axle_angle_cmd_deg"], float)
-    front, rear = front_all[idx], rear_all[idx]
-    # A command missing from the log for at most MAX_INTERPOLATED_COMMANDS periods is most
-    # likely one the logger lost, not the tractor (CAN retransmits what no node
-    # acknowledged): its axle angles are interpolated between the messages either side,
-    # exact on a ramp, where holding the last one lags it by a period.  The speed command
-    # and MaxAcceleration, which step, are held.  A longer gap is held throughout, as the
-    # tractor holds a command until its watchdog.
-    due = grid + float(np.median(t - period * np.round(t / period)))  # when each would come
-    prev = np.clip(np.searchsorted(t, due + 0.5 * period, side="right") - 1, 0, t.size - 1)
-    nxt = np.minimum(prev + 1, t.size - 1)
-    lost = (np.abs(t[prev] - due) > 0.5 * period) & (t[prev] < due) & (nxt > prev) \
-        & (t[nxt] - t[prev] <= (MAX_INTERPOLATED_COMMANDS + 1.5) * period)
-    if lost.any():
-        a, b = prev[lost], nxt[lost]
-        frac = np.clip((due[lost] - t[a]) / (t[b] - t[a]), 0.0, 1.0)
-        front[lost] = front_all[a] + frac * (front_all[b] - front_all[a])
-        rear[lost] = rear_all[a] + frac * (rear_all[b] - rear_all[a])
-    speed = np.asarray(cmd["speed_cmd_mps"], float)[idx]
-    accel = np.asarray(cmd["max_accel_mps2"], float)[idx]
-    ramped = limit_acceleration(grid, speed, np.where(np.isfinite(accel), accel, np.inf), v0=start_speed)
-    phi = float(np.clip(speed_offset_s / period, -1.0, 1.0))
-    if phi > 0:  # the previous cycle's speed holds for the first phi of each period
-        ramped = (1.0 - phi) * ramped + phi * np.concatenate([[start_speed], ramped[:-1]])
-    elif phi < 0:  # the next cycle's speed arrives -phi before the period ends
-        ramped = (1.0 + phi) * ramped - phi * np.concatenate([ramped[1:], ramped[-1:]])
-    return grid, np.column_stack([front, rear, ramped])
+        raise UsageError("the steer commands have no period (all their timestamps are equal)", path)
+    front = np.asarray(cmd["front_axle_angle_cmd_deg"], float)[order]
+    rear = np.asarray(cmd["rear_axle_angle_cmd_deg"], float)[order]
+    speed = np.asarray(cmd["speed_cmd_mps"], float)[order]
+    accel = np.asarray(cmd["max_accel_mps2"], float)[order]
+    # the commands the logger lost: n missing in a stretch of about (n + 1) periods
+    limit = max(COMMAND_GAP_S, 2.5 * period)
+    gap = np.diff(t)
+    n_missing = np.round(gap / period).astype(int) - 1
+    lost = np.flatnonzero((n_missing >= 1) & (gap <= limit))
+    if lost.size:
+        reps = n_missing[lost]
+        a = np.repeat(lost, reps)
+        frac = np.concatenate([np.arange(1, r + 1) / (r + 1) for r in reps])
+        at = a + 1  # each goes between t[a] and t[a + 1]
+        front = np.insert(front, at, front[a] + frac * (front[a + 1] - front[a]))
+        rear = np.insert(rear, at, rear[a] + frac * (rear[a + 1] - rear[a]))
+        speed = np.insert(speed, at, speed[a])
+        accel = np.insert(accel, at, accel[a])
+        t = np.insert(t, at, t[a] + frac * gap[a])
+    big = np.flatnonzero(np.diff(t) > limit)
+    gaps = tuple((float(t[i]), float(t[i + 1])) for i in big)
+    n = int(np.floor(t[-1] / step_s + 1e-6)) + 1
+    grid = step_s * np.arange(n)
+    t_speed = t + float(speed_offset_s)
+    ramped = limit_acceleration(t_speed, speed, np.where(np.isfinite(accel), accel, np.inf), v0=start_speed)
+    u = np.column_stack([
+        _cell_means(t, front, front[0], grid, step_s),
+        _cell_means(t, rear, rear[0], grid, step_s),
+        _cell_means(t_speed, ramped, start_speed, grid, step_s),
+    ])
+    return GridCommands(grid, u, period, gaps)
 
 
 def _series(table, name: str, t0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -433,8 +544,12 @@ def experiment_from_run(
     """
     from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
 
-    t_cmd, u = _uniform_commands(cmd, start_speed_mps, name, speed_cmd_offset_s)
-    exp = Experiment(name=name, t_cmd=t_cmd, u=u, channels={}, t0_epoch_s=t0_epoch_s, test=test)
+    grid = grid_commands(cmd, start_speed_mps, name, speed_cmd_offset_s)
+    exp = Experiment(name=name, t_grid=grid.t, u=grid.u, channels={}, t0_epoch_s=t0_epoch_s, test=test,
+                     command_period_s=grid.period_s, gaps=grid.gaps)
+    for a, b in grid.gaps:
+        exp.warnings.append(f"no command logged from {a:.3f} s to {b:.3f} s (after the first command): "
+                            "the fit does not bridge it")
     raw = {k: (np.asarray(t, float), np.asarray(v, float)) for k, (t, v) in run.items()}
     for ch in FIT_CHANNELS:
         if ch not in raw or raw[ch][0].size < 5:

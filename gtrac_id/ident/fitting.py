@@ -185,10 +185,10 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
         params = params.replace(**st.solve.theta)
         stage_log.append({"stage": "steering", "rounds": st.rounds, **_stats(st.solve.stats)})
         traj = SteeringTrajectory.from_stage(st.problem, st.solve.w, exps, params, delay, level=level,
-                                             step_s=0.5 * exps[0].period_s / n_sub)
+                                             step_s=0.5 * exps[0].step_s / n_sub)
     else:
         traj = SteeringTrajectory.integrate(exps, params, delay, st.x0, level=level,
-                                            step_s=0.5 * exps[0].period_s / n_sub)
+                                            step_s=0.5 * exps[0].step_s / n_sub)
     bar.update(1)
     # 2. vehicle stages ----------------------------------------------------------------------
     # the vehicle stages start from the fitted steering; the joint estimate frees it again
@@ -419,7 +419,7 @@ def validate(experiments: Sequence[Experiment], params: Params, *, level: str = 
     out: dict[str, Any] = {}
     names = state_names(level)
     for e in experiments:
-        t = e.t_cmd + delay_s
+        t = e.t_grid + delay_s
         x0 = e.state_guess(names, np.array([t[0]]), params)[:, 0]
         sim = simulate(level, params, t, e.u, x0, dt=dt_s)
         rmse = {}

@@ -50,9 +50,10 @@ class FitOptions:
         residuals are correlated, i.e. where the model misses something;
         ``gauss-newton``: ``s^2 (J^T W J)^-1``, exact only for white residuals.
     interval_periods : int
-        Command periods per shooting interval.
+        Fit grid cells (:data:`gtrac_id.ident.experiments.GRID_STEP_S`, the G-trac's
+        command period) per shooting interval.
     steps_per_period : int or None
-        RK4 steps per command period (the steering stage takes twice as many).  None
+        RK4 steps per grid cell (the steering stage takes twice as many).  None
         (default): 1 (20 ms steps), or 10 for ``dynamic-lugre``, whose bristle states
         relax within milliseconds and make longer RK4 steps diverge.
     min_speed_mps : float
@@ -228,7 +229,7 @@ def vehicle_hessian(hessian: str, model: str) -> str:
     return "newton" if hessian == "gauss-newton" and model in NEWTON_MODELS else hessian
 
 
-#: RK4 steps per command period by model, where ``steps_per_period`` is None.
+#: RK4 steps per grid cell by model, where ``steps_per_period`` is None.
 STEPS_PER_PERIOD: dict[str, int] = {"kinematic": 1, "dynamic-linear": 1, "dynamic-lugre": 10}
 
 

@@ -3,13 +3,13 @@
 Formulation (one NLP for many experiments; parameters shared, states per experiment):
 
 - Each experiment contributes one or more **segments** (windows of its command grid),
-  each a chain of shooting intervals of ``M`` command periods.  The state at the start
+  each a chain of shooting intervals of ``M`` grid cells.  The state at the start
   of every interval is a decision variable (scaled), initialised from the measurements
   (:meth:`gtrac_id.ident.experiments.Experiment.state_guess`); the first one of a
   segment is its free initial state.
 - One **interval function** integrates :func:`gtrac_id.model.vehicle.model_function`
-  (the same function the simulator uses) with classical RK4, ``n_sub`` steps per command
-  period with the command held, and returns the end state and the outputs at every step
+  (the same function the simulator uses) with classical RK4, ``n_sub`` steps per grid
+  cell with the cell's input held, and returns the end state and the outputs at every step
   start.  It is an SX function of ``(x, U, p)``; ``casadi.Function.map`` applies it to all
   intervals at once, so the NLP's expression graph has a constant number of nodes and its
   set-up, derivatives and sparsity grow linearly with the number of samples.
@@ -123,7 +123,7 @@ class ParamSpace:
 
 @dataclass(frozen=True)
 class Segment:
-    """A chain of shooting intervals: ``n_int * M`` command periods of experiment ``exp`` from ``k0``."""
+    """A chain of shooting intervals: ``n_int * M`` grid cells of experiment ``exp`` from cell ``k0``."""
 
     exp: int
     k0: int
@@ -168,7 +168,7 @@ def submodel_function(level: int | str, options: ModelOptions = DEFAULT_OPTIONS,
 
 
 def interval_function(f: ca.Function, M: int, n_sub: int, h: float, out_idx: Sequence[int]) -> ca.Function:
-    """One shooting interval: ``M`` command periods, ``n_sub`` RK4 steps of ``h`` s each.
+    """One shooting interval: ``M`` grid cells, ``n_sub`` RK4 steps of ``h`` s each.
 
     Returns
     -------
@@ -254,9 +254,9 @@ class ShootingProblem:
     channels : sequence of str
         Measured channels compared (those an experiment lacks are skipped for it).
     M : int
-        Command periods per shooting interval.
+        Grid cells per shooting interval.
     n_sub : int
-        RK4 steps per command period.
+        RK4 steps per grid cell.
     delay_s : float
         Command delay, s (the value the interpolation is built around).
     free_delay : bool
@@ -304,13 +304,14 @@ class ShootingProblem:
             raise UsageError("no stretch of the logs is long enough to fit (too short, or never moving)")
         self.level, self.space = level, space
         self.M, self.n_sub = int(M), int(n_sub)
-        periods = {round(self.experiments[s.exp].period_s, 6) for s in self.segments}
-        if len(periods) != 1:
+        steps = {round(self.experiments[s.exp].step_s, 9) for s in self.segments}
+        if len(steps) != 1:
             from gtrac_id.errors import UsageError
 
-            raise UsageError(f"the logs have different command periods {sorted(periods)}: fit them separately")
-        self.period_s = periods.pop()
-        self.h = self.period_s / self.n_sub
+            raise UsageError(f"the experiments were built on different fit grids {sorted(steps)} s: build them "
+                             "with one grid step (gtrac_id.ident.experiments.GRID_STEP_S)")
+        self.step_s = steps.pop()
+        self.h = self.step_s / self.n_sub
         self.delay_s, self.free_delay = float(delay_s), bool(free_delay)
         self.huber_k = huber_k
         self.priors = {k: v for k, v in (priors or {}).items() if k in space.names}
@@ -358,11 +359,11 @@ class ShootingProblem:
     def segment_start_s(self, s: Segment, delay_s: float | None = None) -> float:
         """Time (s, experiment time) of a segment's first node."""
         d = self.delay_s if delay_s is None else delay_s
-        return float(self.experiments[s.exp].t_cmd[s.k0] + d)
+        return float(self.experiments[s.exp].t_grid[s.k0] + d)
 
     def node_times(self) -> list[np.ndarray]:
         """Per segment, the experiment times of its nodes, s."""
-        return [self.segment_start_s(s) + self.M * self.period_s * np.arange(s.n_int) for s in self.segments]
+        return [self.segment_start_s(s) + self.M * self.step_s * np.arange(s.n_int) for s in self.segments]
 
     def _channels(self) -> None:
         K = self.n_int * self.steps_per_int
@@ -490,9 +491,9 @@ class ShootingProblem:
         if self.free_delay:
             # the interpolation is linear in the delay, exact within one step of the
             # value the problem was built for and a fair extrapolation to a command
-            # period away (the stage rebuilds the problem around the delay found)
-            lbx.append([-self.period_s / _DELAY_SCALE_S])
-            ubx.append([self.period_s / _DELAY_SCALE_S])
+            # grid cell away (the stage rebuilds the problem around the delay found)
+            lbx.append([-self.step_s / _DELAY_SCALE_S])
+            ubx.append([self.step_s / _DELAY_SCALE_S])
         return np.concatenate(lbx), np.concatenate(ubx)
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

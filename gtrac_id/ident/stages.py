@@ -39,6 +39,7 @@ __all__ = [
     "steering_stage",
     "vehicle_segments",
     "vehicle_problem",
+    "window_segments",
 ]
 
 STEERING_PARAMS: tuple[str, ...] = (
@@ -77,7 +78,7 @@ class SteeringResult:
     solve: SolveResult | None
     problem: ShootingProblem | None
     delay_s: float
-    x0: dict[int, np.ndarray]  # per experiment: the steering state at t_cmd[0] + delay (rad)
+    x0: dict[int, np.ndarray]  # per experiment: the steering state at t_grid[0] + delay (rad)
     rounds: int = 0
 
 
@@ -108,7 +109,7 @@ def steering_stage(
     x0 = {i: _first_angles(e) for i, e in enumerate(experiments)}
     if not usable or (not names and delay_s is not None):
         return SteeringResult(None, None, float(delay_s or 0.0), x0)
-    segs = [Segment(i, 0, (experiments[i].t_cmd.size - 1) // M) for i in usable]
+    segs = [seg for i in usable for seg in window_segments(experiments[i], i, experiments[i].windows(), M)]
     d0 = 0.0 if delay_s is None else float(delay_s)
     w = None
     base = _rate_limit_start(experiments, params, names).to_vector()
@@ -231,11 +232,11 @@ class SteeringTrajectory:
         for i, e in enumerate(experiments):
             if only is not None and i not in only:
                 continue
-            per = max(1, int(round(e.period_s / h)))
-            n = e.t_cmd.size * per
+            per = max(1, int(round(e.step_s / h)))
+            n = e.t_grid.size * per
             U = np.repeat(e.u, per, axis=0).T  # (3, n): commands held over each period
             X = np.asarray(step.mapaccum("steer_run", n)(x0[i], U, pv))
-            t[i] = e.t_cmd[0] + delay_s + h * np.arange(n + 1)
+            t[i] = e.t_grid[0] + delay_s + h * np.arange(n + 1)
             xs[i] = np.hstack([np.asarray(x0[i], float).reshape(2, 1), X])
         return cls(t, xs)
 
@@ -244,23 +245,31 @@ class SteeringTrajectory:
         return np.vstack([np.interp(t, tt, xx[j]) for j in range(2)])
 
 
+def window_segments(e: Experiment, index: int, windows: Sequence[tuple[float, float]], M: int,
+                    min_intervals: int = 1) -> list[Segment]:
+    """The shooting chains of experiment ``e`` (number ``index``) over time ``windows`` (s):
+    each window's whole intervals of ``M`` grid cells, a chain of its own."""
+    segs = []
+    for a, b in windows:
+        k0 = int(np.ceil(a / e.step_s - 1e-9))
+        k1 = min(int(np.floor(b / e.step_s + 1e-9)), e.t_grid.size - 1)
+        n_int = (k1 - k0) // M
+        if n_int >= min_intervals:
+            segs.append(Segment(index, k0, n_int))
+    return segs
+
+
 def vehicle_segments(experiments: Sequence[Experiment], M: int, min_speed_mps: float,
                      min_duration_s: float = 2.0) -> list[Segment]:
     """The shooting segments of the vehicle stages: the windows where each log moves.
 
     Below ``min_speed_mps`` the tyres' low-speed damping makes the model stiff (and a
     standing tractor tells nothing about its dynamics), so those stretches are left out;
-    each window is a chain with its own free initial state.
+    each window is a chain with its own free initial state, and none spans a gap of the
+    commands (:attr:`Experiment.gaps`).
     """
-    segs = []
-    for i, e in enumerate(experiments):
-        for a, b in e.moving_windows(min_speed_mps, min_duration_s):
-            k0 = int(np.ceil(a / e.period_s - 1e-9))
-            k1 = min(int(np.floor(b / e.period_s + 1e-9)), e.t_cmd.size - 1)
-            n_int = (k1 - k0) // M
-            if n_int >= 2:
-                segs.append(Segment(i, k0, n_int))
-    return segs
+    return [seg for i, e in enumerate(experiments)
+            for seg in window_segments(e, i, e.moving_windows(min_speed_mps, min_duration_s), M, min_intervals=2)]
 
 
 def vehicle_problem(
