@@ -57,6 +57,11 @@ CANONICAL_CHANNELS: tuple[str, ...] = (
     "curvature_per_m",
 )
 
+#: The most points a uniform grid (``--rate HZ``) may have: 100 million rows of 26 float64
+#: columns are 21 GB.  A longer grid is refused with one line (a log whose clock jumps by
+#: years would otherwise ask for terabytes).
+MAX_GRID_POINTS = 100_000_000
+
 #: Channels that are compass angles (interpolated and compared modulo 360).
 ANGLE_CHANNELS = frozenset({"heading_deg", "course_deg"})
 
@@ -218,6 +223,11 @@ def resample(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float) 
         array per channel; NaN outside a channel's span and inside its gaps (intervals
         longer than 1.5 times its median interval).  Compass angles are interpolated
         modulo 360.
+
+    Raises
+    ------
+    UsageError
+        The grid would have more than :data:`MAX_GRID_POINTS` points.
     """
     if rate_hz <= 0:
         raise ValueError("rate must be positive")
@@ -226,7 +236,13 @@ def resample(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float) 
     if not starts:
         return {"time_s": np.empty(0), **{c: np.empty(0) for c in samples}}
     t0, t1 = min(starts), max(ends)
-    n = int(np.floor((t1 - t0) * rate_hz + 1e-9)) + 1
+    points = np.floor((t1 - t0) * rate_hz + 1e-9) + 1
+    if not points <= MAX_GRID_POINTS:
+        from gtrac_id.errors import UsageError
+
+        raise UsageError(f"--rate {rate_hz:g} Hz: the samples span {t1 - t0:.6g} s, a grid of {points:.3g} points "
+                         f"(at most {MAX_GRID_POINTS:.0e}); a lower rate, or the log's clock jumps")
+    n = int(points)
     grid = t0 + np.arange(n) / rate_hz
     out = {"time_s": grid}
     for name, (t, v) in samples.items():

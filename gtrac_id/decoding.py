@@ -9,6 +9,7 @@ stays flat however long the log.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
@@ -21,7 +22,7 @@ from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FrameChunk
 from gtrac_id.can.io import detect_format, read_log
 from gtrac_id.can.stream import LogDecoder, MessageSamples
 from gtrac_id.channels import CANONICAL_CHANNELS, channels_of_message, resample
-from gtrac_id.errors import UnreadableLogError
+from gtrac_id.errors import GtracError, UnreadableLogError
 from gtrac_id.rows import (
     CHANNEL_INDEX,
     ChannelRows,
@@ -257,8 +258,20 @@ def decode(path: str | Path, *, rate_hz: float | None = None, options: DecodeOpt
         chunks = [c.to_numpy() for c in stream] or [empty_columns()]
         table = pd.DataFrame({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]})
     else:
-        table = pd.DataFrame(_resampled([_best_fix_samples(c) for c in stream], rate_hz))
+        with _naming(stream.path):
+            table = pd.DataFrame(_resampled([_best_fix_samples(c) for c in stream], rate_hz))
     return table, stream.summary
+
+
+@contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """A GtracError without a file raised inside gets ``path`` (the CLI's one line names it)."""
+    try:
+        yield
+    except GtracError as exc:
+        if exc.path is None:
+            exc.path = str(path)
+        raise
 
 
 def _best_fix_samples(rows: ChannelRows) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -394,7 +407,8 @@ def decode_to_file(
             for parts in stream.iter_parts():
                 sink.put(parts)  # assembled and written by the writer process or thread
         else:
-            sink.put(resampled_table(stream, rate_hz))
+            with _naming(stream.path):
+                sink.put(resampled_table(stream, rate_hz))
         sink.close()
     except BaseException:
         sink.abort()

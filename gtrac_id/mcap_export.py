@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from gtrac_id.channels import MESSAGE_CHANNELS
-from gtrac_id.rows import COLUMN_UNITS
+from gtrac_id.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
 from gtrac_id.table_writer import publish
 
 __all__ = ["GROUP_TOPICS", "LOCATION_TOPIC", "RAW_TOPIC", "LOCATION_FIX_SCHEMA", "group_schema", "cdr_frames",
@@ -135,8 +135,10 @@ def group_schema(topic: str, pgns: list[int]) -> dict:
 
 
 def _log_ns(t: np.ndarray) -> np.ndarray:
-    """Log times as non-negative integer ns (exact split of the float; see rows.epoch_ns)."""
-    t = np.where(np.isfinite(t) & (t > 0), t, 0.0)
+    """Log times as non-negative integer ns (exact split of the float; see rows.epoch_ns);
+    0 where the time is negative, not finite or after 2262 (beyond int64 ns; the message's
+    ``time_s`` keeps the log's time)."""
+    t = np.where((t > 0) & (t < EPOCH_NS_LIMIT_S), t, 0.0)
     whole = np.floor(t)
     return whole.astype(np.int64) * 1_000_000_000 + np.rint((t - whole) * 1e9).astype(np.int64)
 

@@ -265,6 +265,10 @@ def rows_from_arrow(table) -> ChannelRows:
     )
 
 
+#: |time_s| below which a time fits parquet's timestamp[ns] (int64 nanoseconds: 1677 to 2262), s.
+EPOCH_NS_LIMIT_S = 9.2e9
+
+
 def epoch_ns(time_s: np.ndarray) -> np.ndarray:
     """Epoch seconds (float64) as integer nanoseconds (int64), to the microsecond.
 
@@ -277,7 +281,7 @@ def epoch_ns(time_s: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     time_s : ndarray of float64, shape (n,)
-        Seconds since 1970-01-01 UTC; finite.
+        Seconds since 1970-01-01 UTC; finite, of magnitude below :data:`EPOCH_NS_LIMIT_S`.
 
     Returns
     -------
@@ -379,7 +383,7 @@ def _time_field():
 
     return pa.field("time", pa.timestamp("ns", tz="UTC"), nullable=True,
                     metadata={"description": "time_s as UTC time (to the microsecond); null where the log's clock "
-                                       "is not epoch-based"})
+                                       "is not epoch-based or the time is after 2262"})
 
 
 def parquet_schema(schema=None):
@@ -422,8 +426,16 @@ def parquet_table(table, epoch: bool, schema=None):
         at = table.column_names.index("time_s") + 1
         if epoch and table.num_rows:
             t = numpy_of(table.column("time_s"), np.float64)
-            col = pa.Array.from_buffers(schema.field("time").type, t.shape[0], [None, pa.py_buffer(epoch_ns(t))],
-                                        null_count=0)
+            # timestamp[ns] ends in 2262: a later (or earlier than 1677) time is null, not wrapped
+            held = (t > -EPOCH_NS_LIMIT_S) & (t < EPOCH_NS_LIMIT_S)
+            if held.all():
+                col = pa.Array.from_buffers(schema.field("time").type, t.shape[0], [None, pa.py_buffer(epoch_ns(t))],
+                                            null_count=0)
+            else:
+                ns = epoch_ns(np.where(held, t, 0.0))
+                valid = pa.py_buffer(np.packbits(held, bitorder="little"))  # (pa.array imports pandas)
+                col = pa.Array.from_buffers(schema.field("time").type, t.shape[0], [valid, pa.py_buffer(ns)],
+                                            null_count=int(t.shape[0] - np.count_nonzero(held)))
         else:
             col = pa.nulls(table.num_rows, schema.field("time").type)
         table = table.add_column(at, schema.field("time"), col)

@@ -101,11 +101,12 @@ def test_hand_written_accounting(tmp_path):
     p = tmp_path / "hand.log"
     p.write_bytes(HAND)
     c, _ = _read(p)
-    # 3 comment/blank lines are not records; 19 records
+    # 3 comment/blank lines are not records; 19 records, two of them without a timestamp
     assert c.records == 19
     reasons = [r for _, r in c.malformed_examples]
-    assert c.malformed == 8, c.malformed_examples
-    assert len(c) == 11
+    assert c.malformed == 10, c.malformed_examples
+    assert len(c) == 9
+    assert np.isfinite(c.timestamp_s).all()
     kinds = [(int(i), int(f), int(d)) for i, f, d in zip(c.can_id, c.flags, c.dlc)]
     assert kinds[0] == (0x09F112CC, FLAG_EXTENDED, 8)
     assert kinds[1] == (0x123, FLAG_REMOTE, 0)
@@ -114,16 +115,98 @@ def test_hand_written_accounting(tmp_path):
     assert kinds[4] == (0x123, FLAG_FD, 12)
     assert c.data.shape[1] == 64
     assert c.data[4, :13].tobytes().hex() == "112233445566778899aabbcc00"
-    assert kinds[5:9] == [(0x18FEF100, FLAG_EXTENDED, 2)] * 4
-    assert np.isnan(c.timestamp_s[6]) and np.isnan(c.timestamp_s[7])
-    assert kinds[9] == (0x7FF, 0, 0)
-    assert c.timestamp_s[9] == pytest.approx(1797211531.5)
-    assert kinds[10] == (0x09F112CC, FLAG_EXTENDED, 4)
+    assert kinds[5:7] == [(0x18FEF100, FLAG_EXTENDED, 2)] * 2
+    assert kinds[7] == (0x7FF, 0, 0)
+    assert c.timestamp_s[7] == pytest.approx(1797211531.5)
+    assert kinds[8] == (0x09F112CC, FLAG_EXTENDED, 4)
     names = list(c.channel_names())
-    assert names[:3] == ["can0", "can1", "can1"] and names[5] == names[7] == "" and names[9] == "vcan0"
+    assert names[:3] == ["can0", "can1", "can1"] and names[5] == "" and names[6] == "can0"
+    assert names[7] == "vcan0"
     assert "odd number of data hex digits" in reasons
     assert "more than 8 data bytes for classic CAN" in reasons
     assert "bad hex in data" in reasons or "not a candump record" in reasons
+
+
+#: Lines whose time is missing or not a valid timestamp, with the reason parse_line gives.
+BAD_TIMES = [
+    (b"can0 18FEF100#0102", "no timestamp"),
+    (b"18FEF100#0102", "no timestamp"),
+    (b"(inf) can0 18FEF100#0102", "timestamp is not finite"),
+    (b"(-inf) can0 18FEF100#0102", "timestamp is not finite"),
+    (b"(nan) can0 18FEF100#0102", "timestamp is not finite"),
+    (b"(NaN) 18FEF100#0102", "timestamp is not finite"),
+    (b"(1e400) can0 18FEF100#0102", "timestamp is not finite"),
+    (b"(" + b"9" * 400 + b".000000) can0 18FEF100#0102", "timestamp is not finite"),
+    (b"(1e300) can0 18FEF100#0102", "timestamp out of range (years 1 to 9999)"),
+    (b"(253402300801.000000) can0 18FEF100#0102", "timestamp out of range (years 1 to 9999)"),
+    (b"(-62135596801.0) can0 18FEF100#0102", "timestamp out of range (years 1 to 9999)"),
+    (b"(10000-01-01 00:00:00.000000) can0 18FEF100#0102", "timestamp out of range (years 1 to 9999)"),
+    (b"(9999-12-31 23:59:59.000000-01:00) can0 18FEF100#0102", "timestamp out of range (years 1 to 9999)"),
+    (b"(0001-01-01 00:30:00+01:00) can0 18FEF100#0102", "timestamp out of range (years 1 to 9999)"),
+    (b"(2026-13-01 00:00:00) can0 18FEF100#0102", "bad timestamp"),
+]
+
+
+@pytest.mark.parametrize("line,reason", BAD_TIMES)
+def test_a_record_without_a_valid_time_is_malformed(line, reason):
+    assert parse_line(line) == reason
+
+
+def test_times_at_the_ends_of_the_range_are_frames():
+    for line, t in ((b"(253402300800.000000) can0 18FEF100#0102", 253402300800.0),
+                    (b"(9999-12-31 23:59:59.999999) can0 18FEF100#0102", 253402300800.0),
+                    (b"(-62135596800.000000) can0 18FEF100#0102", -62135596800.0),
+                    (b"(0001-01-01 00:00:00) can0 18FEF100#0102", -62135596800.0),
+                    (b"(9999-12-31 23:59:59+00:00) can0 18FEF100#0102", 253402300799.0)):
+        r = parse_line(line)
+        assert not isinstance(r, str) and r[0] == t, line
+
+
+def test_bad_times_in_a_log_are_counted_and_never_frames(tmp_path):
+    good = b"(1700000000.000000) can0 18FEF100#0102030405060708"
+    lines = []
+    for i, (line, _) in enumerate(BAD_TIMES):
+        lines += [good.replace(b"00.0", b"%02d.0" % i, 1), line]
+    p = tmp_path / "t.log"
+    p.write_bytes(b"\n".join(lines) + b"\n")
+    for kw in ({}, dict(chunk_frames=3, block_bytes=64)):
+        c, _ = _read(p, **kw)
+        assert (c.records, len(c), c.malformed) == (2 * len(BAD_TIMES), len(BAD_TIMES), len(BAD_TIMES))
+        assert np.isfinite(c.timestamp_s).all()
+        assert (c.timestamp_s == 1700000000 + np.arange(len(BAD_TIMES))).all()
+
+
+def test_decode_of_bad_times_is_one_clean_summary(tmp_path):
+    from gtrac_id.decoding import decode_to_file
+
+    p = tmp_path / "t.log"
+    p.write_bytes(b"(inf) can0 0CF00400#FFFFFF6019FFFFFF\n(1e400) can0 0CF00400#FFFFFF6019FFFFFF\n"
+                  b"(nan) can0 0CF00400#FFFFFF6019FFFFFF\n(1.000000) can0 0CF00400#FFFFFF6019FFFFFF\n"
+                  b"can0 0CF00400#FFFFFF6019FFFFFF\n")
+    s = decode_to_file(p, tmp_path / "t.parquet")
+    assert (s["records"], s["frames"], s["malformed_records"], s["decoded_frames"]) == (5, 1, 4, 1)
+    assert s["time_span_s"] == {"start": 1.0, "end": 1.0, "duration": 0.0}
+
+
+def test_times_up_to_9999_decode_everywhere(tmp_path, capsys):
+    """Valid times past 2262 (beyond int64 nanoseconds): parquet's ``time`` is null there,
+    MCAP's log time is 0, and a grid that would span centuries is one line naming the log."""
+    import pyarrow.parquet as pq
+
+    from gtrac_id.cli import main
+
+    p = tmp_path / "late.log"
+    p.write_bytes(b"(1700000000.000000) can0 0CF00400#FFFFFF6019FFFFFF\n"
+                  b"(253402300799.000000) can0 0CF00400#FFFFFF6019FFFFFF\n")
+    assert main(["decode", str(p), "-o", str(tmp_path / "o.parquet"), "-q"]) == 0
+    t = pq.read_table(tmp_path / "o.parquet")
+    assert t.column("time_s").to_pylist() == [1700000000.0, 253402300799.0]
+    assert t.column("time").null_count == 1 and t.column("time")[0].value == 1700000000 * 10**9
+    assert main(["decode", str(p), "-o", str(tmp_path / "o.mcap"), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["decode", str(p), "-o", str(tmp_path / "r.parquet"), "--rate", "10", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: {p}: --rate 10 Hz: the samples span")
 
 
 def test_truncated_last_line_is_malformed(tmp_path):

@@ -116,11 +116,14 @@ def test_blf_truncated_and_damaged(tmp_path):
         c, chunks = read_all(q)
         assert chunks[-1].stopped and "stopped at byte" in chunks[-1].stopped
         ref = []
+        reader = can.BLFReader(str(q))
         try:  # python-can reads what it can too, then may raise
-            for m in can.BLFReader(str(q)):
+            for m in reader:
                 ref.append(m)
         except Exception:  # noqa: BLE001
             pass
+        finally:
+            reader.stop()  # its file stays open after an exception
         assert len(c) == len(ref)
     bad = bytearray(raw)
     bad[len(raw) // 2: len(raw) // 2 + 64] = b"\x00" * 64  # inside a zlib stream
@@ -182,6 +185,152 @@ def test_asc_decimal_and_relative(tmp_path):
     assert c.can_id.tolist() == [256, 256]
     assert c.data[0, :2].tolist() == [1, 255]
     assert c.timestamp_s.tolist() == [0.5, 0.75]
+
+
+def test_asc_classic_dlc_above_8_reads_as_python_can(tmp_path):
+    """A classic line whose DLC is above 8 with that many bytes (python-can's ASCWriter
+    writes ``d c`` and 12 bytes for a 12-byte message, ``d 40`` for 64) is a frame of its
+    first 8 bytes, as python-can's ASCReader reads it; fewer than 8 bytes stays malformed."""
+    p = tmp_path / "w.asc"
+    sizes = (8, 12, 9, 15, 64)
+    write_pc(can.ASCWriter, p, [can.Message(timestamp=1.0 + i, arbitration_id=0x18FEF100,
+                                            data=bytes(range(1, n + 1)), check=False)
+                                for i, n in enumerate(sizes)])
+    with open(p, encoding="ascii") as f:
+        text = f.read()
+    assert " d c 01 02" in text and " d 40 01 02" in text
+    text = text.replace("End TriggerBlock", "   5.000000 1  18FEF100x       Rx   d 12 "
+                        + " ".join(f"{b:02X}" for b in range(1, 13)) + "\n"
+                        "   6.000000 1  18FEF100x       Rx   d 9 01 02 03\n"
+                        "   7.000000 1  18FEF100x       Rx   d 1G 01 02 03 04 05 06 07 08\n"
+                        "End TriggerBlock")
+    p.write_text(text)
+    ref = []
+    with can.ASCReader(str(p)) as reader, pytest.raises(ValueError, match="1G"):
+        for m in reader:  # python-can rejects the DLC "1G"
+            ref.append(m)
+    c, _ = read_all(p)
+    assert (c.records, len(c), c.malformed) == (8, 6, 2), c.malformed_examples
+    # python-can: dlc2len of the DLC, 8 bytes kept; and a 3-byte frame we count as malformed
+    assert [m.dlc for m in ref] == [8, 24, 12, 64, 64, 64, 12] and len(ref[-1].data) == 3
+    ref = ref[:6]
+    assert c.dlc.tolist() == [8] * 6 and c.flags.tolist() == [FLAG_EXTENDED] * 6
+    for i in range(6):
+        assert c.data[i].tobytes() == bytes(ref[i].data) == bytes(range(1, 9))
+    assert c.timestamp_s.tolist() == [m.timestamp for m in ref[:6]]
+    reasons = [r for _, r in c.malformed_examples]
+    assert reasons == ["ASC frame line: 3 data bytes for a length of 8", "ASC frame line: bad number '1G'"]
+    # decimal base: "d 12" is twelve bytes, and 8 of them are read
+    q = tmp_path / "d.asc"
+    q.write_text("base dec  timestamps absolute\ninternal events logged\n"
+                 "   0.500000 1  256             Rx   d 12 1 2 3 4 5 6 7 8 9 10 11 12\n")
+    c, _ = read_all(q)
+    assert len(c) == 1 and c.dlc[0] == 8 and c.data[0].tolist() == list(range(1, 9))
+    with can.ASCReader(str(q)) as reader:
+        assert [bytes(m.data) for m in reader] == [bytes(range(1, 9))]
+
+
+def test_text_readers_refuse_times_that_are_not_finite_or_past_9999(tmp_path):
+    """ASC, TRC, python-can CSV and TractorHacking CSV: a record whose time is not finite
+    or beyond years 1..9999 is malformed, the frames around it are read, all finite."""
+    huge = "9" * 400 + ".000000"  # digits only: float() gives inf
+    asc = ("date Mon Dec 14 01:25:31.000 pm 2026\nbase hex  timestamps absolute\n"
+           "internal events logged\nBegin Triggerblock Mon Dec 14 01:25:31.000 pm 2026\n"
+           "   0.001000 1  18FEF100x       Rx   d 2 01 02\n"
+           f"   {huge} 1  18FEF100x       Rx   d 2 01 02\n"
+           f"   {huge} 1  18FEF100x       Rx   d 9 01 02 03 04 05 06 07 08\n"
+           "   300000000000.000000 1  18FEF100x       Rx   d 2 01 02\n"
+           "   0.002000 1  18FEF100x       Rx   d 2 01 02\n"
+           "End TriggerBlock\n")
+    rel = ("base hex  timestamps relative\n"
+           "   0.500000 1  100             Rx   d 1 01\n"
+           "   253402300799.900000 1  100             Rx   d 1 02\n"  # valid alone, not summed
+           "   0.250000 1  100             Rx   d 1 03\n")
+    trc = (";$FILEVERSION=1.1\n;$STARTTIME=42176.7577227546\n"
+           "     1)        48.6  Rx     09F11201  2  FF 50\n"
+           "     2)         nan  Rx     09F11201  2  FF 50\n"
+           "     3)         inf  Rx     09F11201  2  FF 50\n"
+           "     4)       1e400  Rx     09F11201  2  FF 50\n"
+           "     5)      1e300  Rx     09F11201  2  FF 50\n"
+           "     6)        49.0  Rx     09F11201  2  FF 50\n")
+    trc2 = (";$FILEVERSION=2.0\n;$COLUMNS=N,O,T,I,d,l,D\n"
+            "      1        48.600 DT 09F11201 Rx 2  FF 50\n"
+            "      2           NaN DT 09F11201 Rx 2  FF 50\n"
+            "      3     -Infinity DT 09F11201 Rx 2  FF 50\n"
+            "      4        49.000 DT 09F11201 Rx 2  FF 50\n")
+    pcsv = ("timestamp,arbitration_id,extended,remote,error,dlc,data\n"
+            "1700000000.0,0x00000123,0,0,0,1,AQ==\n"
+            "nan,0x00000123,0,0,0,1,AQ==\n"
+            "inf,0x00000123,0,0,0,1,AQ==\n"
+            "1e400,0x00000123,0,0,0,1,AQ==\n"
+            "1e300,0x00000123,0,0,0,1,AQ==\n"
+            ",0x00000123,0,0,0,1,AQ==\n"
+            "1700000001.0,0x00000123,0,0,0,1,AQ==\n")
+    th = (",time,pgn,priority,source,destination,data,description\n"
+          "0,0.0,65265,6,0,255,01 02 ,Unknown\n"
+          "1,nan,65265,6,0,255,01 02 ,Unknown\n"
+          "2,inf,65265,6,0,255,01 02 ,Unknown\n"
+          "3,1e300,65265,6,0,255,01 02 ,Unknown\n"
+          "4,5.0,65265,6,0,255,01 02 ,Unknown\n")
+    cases = {"a.asc": (asc, [0.001, 0.002], 3), "r.asc": (rel, [0.5, 0.75], 1),
+             "a.trc": (trc, [0.0486, 0.049], 4), "b.trc": (trc2, [0.0486, 0.049], 2),
+             "p.csv": (pcsv, [1700000000.0, 1700000001.0], 5), "t.csv": (th, [0.0, 0.005], 3)}
+    for name, (text, times, bad) in cases.items():
+        p = tmp_path / name
+        p.write_text(text)
+        c, _ = read_all(p)
+        assert (len(c), c.malformed) == (len(times), bad), (name, c.malformed_examples)
+        assert c.timestamp_s.tolist() == pytest.approx(times), name
+        reasons = {r.split(": ", 1)[1] for _, r in c.malformed_examples}
+        assert reasons <= {"timestamp is not finite", "timestamp out of range (years 1 to 9999)",
+                           "could not convert string to float: ''"}, (name, reasons)
+
+
+def _blf_objects(raw: bytes) -> list[int]:
+    """Where the CAN_MESSAGE objects of an uncompressed python-can BLF start."""
+    out, at = [], raw.find(b"LOBJ", 144)
+    while at >= 0:
+        if int.from_bytes(raw[at + 12: at + 16], "little") in (1, 86):
+            out.append(at)
+        at = raw.find(b"LOBJ", at + 4)
+    return out
+
+
+@pytest.mark.parametrize("all_ten_us", [False, True])
+def test_blf_time_past_9999_is_malformed(tmp_path, all_ten_us):
+    """A 64-bit BLF offset in 10 us units reaches years past 9999: that object is
+    malformed (on the strided path of one object layout and on the general one)."""
+    p = tmp_path / "a.blf"
+    w = can.BLFWriter(str(p), compression_level=0)
+    for i in range(6):
+        w.on_message_received(can.Message(timestamp=1700000000.0 + i, arbitration_id=0x18FEF100 + i,
+                                          data=bytes([i] * 8), channel=0))
+    w.stop()
+    raw = bytearray(p.read_bytes())
+    objs = _blf_objects(bytes(raw))
+    assert len(objs) == 6
+    for k, at in enumerate(objs):
+        if all_ten_us or k == 2:  # flags 1: the offset counts 10 us
+            stamp = int.from_bytes(raw[at + 24: at + 32], "little")
+            raw[at + 16: at + 20] = (1).to_bytes(4, "little")
+            raw[at + 24: at + 32] = (2**63 if k == 2 else stamp // 10_000).to_bytes(8, "little")
+    p.write_bytes(bytes(raw))
+    c, _ = read_all(p)
+    assert (c.records, len(c), c.malformed) == (6, 5, 1), c.malformed_examples
+    assert c.malformed_examples[0][1] == "BLF object: timestamp out of range (years 1 to 9999)"
+    assert c.can_id.tolist() == [0x18FEF100 + i for i in (0, 1, 3, 4, 5)]
+    assert c.timestamp_s == pytest.approx(1700000000.0 + np.array([0, 1, 3, 4, 5]), abs=1e-4)
+
+
+def test_mf4_time_not_finite_is_malformed(tmp_path):
+    p = tmp_path / "n.mf4"
+    times = (1700000000.0, 1700000000.5, float("nan"), float("inf"), 1700000001.0)
+    write_pc(can.MF4Writer, p, [can.Message(timestamp=t, arbitration_id=0x18FEF100, data=bytes(8))
+                                for t in times])
+    c, _ = read_all(p)
+    assert (c.records, len(c), c.malformed) == (5, 3, 2)
+    assert c.timestamp_s.tolist() == [1700000000.0, 1700000000.5, 1700000001.0]
+    assert [r for _, r in c.malformed_examples] == ["CAN_DataFrame record: timestamp is not finite"] * 2
 
 
 # -- TRC --------------------------------------------------------------------
@@ -320,7 +469,8 @@ def test_tractorhacking_csv_rules(tmp_path):
 def test_mf4_matches_python_can(tmp_path):
     p = tmp_path / "a.mf4"
     write_pc(can.MF4Writer, p, messages(1500))
-    ref = list(can.MF4Reader(str(p)))
+    with can.MF4Reader(str(p)) as reader:  # it keeps its file open otherwise
+        ref = list(reader)
     assert detect_format(p) == "mf4"
     c, chunks = read_all(p, chunk_frames=400)
     assert c.records == 1500 and len(ref) == 1500

@@ -98,6 +98,17 @@ def damaged_log(tmp_path_factory):
         1511: good[:20] + b"can0 78FEF100#0102",               # identifier out of range
         1512: good.replace(b"(", b"(x", 1),                    # bad timestamp
         1513: good.replace(b" can0 ", b" ca\x80 "),            # not a bus name
+        1514: b"(inf) " + good[20:],                           # times that are not finite
+        1515: b"(nan) " + good[20:],
+        1516: b"(1e400) " + good[20:],
+        1517: b"(" + b"9" * 400 + b".000000) " + good[20:],
+        1518: good[20:],                                       # no timestamp
+        1519: good[25:],                                       # neither timestamp nor bus
+        1520: b"(253402300801.000000) " + good[20:],           # after year 9999
+        1521: b"(10000-01-01 00:00:00.000000) " + good[20:],
+        1522: b"(9999-12-31 23:59:59.000000-01:00) " + good[20:],
+        1523: b"(9999-12-31 23:59:59.000000) " + good[20:],    # the last second: a frame
+        1524: b"(-62135596800.000000) " + good[20:],           # the first one: a frame
         2999: good + b" R",                                    # direction token
     }
     for i, line in odd.items():
@@ -108,6 +119,9 @@ def damaged_log(tmp_path_factory):
     malformed = sum(isinstance(r, str) for r in results)
     records = sum(r is not None for r in results)
     assert malformed >= 5
+    assert [results[i] for i in range(1514, 1523)] == ["timestamp is not finite"] * 4 + ["no timestamp"] * 2 + [
+        "timestamp out of range (years 1 to 9999)"] * 3
+    assert results[1523][0] == 253402300799.0 and results[1524][0] == -62135596800.0
     return path, frames, (records, malformed)
 
 
@@ -132,6 +146,12 @@ def test_candump_frames_and_accounting_equal(damaged_log, kw):
         for name in ("timestamp_s", "can_id", "flags", "dlc", "channel"):
             assert np.array_equal(getattr(ca, name), getattr(cb, name)), name
         assert np.array_equal(ca.data, cb.data)
+        assert np.isfinite(ca.timestamp_s).all()
+    # the frames are those of the per-line parser, in order
+    frames = [r for r in (parse_line(ln.rstrip(b"\r")) for ln in path.read_bytes().split(b"\n"))
+              if r is not None and not isinstance(r, str)]
+    ts = np.concatenate([c.timestamp_s for c in a])
+    assert ts.shape[0] == len(frames) and np.array_equal(ts, [r[0] for r in frames])
 
 
 @needs_ext
@@ -195,7 +215,11 @@ def test_parquet_equal_and_pool_reuse(damaged_log, tmp_path):
 
     pd.testing.assert_frame_equal(tables[True], tables[False], check_exact=True)
     pd.testing.assert_frame_equal(tables[True].drop(columns=["time"]), ref, check_exact=True)
-    assert (tables[True]["time"].astype("int64") == np.round(ref["time_s"] * 1e6).astype("int64") * 1000).all()
+    # timestamp[ns] holds 1677..2262: the rows of years 9999 and 1 (lines 1523-1524) are null
+    held = np.abs(ref["time_s"].to_numpy()) < 9.2e9
+    assert (~held).sum() == 2 and tables[True]["time"][~held].isna().all()
+    t = tables[True]["time"][held].astype("int64").to_numpy()
+    assert (t == np.round(ref["time_s"][held].to_numpy() * 1e6).astype("int64") * 1000).all()
 
 
 # ------------------------------------------------------------------ signal decoding

@@ -10,7 +10,7 @@ import re
 from datetime import datetime, timezone
 
 from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE
-from gtrac_id.can.io._common import HEX_LUT
+from gtrac_id.can.io._common import HEX_LUT, time_problem
 
 __all__ = ["parse_line"]
 
@@ -27,25 +27,42 @@ _LINE_RE = re.compile(
 )
 
 
-def _parse_ts(text: bytes) -> float | None:
+_LATE_DATE_RE = re.compile(rb"\s*\d{5,}-\d\d-\d\d[ T]\d\d:\d\d")
+
+
+def _parse_ts(text: bytes) -> float | str:
+    """The time inside ``( )``, s, or why it is not a valid timestamp.
+
+    Epoch seconds (``1502984866.421964``) or candump -ta's ``YYYY-MM-DD hh:mm:ss.ffffff``
+    (read as UTC when it has no zone).  Not finite (``inf``, ``nan``, ``1e400``) or outside
+    years 1..9999 (:data:`gtrac_id.can.io._common.TIME_MIN_S` .. ``TIME_MAX_S``) is a reason.
+    """
     try:
-        return float(text)
+        t = float(text)
     except ValueError:
-        pass
-    try:  # candump -ta: (2026-12-14 01:25:31.123456), local time of the logger
-        dt = datetime.fromisoformat(text.decode("ascii").strip())
-    except (ValueError, UnicodeDecodeError):
-        return None
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=timezone.utc)
-    return dt.timestamp()
+        try:  # candump -ta: (2026-12-14 01:25:31.123456), local time of the logger
+            dt = datetime.fromisoformat(text.decode("ascii").strip())
+        except (ValueError, UnicodeDecodeError):
+            if _LATE_DATE_RE.match(text):  # datetime stops at 9999
+                return "timestamp out of range (years 1 to 9999)"
+            return "bad timestamp"
+        if dt.tzinfo is None:
+            dt = dt.replace(tzinfo=timezone.utc)
+        try:  # a zone can move the instant out of datetime's years 1..9999
+            t = dt.astimezone(timezone.utc).timestamp()
+        except (OverflowError, ValueError):
+            return "timestamp out of range (years 1 to 9999)"
+    problem = time_problem(t)
+    return t if problem is None else problem
 
 
 def parse_line(line: bytes):
     """Parse one candump line (without its newline).
 
     Returns None for a non-record (blank, ``#`` comment), a str (the reason) for a
-    malformed record, or a tuple ``(ts, iface, can_id, flags, data, dlc)``.
+    malformed record (also one without a timestamp, or whose time is not finite or not
+    in years 1..9999), or a tuple ``(ts, iface, can_id, flags, data, dlc)`` whose ``ts``
+    (s) is finite.
     """
     s = line.strip()
     if not s or s[:1] == b"#":
@@ -55,11 +72,10 @@ def parse_line(line: bytes):
         return "not a candump record"
     ts_text = m.group("ts")
     if ts_text is None:
-        ts = float("nan")
-    else:
-        ts = _parse_ts(ts_text)
-        if ts is None:
-            return "bad timestamp"
+        return "no timestamp"
+    ts = _parse_ts(ts_text)
+    if isinstance(ts, str):
+        return ts
     id_text = m.group("id")
     nid = len(id_text)
     if nid > 8:

@@ -22,11 +22,15 @@ __all__ = [
     "GZIP_MAGIC",
     "HEX_LUT",
     "MAX_EXAMPLES",
+    "TIME_MAX_S",
+    "TIME_MIN_S",
     "ChannelTable",
     "ChunkBuilder",
     "check_path",
     "open_binary",
     "quiet",
+    "time_problem",
+    "times_valid",
 ]
 
 GZIP_MAGIC = b"\x1f\x8b"
@@ -34,12 +38,58 @@ GZIP_MAGIC = b"\x1f\x8b"
 #: Keep this many (position, reason) pairs per chunk.
 MAX_EXAMPLES = 5
 
+#: The timestamps a record may carry, s: 0001-01-01T00:00:00Z and the end of year 9999
+#: (10000-01-01T00:00:00Z, which is also the float of 9999-12-31 23:59:59.999999) as epoch
+#: seconds, inclusive.  A clock from the start of a recording (ASC, TRC, TractorHacking CSV)
+#: is held to the same numbers.  A record whose time is not finite (``inf``, ``nan``,
+#: ``1e400``) or outside them is malformed: no frame with a NaN or overflowing time.
+TIME_MIN_S = -62135596800.0
+TIME_MAX_S = 253402300800.0
+
 #: 256-entry table: ASCII byte -> hex digit value, 255 for a non-hex byte.
 HEX_LUT = np.full(256, 255, np.uint8)
 for _i, _c in enumerate(b"0123456789abcdef"):
     HEX_LUT[_c] = _i
 for _i, _c in enumerate(b"ABCDEF"):
     HEX_LUT[_c] = 10 + _i
+
+
+def time_problem(t: float) -> str | None:
+    """Why a record's time ``t`` (s) is not a valid timestamp, or None when it is.
+
+    Parameters
+    ----------
+    t : float
+        The record's time, s (epoch seconds, or seconds from the start of the recording).
+
+    Returns
+    -------
+    str or None
+        ``'timestamp is not finite'``, ``'timestamp out of range (years 1 to 9999)'``, or
+        None for a time in [:data:`TIME_MIN_S`, :data:`TIME_MAX_S`].
+    """
+    if TIME_MIN_S <= t <= TIME_MAX_S:  # False for NaN too
+        return None
+    if t != t or t in (float("inf"), float("-inf")):
+        return "timestamp is not finite"
+    return "timestamp out of range (years 1 to 9999)"
+
+
+def times_valid(t: np.ndarray) -> np.ndarray:
+    """Per record: is its time (s, float64) a valid timestamp (see :func:`time_problem`)?
+
+    Parameters
+    ----------
+    t : ndarray of float64, shape (n,)
+        Record times, s.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+        False where the time is not finite or outside [:data:`TIME_MIN_S`, :data:`TIME_MAX_S`].
+    """
+    t = np.asarray(t, np.float64)
+    return (t >= TIME_MIN_S) & (t <= TIME_MAX_S)  # NaN compares False: no warning
 
 
 def check_path(path: str | os.PathLike) -> Path:
@@ -203,6 +253,12 @@ class ChannelTable:
             i = self.index[name] = len(self.names)
             self.names.append(name)
         return i
+
+    def truncate(self, n: int) -> None:
+        """Forget the names after the first ``n`` (those of lines parsed again)."""
+        for name in self.names[n:]:
+            del self.index[name]
+        del self.names[n:]
 
     @property
     def tuple(self) -> tuple[str, ...]:

@@ -11,8 +11,17 @@ so the frame count equals python-can's on files it reads.  Everything else is no
 record: the header (``date``, ``base``, ``internal events logged``, ``//`` comments),
 ``Begin Triggerblock`` / ``End TriggerBlock``, ``Start of measurement``, statistics,
 status and J1939 lines.  A record that does not parse (bad hex, fewer data bytes than
-its DLC, a byte over 0xFF, more than 8 bytes classic) is malformed; python-can would
-raise or make a shorter frame.
+its DLC, a byte over 0xFF, more than 64 bytes CAN FD) is malformed; python-can would
+raise or make a shorter frame.  So is one whose time is not finite (309 digits are
+``inf``) or not within years 1..9999 (:data:`gtrac_id.can.io._common.TIME_MAX_S`, also
+for the sums of ``timestamps relative``).
+
+A classic line with a DLC above 8 is a frame of its first 8 data bytes (dlc 8), as
+python-can's ASCReader reads it (``min(8, dlc2len(dlc))`` bytes, any DLC number): ISO
+11898-1 says a classic DLC of 9..15 means 8 bytes on the bus, and ASC writers put the
+real byte count there (python-can's ASCWriter writes ``d c`` and 12 bytes for a 12-byte
+message, ``d 12`` in a decimal file); the bytes after the eighth are not kept.  Fewer
+than 8 data bytes after such a DLC is malformed (fewer data bytes than its DLC).
 
 Fields.  ``base hex|dec`` selects the base of identifiers, DLC and data.  An ``x``
 after the identifier means 29-bit.  CAN FD lines are FD frames (FLAG_FD, as
@@ -41,10 +50,12 @@ from gtrac_id.can.frames import (
     FrameChunk,
 )
 from gtrac_id.can.io._common import (
+    TIME_MAX_S,
     ChunkBuilder,
     open_text,
     parse_uint,
     text_lines,
+    time_problem,
     write_with_python_can,
 )
 
@@ -57,6 +68,7 @@ _FAST_RE = re.compile(
     r"((?:\s+[0-9A-Fa-f]{2}(?=\s|$))*)", re.A)
 _BASE_RE = re.compile(r"base\s+(hex|dec)(?:\s+timestamps\s+(absolute|relative))?", re.I)
 _DLC2LEN = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+_ANY = float("inf")  # a classic DLC may be any number (python-can's int())
 
 
 class _Bad(Exception):
@@ -105,11 +117,13 @@ def _classic(rest: str, base: int):
     if kind[:1] == "r":
         dlc = 0
         if len(toks) > 3 and toks[3].isdigit():
-            dlc = _int(toks[3], base, 15)
-        return can_id, flags | FLAG_REMOTE, b"", min(_DLC2LEN[dlc], 8)
+            dlc = _int(toks[3], base, _ANY)
+        return can_id, flags | FLAG_REMOTE, b"", min(dlc, 8)
     if kind != "d" or len(toks) < 4:
         raise _Bad("not a data frame")
-    dlc = _DLC2LEN[_int(toks[3], base, 15)]
+    # A DLC above 8 (any number: ASC writers put the byte count, python-can's writer
+    # ``d c`` and 12 bytes for a 12-byte message): 8 bytes, as python-can reads it
+    dlc = _int(toks[3], base, _ANY)
     data = _data(toks[4:], min(8, dlc), base)
     return can_id, flags, data, len(data)
 
@@ -160,8 +174,9 @@ def read_asc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
                 n = ord(dlc_t) - 48
                 data = bytes.fromhex(data_t)
                 cid = int(ident, 16)
-                if len(data) >= n and cid <= (0x1FFFFFFF if x else 0x7FF):
-                    add(float(ts_t), cid, FLAG_EXTENDED if x else 0, data[:n], get(ch), n)
+                ts = float(ts_t)  # digits only: finite unless 309 of them (inf)
+                if len(data) >= n and cid <= (0x1FFFFFFF if x else 0x7FF) and ts <= TIME_MAX_S:
+                    add(ts, cid, FLAG_EXTENDED if x else 0, data[:n], get(ch), n)
                     if b.records >= chunk_frames:
                         yield b.flush()
                     continue
@@ -185,9 +200,13 @@ def read_asc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
                 b.bad(line_no, f"ASC frame line: {exc}")
             else:
                 if relative:
-                    t_prev += ts
-                    ts = t_prev
-                b.add(ts, can_id, flags, data, get(ch), dlc)
+                    ts += t_prev
+                problem = time_problem(ts)
+                if problem is not None:
+                    b.bad(line_no, f"ASC frame line: {problem}")
+                else:
+                    t_prev = ts
+                    b.add(ts, can_id, flags, data, get(ch), dlc)
             if b.records >= chunk_frames:
                 yield b.flush()
     finally:

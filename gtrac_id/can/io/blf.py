@@ -8,7 +8,8 @@ inner objects may straddle containers.  Inner objects read here: CAN_MESSAGE (1)
 CAN_MESSAGE2 (86), CAN_ERROR_EXT (73), CAN_FD_MESSAGE (100), CAN_FD_MESSAGE_64 (101).
 
 Records: each of those inner CAN objects is one record (a frame; malformed when its
-object is too short for its fields).  Other object types (markers, text, statistics,
+object is too short for its fields, or when its time, start plus a 64-bit offset, lies
+past year 9999).  Other object types (markers, text, statistics,
 LIN, ...) are not records and are skipped, as python-can skips them; so are
 top-level objects that are not containers.
 
@@ -46,8 +47,10 @@ from gtrac_id.can.frames import (
 )
 from gtrac_id.can.io._common import (
     MAX_EXAMPLES,
+    TIME_MAX_S,
     ChannelTable,
     open_binary,
+    times_valid,
     write_with_python_can,
 )
 
@@ -127,6 +130,7 @@ class _Reader:
         step = self.chunk_frames
         n = len(chunk)
         extra_bad = chunk.malformed
+        examples = chunk.malformed_examples  # (the loop clears the chunk's own when it is one piece)
         pieces = []
         for a in range(0, max(n, 1), step):
             piece = chunk if n <= step else _slice(chunk, a, min(n, a + step))
@@ -136,7 +140,7 @@ class _Reader:
             pieces.append(piece)
         pieces[0].records += extra_bad
         pieces[0].malformed = extra_bad
-        pieces[0].malformed_examples = chunk.malformed_examples
+        pieces[0].malformed_examples = examples
         if final:
             pieces[-1].stopped = self.stopped
         yield from pieces
@@ -427,11 +431,14 @@ class _Reader:
             uniq, inv = np.unique(ch, return_inverse=True)
             lut = np.array([self.channels.get(str(int(u))) for u in uniq], np.int16)
             chan = lut[inv.ravel()]
+        late = valid & ~times_valid(ts)  # a 64-bit offset can reach past year 9999
+        valid &= ~late
         bad = int(m - valid.sum())
         examples = []
         if bad:
             for i in np.flatnonzero(~valid)[:MAX_EXAMPLES].tolist():
-                examples.append((int(objs[i]), f"BLF object type {int(otype[i])} too short"))
+                examples.append((int(objs[i]), "BLF object: timestamp out of range (years 1 to 9999)"
+                                 if late[i] else f"BLF object type {int(otype[i])} too short"))
             ts, ids, flags, dlc, data, chan = (ts[valid], ids[valid], flags[valid],
                                                dlc[valid], data[valid], chan[valid])
         self.segments.append(FrameChunk(
@@ -458,6 +465,8 @@ class _Reader:
             return False
         stamp = _view(buf, "<u8", 24, m, s).astype(np.float64)
         ts = (stamp / 1e5 if hflag == 1 else stamp / 1e9) + self.start
+        if not ts.max() <= TIME_MAX_S:
+            return False  # _decode counts the objects past year 9999 as malformed
         cid = _view(buf, "<u4", po + 4, m, s)
         ids = cid & np.uint32(0x1FFFFFFF)
         ext = (cid >> np.uint32(31)).astype(np.uint8)  # FLAG_EXTENDED is 1

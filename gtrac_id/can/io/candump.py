@@ -5,8 +5,6 @@ Accepted record shapes (one per line, LF or CRLF)::
     (1502984866.421964) can0 09F112CC#FF725AFF7FFF7FFD     candump -l / -L
     (1502984866.421964) can0 09F112CC#FF725AFF7FFF7FFD R   with a direction token (R/T)
     (1502984866.421964) 09F112CC#FF725AFF7FFF7FFD          no interface
-    can0 09F112CC#FF725AFF7FFF7FFD                         no timestamp (time is NaN)
-    09F112CC#FF725AFF7FFF7FFD                              neither
     (2026-12-14 01:25:31.123456) can0 123#11               candump -ta style (read as UTC)
     123#R  123#R5                                          remote frames (dlc = requested)
     20000080#0000000000000000                              error frame (CAN_ERR_FLAG)
@@ -15,7 +13,11 @@ Accepted record shapes (one per line, LF or CRLF)::
 Accounting.  Blank lines and lines whose first non-blank byte is ``#`` are not records.
 Every other line is a record: a frame, or malformed when it does not parse (garbage,
 bad hex, an odd number of data digits, more than 8 bytes for classic CAN, a CAN FD
-length that is not a CAN FD length, an identifier out of range).  Identifiers of 1-3
+length that is not a CAN FD length, an identifier out of range) or has no valid time:
+no ``(timestamp)`` at all (``can0 123#11``, ``123#11``), a time that is not finite
+(``inf``, ``nan``, ``1e400``), or one outside years 1..9999 UTC, in seconds or in the
+``-ta`` form (:data:`gtrac_id.can.io._common.TIME_MIN_S`, ``TIME_MAX_S``).  So every
+frame has a finite time.  Identifiers of 1-3
 hex digits are 11-bit (at most 0x7FF), of 4-8 digits 29-bit; an 8-digit identifier
 with bit 29 (0x20000000, CAN_ERR_FLAG) is an error frame (its ``can_id`` holds the
 error class bits, ``flags`` = FLAG_ERROR).  A last line without a newline is read
@@ -391,6 +393,7 @@ class _Reader:
             groups.setdefault(key, []).append(r)
         tmpl = iface_word(name)
         own = self.channels.get(name.decode("ascii"))
+        known = len(self.channels.names)  # a fallback forgets the names its rows gave
         for group in groups.values():
             W, st = group[0][4], group[0][2]
             d, cr = (W - P) // 2, st == W + 2
@@ -420,7 +423,10 @@ class _Reader:
             for r0, _, _, m, _ in group:
                 chan[r0: r0 + m] = own
             if names is not None:
-                other = np.flatnonzero(names != tmpl)
+                # names of the lines parsed only: a refused one's "name" is other bytes
+                # (the compiled kernel's rule, so that both give one channel table)
+                accepted = fast[group[0][0]: group[0][0] + names.shape[0]] if rows is None else fast[rows]
+                other = np.flatnonzero((names != tmpl) & accepted)
                 ci = name_channels(names[other], k, self.channels)
                 at_rows = other + group[0][0] if rows is None else rows[other]
                 chan[at_rows] = ci
@@ -439,6 +445,7 @@ class _Reader:
             a = s0 + (i - r0) * st
             line = arr[a: a + W].tobytes()
             if b"\n" in line:
+                self.channels.truncate(known)
                 return p0, "fallback"  # really two lines or more: rows would not be lines
             slow[i] = line
         self._rows_done(f0, row, slow)
@@ -460,7 +467,7 @@ class _Reader:
         ok = c[6]
         chan = np.full(idx.shape[0], self.channels.get(name.decode("ascii")), np.int16)
         if names is not None:
-            other = np.flatnonzero(names != tmpl)
+            other = np.flatnonzero((names != tmpl) & ok)  # the lines parsed only (see _runs)
             ci = name_channels(names[other], k, self.channels)
             chan[other] = ci
             ok[other[ci == -2]] = False

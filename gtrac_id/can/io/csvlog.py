@@ -20,7 +20,9 @@ PS byte (bits 8-15) set to ``destination`` for PDU1 PGNs (PF < 240).  A row is
 malformed when a PDU1 PGN has a non-zero PS byte, a PDU2 row's destination is not
 255, it has more than 8 data bytes, or a field does not parse.
 
-Accounting: the header row and blank lines are not records; every other line is.
+Accounting: the header row and blank lines are not records; every other line is.  A
+row whose time is empty, not finite (``nan``, ``inf``, ``1e400``) or beyond years
+1..9999 in seconds is malformed (:func:`gtrac_id.can.io._common.time_problem`).
 The layout is chosen by the header row (the first non-blank line).
 """
 
@@ -42,6 +44,7 @@ from gtrac_id.can.io._common import (
     open_text,
     parse_uint,
     text_lines,
+    time_problem,
     write_with_python_can,
 )
 from gtrac_id.errors import LogFormatError
@@ -147,7 +150,11 @@ def read_csv(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
             except (_Bad, ValueError, IndexError) as exc:
                 b.bad(line_no, f"CSV row: {exc}")
             else:
-                b.add(ts, cid, flags, data, -1, dlc)
+                problem = time_problem(ts)
+                if problem is not None:
+                    b.bad(line_no, f"CSV row: {problem}")
+                else:
+                    b.add(ts, cid, flags, data, -1, dlc)
             if b.records >= chunk_frames:
                 yield b.flush()
     finally:

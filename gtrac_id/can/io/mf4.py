@@ -10,7 +10,8 @@ read ``chunk_frames`` records at a time and merged by timestamp (ties in group
 order, as python-can's heapq merge), so memory stays flat.
 
 Records are the bus-event records of those groups; one whose DataLength exceeds its
-bytes or 8 for a classic frame is malformed.  ``timestamp_s`` = record time + the
+bytes or 8 for a classic frame, or whose time is not finite or past year 9999, is
+malformed.  ``timestamp_s`` = record time + the
 header start time (``header.start_time.timestamp()``, as python-can).  Channels are
 named by BusChannel as stored (python-can's MF4Writer stores ``Message.channel``
 unchanged).  A damaged file yields what asammdf can read and sets ``stopped``.
@@ -39,6 +40,8 @@ from gtrac_id.can.io._common import (
     check_path,
     open_binary,
     quiet,
+    time_problem,
+    times_valid,
     write_with_python_can,
 )
 
@@ -123,13 +126,17 @@ class _Group:
             w = min(width, raw.shape[1])
             data[:, :w] = raw[:, :w]
             data[np.arange(width) >= dlc[:, None]] = 0
+        timed = times_valid(ts)  # a float64 time of the file may be NaN, inf or past 9999
+        bad_time = valid & ~timed
+        valid &= timed
         bad = int(n - valid.sum())
         chunk = FrameChunk(timestamp_s=ts, can_id=cid, flags=flags, dlc=dlc, data=data,
                            channel=chan, channels=self.channels.tuple, records=n,
                            malformed=bad)
         if bad:
             chunk.malformed_examples = [(int(self.offset - self.step + i),
-                                         f"{k} record: DataLength over its bytes")
+                                         f"{k} record: " + (time_problem(float(ts[i])) if bad_time[i]
+                                                            else "DataLength over its bytes"))
                                         for i in np.flatnonzero(~valid)[:5].tolist()]
             keep = chunk.select(valid)
             keep.records, keep.malformed = n, bad

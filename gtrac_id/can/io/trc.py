@@ -17,7 +17,9 @@ not records either: 1.x ``Warng`` lines, a 1.0 bus-information line (ID FFFFFFFF
 ``ST`` (status), ``EC`` (error counter) and ``EV`` (event) lines.  Records are the
 frame lines (1.x Rx/Tx, 2.x DT/FD/FB/FE/BI/RR) and error frames (1.x ``Error``, 2.x
 ``ER``, flagged FLAG_ERROR); a record that does not parse (bad hex, fewer bytes than
-its length, more than 8 bytes for classic CAN) is malformed.
+its length, more than 8 bytes for classic CAN) is malformed, and so is one whose time
+offset is not finite (``nan``, ``inf``, ``1e400``) or beyond years 1..9999 in seconds
+(:func:`gtrac_id.can.io._common.time_problem`).
 
 How a .trc clock is read.  ``timestamp_s`` is the ``Time Offset`` column (ms) / 1000:
 **seconds from the start of the trace, not epoch seconds**.  ``$STARTTIME`` is an OLE
@@ -45,6 +47,7 @@ from gtrac_id.can.io._common import (
     open_text,
     parse_uint,
     text_lines,
+    time_problem,
     write_with_python_can,
 )
 
@@ -243,7 +246,11 @@ def read_trc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
             else:
                 if r is not None:
                     ts, bus, cid, flags, data, dlc = r
-                    b.add(ts, cid, flags, data, get(bus) if bus else -1, dlc)
+                    problem = time_problem(ts)
+                    if problem is not None:
+                        b.bad(line_no, f"TRC line: {problem}")
+                    else:
+                        b.add(ts, cid, flags, data, get(bus) if bus else -1, dlc)
             if b.records >= chunk_frames:
                 yield b.flush()
     finally:
