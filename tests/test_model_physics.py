@@ -155,8 +155,10 @@ def test_large_steer_step_ramps_at_the_rate_limit_and_stops_at_the_stop():
         mid = (angle > 0.2 * limit) & (angle < 0.6 * limit)
         slope = np.polyfit(r["t"][mid], angle[mid], 1)[0]
         assert slope == pytest.approx(rate, rel=0.01)
-        assert angle[-1] == pytest.approx(limit - p.steer_deadband_deg, abs=0.05)
-        assert np.max(angle) <= limit
+        # a command beyond the stop by more than the deadband holds the axle on the stop
+        # (not one deadband short of it: tests/test_model_steering.py has the closed forms)
+        assert angle[-1] == pytest.approx(limit, abs=1e-9)
+        assert np.max(angle) <= limit + 1e-12
 
 
 def test_deadband_holds_a_command_smaller_than_it():
