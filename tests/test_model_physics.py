@@ -90,6 +90,179 @@ def test_crab_steering_drives_straight_at_the_steering_angle():
     assert direction - yaw_deg == pytest.approx(delta, abs=1e-4)
 
 
+# --------------------------------------------------------------------------- turning radius at the antenna
+
+#: Setpoints (front, rear command, deg): front only, 4WS coordinated, tight 4WS, a right
+#: turn, partial crab (both axles left, the ICR ahead of the rear axle), and both axles
+#: commanded beyond their stops (40 and 20 deg), the minimum-turn-radius test.
+RADIUS_SETPOINTS = [(20.0, 0.0), (20.0, -6.0), (35.0, -12.0), (-20.0, 6.0), (25.0, 8.0), (45.0, -45.0)]
+
+
+def radius_params(front: float, rear: float, **changes: float) -> Params:
+    """The defaults with a sideways lever arm of the antenna, a friction circle out of the
+    way (mu 2: it takes off under 3e-6 of the force here) and, for commands inside the
+    stops, no deadband (then the actuator settles exactly on the command)."""
+    p = Params().replace(antenna_y_m=0.4, tyre_friction_coeff=2.0, **changes)
+    if abs(front) < p.steer_limit_front_deg and abs(rear) < p.steer_limit_rear_deg:
+        p = p.replace(steer_deadband_deg=0.0)
+    return p
+
+
+def settled_angles(p: Params, front: float, rear: float) -> tuple[float, float]:
+    """The actuator's closed-form steady angles, rad: the command without a deadband, the
+    stop for a command beyond it (tests/test_model_steering.py pins both)."""
+    assert p.steer_deadband_deg == 0.0 or (abs(front) > p.steer_limit_front_deg + 1
+                                           and abs(rear) > p.steer_limit_rear_deg + 1)
+    df = math.copysign(min(abs(front), p.steer_limit_front_deg), front)
+    dr = math.copysign(min(abs(rear), p.steer_limit_rear_deg), rear)
+    return df * DEG, dr * DEG
+
+
+def kinematic_antenna_radius(p: Params, df: float, dr: float) -> float:
+    """Radius of the antenna's circle, no slip (level 1), axle angles ``df``, ``dr`` (rad).
+
+    Body frame at the rear-axle centre, x forward, y left.  The rear-axle centre moves
+    along the rear wheels, ``V (cos dr, sin dr)``; the front-axle centre at ``(L, 0)``
+    moves with ``(V cos dr, V sin dr + r L)``, which must lie along the front wheels::
+
+        tan df = (V sin dr + r L) / (V cos dr)   =>   r = V cos dr (tan df - tan dr) / L
+
+    The instantaneous centre, where the body's velocity ``(u - r y, v + r x)`` vanishes,
+    is ``(X, Y) = (-v / r, u / r) = (-Y tan dr, Y)`` with ``Y = L / (tan df - tan dr)``
+    (left of the body axis for a left turn).  The antenna at ``(ax, ay)`` then runs on
+    the circle of radius ``hypot(ax + Y tan dr, ay - Y)``; the rear-axle centre on
+    ``|Y| / cos dr`` (``ax = ay = 0``).  Crab steering (``df = dr``) is a straight line.
+    """
+    y_icr = p.wheelbase_m / (math.tan(df) - math.tan(dr))
+    return math.hypot(p.antenna_x_m + y_icr * math.tan(dr), p.antenna_y_m - y_icr)
+
+
+def linear_single_track_steady_state(p: Params, df: float, dr: float, vx: float,
+                                     v_eps: float = 0.3) -> tuple[float, float, float]:
+    """Steady cornering of the single track with linear tyres (level 2): ``(vy, r, F)``.
+
+    Body frame at the CoG; the front axle at ``x = lf``, the rear at ``-lr``; ``vx``, the
+    forward speed of the CoG, is given (the test speed).  Each axle's velocity, ``(vx,
+    vy + lf r)`` and ``(vx, vy - lr r)``, in the frame of its wheels steered by ``d``::
+
+        u_w = u cos d + v sin d,   v_w = -u sin d + v cos d
+        alpha = -atan(v_w / sqrt(u_w^2 + v_eps^2))          (gtrac_id.model.tyre; v_eps = 0
+        Fy = C alpha                                          gives alpha = d - atan(v / u))
+
+    Along the wheels: the inter-axle differential gives the front ``s F`` and the rear
+    ``(1 - s) F`` of the traction ``F`` (``s`` = front_drive_torque_share), less the
+    rolling resistance ``c_rr Fz`` on the static loads ``Fz_f = m g lr / L``, ``Fz_r = m g
+    lf / L`` (the wheels roll forwards: its sign is +1).  In the body frame an axle's
+    forces are ``X = Fx cos d - Fy sin d``, ``Y = Fx sin d + Fy cos d``: a driven or rolling
+    steered axle pulls sideways too.  Steady state (the body frame turns at ``r``)::
+
+        X_f + X_r = -m r vy,   Y_f + Y_r = m r vx,   lf Y_f - lr Y_r = 0
+
+    Three equations for ``vy``, ``r`` and ``F``, solved by Newton (scipy's fsolve) from
+    the kinematic yaw rate.  The longitudinal slip sets only how much faster the wheels
+    turn than the ground moves, so it does not enter once ``vx`` is given.  For small
+    angles, with ``s = c_rr = v_eps = 0``, the lateral and moment balances give ``Fy_f =
+    m ay lr / L = C_f (df - (vy + lf r) / vx)`` and ``Fy_r = m ay lf / L = C_r (dr - (vy -
+    lr r) / vx)``; their difference is the textbook ``r / vx = (df - dr) / (L + K vx^2)``,
+    ``K = m (lr C_r - lf C_f) / (L C_f C_r)`` the understeer gradient
+    (:func:`test_linear_steady_state_tends_to_the_textbook_at_small_angles`).
+    """
+    from scipy.optimize import fsolve
+
+    m, L, lf = p.mass_kg, p.wheelbase_m, p.cog_to_front_axle_m
+    lr = L - lf
+    s, crr = p.front_drive_torque_share, p.rolling_resistance_coeff
+    fz_f, fz_r = m * 9.81 * lr / L, m * 9.81 * lf / L
+
+    def axle(u, v, d, c_alpha, fx):
+        u_w, v_w = u * math.cos(d) + v * math.sin(d), -u * math.sin(d) + v * math.cos(d)
+        fy = -c_alpha * math.atan(v_w / math.sqrt(u_w * u_w + v_eps * v_eps))
+        return fx * math.cos(d) - fy * math.sin(d), fx * math.sin(d) + fy * math.cos(d)
+
+    def balance(z):
+        vy, r, f = z
+        xf, yf = axle(vx, vy + lf * r, df, p.cornering_stiffness_front_n_per_rad, s * f - crr * fz_f)
+        xr, yr = axle(vx, vy - lr * r, dr, p.cornering_stiffness_rear_n_per_rad, (1 - s) * f - crr * fz_r)
+        weight = m * 9.81
+        return [(xf + xr + m * r * vy) / weight, (yf + yr - m * r * vx) / weight, (lf * yf - lr * yr) / (weight * L)]
+
+    r0 = vx * (math.tan(df) - math.tan(dr)) / L
+    z, _, ier, msg = fsolve(balance, [0.0, r0, 0.0], xtol=1e-13, full_output=True)
+    assert ier == 1, msg
+    assert np.max(np.abs(balance(z))) < 1e-12
+    return float(z[0]), float(z[1]), float(z[2])
+
+
+def test_linear_steady_state_tends_to_the_textbook_at_small_angles():
+    """The closed form below, checked on its own: no drive share, no rolling resistance,
+    no low-speed floor and small angles give the textbook understeer result."""
+    p = Params().replace(front_drive_torque_share=0.0, rolling_resistance_coeff=0.0)
+    m, L, lf = p.mass_kg, p.wheelbase_m, p.cog_to_front_axle_m
+    cf, cr = p.cornering_stiffness_front_n_per_rad, p.cornering_stiffness_rear_n_per_rad
+    K = m * ((L - lf) * cr - lf * cf) / (L * cf * cr)
+    for df, dr, vx in ((0.2, 0.0, 5.0), (0.2, -0.06, 3.0), (-0.1, 0.03, 8.0)):
+        _, r, _ = linear_single_track_steady_state(p, df * DEG, dr * DEG, vx, v_eps=0.0)
+        assert r / vx == pytest.approx((df - dr) * DEG / (L + K * vx * vx), rel=1e-4)
+
+
+def measured_antenna_radius(r: dict, t_from: float) -> tuple[float, float]:
+    """The antenna path's radius from a circle fit, and from its speed over the yaw rate;
+    the window must hold at least one full circle."""
+    w = window(r, t_from)
+    heading = np.unwrap(np.radians(r["heading_deg"][w]))
+    assert np.ptp(heading) > 2 * math.pi
+    _, _, radius = fit_circle(r["antenna_x_m"][w], r["antenna_y_m"][w])
+    by_speed = np.mean(r["sog_mps"][w] / np.abs(r["yaw_rate_dps"][w] * DEG))
+    return radius, float(by_speed)
+
+
+@pytest.mark.parametrize("front, rear", RADIUS_SETPOINTS)
+def test_kinematic_antenna_radius_closed_form(front, rear):
+    """Level 1: the antenna's steady circle against :func:`kinematic_antenna_radius`
+    with the actuator's closed-form angles (on the stops for the minimum turn), 0.05 %
+    (measured: 2e-12).  The old actuator, one deadband short of the stops, made the
+    minimum turn 0.8 % wider."""
+    p = radius_params(front, rear)
+    t, u = profile(45.0, front, rear, 2.0)
+    r = simulate(1, p, t, u, initial_state(1, p, speed_mps=2.0))
+    df, dr = settled_angles(p, front, rear)
+    expected = kinematic_antenna_radius(p, df, dr)
+    for measured in measured_antenna_radius(r, 15.0):
+        assert measured == pytest.approx(expected, rel=5e-4)
+
+
+@pytest.mark.parametrize("share", [0.0, 0.4])
+@pytest.mark.parametrize("front, rear", RADIUS_SETPOINTS)
+def test_linear_single_track_antenna_radius_closed_form(front, rear, share):
+    """Level 2 at 3 m/s: the antenna's circle against the linear single track's steady
+    state (:func:`linear_single_track_steady_state`) at the simulated CoG speed, 0.05 %.
+
+    The antenna, ``(ax - lr, ay)`` from the CoG, is ``hypot(ax - lr + vy / r, ay - vx / r)``
+    from the instantaneous centre ``(-vy / r, vx / r)``.  With ``share`` 0 only the rear
+    axle drives, and the front's rolling resistance pulls it sideways; with the default
+    0.4 the front traction does (the rolling resistance then splits as the traction
+    does: 0.4 is the static front load).  Slip makes these circles 3-7 % wider than the
+    kinematic ones, and the textbook small-angle formula is 2-8 % off here, so the
+    trigonometry, the traction's and rolling resistance's lateral components (0.1-1.5 %)
+    and the tyre's low-speed floor (0.01 %) all count.  Measured: within 2e-7.
+    """
+    p = radius_params(front, rear, front_drive_torque_share=share)
+    t, u = profile(45.0, front, rear, 3.0)
+    r = simulate(2, p, t, u, initial_state(2, p, speed_mps=3.0))
+    w = window(r, 15.0)
+    vx = r["state"][w, state_names(2).index("vx_mps")]
+    assert np.ptp(vx) < 1e-6 * np.mean(vx)  # steady
+    df, dr = settled_angles(p, front, rear)
+    vy, yaw_rate, _ = linear_single_track_steady_state(p, df, dr, float(np.mean(vx)))
+    lr = p.wheelbase_m - p.cog_to_front_axle_m
+    expected = math.hypot(p.antenna_x_m - lr + vy / yaw_rate, p.antenna_y_m - np.mean(vx) / yaw_rate)
+    assert np.mean(r["yaw_rate_dps"][w]) * DEG == pytest.approx(yaw_rate, rel=5e-4)
+    for measured in measured_antenna_radius(r, 15.0):
+        assert measured == pytest.approx(expected, rel=5e-4)
+    # and the slip: wider than the kinematic circle
+    assert expected > 1.01 * kinematic_antenna_radius(p, df, dr)
+
+
 # --------------------------------------------------------------------------- dynamic
 
 
