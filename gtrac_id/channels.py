@@ -14,7 +14,7 @@ channels it carries, with units in the channel names and the conventions of desi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -102,16 +102,35 @@ class ChannelSpec:
     ----------
     channel : str
     signal : str
-        The DBC signal it needs; a message whose DBC (a user's ``--dbc``) lacks it does
-        not carry the channel.
+        The project DBC's signal it needs; a message whose DBC (a user's ``--dbc``) has
+        neither this SPN nor this name does not carry the channel.
     convert : callable (value, signals) -> ndarray
         From the signal's physical values (and the message's other signals, for
         direction or reference fields, which are optional) to the channel.
+    spn : int or None
+        The signal's J1939 SPN (:data:`SIGNAL_SPNS`), None for NMEA 2000 fields and the
+        proprietary messages.
     """
 
     channel: str
     signal: str
     convert: Callable[[np.ndarray, Signals], np.ndarray] = staticmethod(lambda v, s: v)
+    spn: int | None = None
+
+
+#: PGN -> {the project DBC's signal name: its SPN} for every J1939 / ISO 11783 signal a
+#: channel reads (direction fields included); the project DBC's ``SPN`` attributes say
+#: the same (a test holds them equal).  A message of a user's DBC is searched by SPN first.
+SIGNAL_SPNS: dict[int, dict[str, int]] = {
+    61444: {"EngSpeed": 190, "ActualEngPercentTorque": 513},
+    65251: {"EngReferenceTorque": 544},
+    65096: {"WheelBasedMachineSpeed": 1862, "WheelBasedMachineDirection": 1864},
+    65097: {"GroundBasedMachineSpeed": 1859, "GroundBasedMachineDirection": 1861},
+    61449: {"YawRate": 1808, "LateralAcceleration": 1809, "LongitudinalAcceleration": 1810},
+    44032: {"EstimatedCurvature": 5238},
+    44288: {"CurvatureCmd": 5237},
+    65267: {"Latitude": 584, "Longitude": 585},
+}
 
 
 def _spec(channel: str, signal: str, convert=None) -> ChannelSpec:
@@ -150,17 +169,29 @@ MESSAGE_CHANNELS: dict[int, tuple[ChannelSpec, ...]] = {
         _spec("rear_wheel_speed_radps", "RearWheelSpeed"),
     ),
 }
+MESSAGE_CHANNELS = {pgn: tuple(replace(spec, spn=SIGNAL_SPNS.get(pgn, {}).get(spec.signal)) for spec in specs)
+                    for pgn, specs in MESSAGE_CHANNELS.items()}
 
 
-def channels_of_message(pgn: int, signals: Signals) -> dict[str, np.ndarray]:
+def channels_of_message(pgn: int, signals: Signals, layout=None) -> dict[str, np.ndarray]:
     """The canonical channels carried by one message's decoded samples.
+
+    A channel takes its signal by SPN first, by name second: with the message's
+    ``layout``, the signal that carries the SPN of the project DBC's signal
+    (:data:`SIGNAL_SPNS`: engine speed is SPN 190 whatever a vendor's DBC calls it,
+    ``EngineSpeed`` or ``EngSpeed``); where no signal of the layout carries that SPN,
+    the signal of the project's name, unless that one says it carries another SPN.  The
+    direction fields that sign the speeds are found the same way.
 
     Parameters
     ----------
     pgn : int
         The message's PGN.
     signals : dict of str to ndarray of float64, each shape (n,)
-        The decoded signals of its n samples (NaN where missing).
+        The decoded signals of its n samples (NaN where missing), by the layout's names.
+    layout : MessageLayout, optional
+        The message's layout (the one ``signals`` were decoded with); without it the
+        signals are found by the project DBC's names only.
 
     Returns
     -------
@@ -168,12 +199,39 @@ def channels_of_message(pgn: int, signals: Signals) -> dict[str, np.ndarray]:
         Empty for messages that carry no canonical channel.  A channel whose signal the
         message's DBC (a user's ``--dbc``) lacks is left out.
     """
+    specs = MESSAGE_CHANNELS.get(pgn, ())
+    if not specs:
+        return {}
+    if layout is not None:
+        signals = _by_spn(pgn, signals, layout)
     out = {}
-    for spec in MESSAGE_CHANNELS.get(pgn, ()):
+    for spec in specs:
         value = signals.get(spec.signal)
         if value is not None:
             out[spec.channel] = np.asarray(spec.convert(value, signals), np.float64)
     return out
+
+
+def _by_spn(pgn: int, signals: Signals, layout) -> Signals:
+    """``signals`` under the project DBC's names of :data:`SIGNAL_SPNS`, found by SPN first."""
+    view = None
+    for name, spn in SIGNAL_SPNS.get(pgn, {}).items():
+        found = layout.signal_by_spn(spn)
+        if found is None:
+            own = next((x for x in layout.signals if x.name == name), None)
+            if own is None or own.spn is None or own.spn == spn:
+                continue  # by name (or absent)
+            found_values = None  # the project's name, but another SPN: not this signal
+        elif found.name == name:
+            continue
+        else:
+            found_values = signals.get(found.name)
+        view = dict(signals) if view is None else view
+        if found_values is None:
+            view.pop(name, None)
+        else:
+            view[name] = found_values
+    return signals if view is None else view
 
 
 def _interp_no_gaps(t: np.ndarray, v: np.ndarray, grid: np.ndarray, angle: bool) -> np.ndarray:

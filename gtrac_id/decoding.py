@@ -113,7 +113,7 @@ class ChannelStream:
         self.options = options or DecodeOptions()
         self.database = database or load_database(self.options.dbc)
         self.format = detect_format(self.path)
-        self.decoder = LogDecoder(self.database)
+        self.decoder = LogDecoder(self.database, self.options.sources)
         self.frame = self.options.frame
         self.samples = np.zeros(len(CANONICAL_CHANNELS), np.int64)
         self.summary: dict | None = None
@@ -145,7 +145,7 @@ class ChannelStream:
         parts = []
         heights: list[tuple[np.ndarray, np.ndarray]] = []  # 129029 altitudes, for the frame's height
         for ms in messages:
-            chans = channels_of_message(ms.pgn, ms.signals)
+            chans = channels_of_message(ms.pgn, ms.signals, ms.layout)
             if not chans:
                 continue
             for key, value in ms.extra.items():

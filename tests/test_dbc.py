@@ -214,3 +214,110 @@ def test_layout_spans():
     m = MessageLayout("M", 65280, 8, signals=(le,))
     with pytest.raises(KeyError):
         m.signal("zz")
+
+
+# -- vendors' J1939 DBCs: SPNs -------------------------------------------------------
+
+def test_vendor_j1939_dbc_overrides_by_pgn_and_keeps_its_spns(cache, tmp_path):
+    from vendor_dbc import write_vendor_dbc
+
+    db = load_database([write_vendor_dbc(tmp_path)])
+    eec1 = db[61444]
+    assert eec1.name == "EEC1" and eec1.frame_id == 0x0CF004FE  # the 0x80000000 flag is not an id bit
+    assert [s.name for s in eec1.signals][:3] == ["EngineTorqueMode", "ActualEnginePercentTorque", "EngineSpeed"]
+    assert eec1.signal_by_spn(190).name == "EngineSpeed" and eec1.signal_by_spn(513).name == "ActualEnginePercentTorque"
+    assert eec1.signal_by_spn(4444) is None
+    assert eec1.signal("EngineTorqueMode").choices[1] == "Accelerator pedal/operator selection"
+    assert db[65096].signal_by_spn(1864).name == "MachineDirection"
+    assert db[65265].name == "CCVS1" and db[65265].signal("WheelBasedVehicleSpeed").spn == 84  # added
+    assert eec1.source_address is None and eec1.sender_function is None
+    # the project's other messages keep theirs; signals the DBC gives no SPN have None
+    assert db[65251].signal("EngReferenceTorque").spn == 544
+    assert db[129025].signal("Latitude").spn is None and db[65296].signal("FrontAxleAngle").spn is None
+
+
+def test_a_signal_with_the_default_spn_0_has_none(cache, tmp_path):
+    from vendor_dbc import VENDOR_J1939_DBC, write_vendor_dbc
+
+    text = VENDOR_J1939_DBC.replace('BA_ "SPN" SG_ 2364540158 EngineTorqueMode 899;\n', "")
+    text = text.replace('BA_ "SPN" SG_ 2364540158 EngineSpeed 190;', 'BA_ "SPN" SG_ 2364540158 EngineSpeed 0;')
+    eec1 = load_database([write_vendor_dbc(tmp_path, text=text)])[61444]
+    assert eec1.signal("EngineTorqueMode").spn is None and eec1.signal("EngineSpeed").spn is None
+
+
+def test_project_dbc_spns_are_the_channels_table():
+    from gtrac_id.channels import MESSAGE_CHANNELS, SIGNAL_SPNS
+
+    db = load_database(use_cache=False)
+    for pgn, names in SIGNAL_SPNS.items():
+        for name, spn in names.items():
+            assert db[pgn].signal(name).spn == spn, (pgn, name)
+    for pgn, specs in MESSAGE_CHANNELS.items():
+        for spec in specs:
+            assert spec.spn == db[pgn].signal(spec.signal).spn, (pgn, spec.signal)
+    # every channel of a J1939 / ISO 11783 message has its SPN
+    assert {p for p, specs in MESSAGE_CHANNELS.items() if any(s.spn for s in specs)} == set(SIGNAL_SPNS)
+
+
+@pytest.mark.parametrize("attr,value,words", [
+    ('BA_DEF_ SG_ "SPN" INT -10 600000;', 'BA_ "SPN" SG_ 2566913825 A 600000;', "SPN 600000"),
+    ('BA_DEF_ SG_ "SPN" INT -10 600000;', 'BA_ "SPN" SG_ 2566913825 A -3;', "SPN -3"),
+    ('BA_DEF_ BO_ "GtracSourceAddress" INT 0 1000;', 'BA_ "GtracSourceAddress" BO_ 2566913825 300;',
+     "GtracSourceAddress 300"),
+    ('BA_DEF_ BO_ "GtracSenderFunction" INT 0 255;', 'BA_ "GtracSenderFunction" BO_ 2566913825 130;',
+     "needs GtracSourceAddress"),
+])
+def test_bad_sender_or_spn_attribute_is_one_line(cache, tmp_path, attr, value, words):
+    user = _user_dbc(tmp_path, 'BO_ 2566913825 Extra: 8 X\n SG_ A : 0|8@1+ (1,0) [0|255] "" Vector__XXX\n'
+                     + attr + "\n" + value + "\n")
+    with pytest.raises(DbcError) as err:
+        load_database([user])
+    assert err.value.path == str(user) and words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_project_proprietary_messages_name_their_senders():
+    db = load_database(use_cache=False)
+    senders = {p: (db[p].source_address, db[p].sender_function) for p in db.pgns}
+    assert {p: s for p, s in senders.items() if s != (None, None)} == {
+        65296: (0x13, None), 65297: (0x80, 130), 65298: (0x80, 130), 65299: (0x03, None)}
+
+
+def test_a_user_dbc_sets_its_own_senders(cache, tmp_path):
+    user = _user_dbc(
+        tmp_path,
+        "BO_ 2566852610 MyAxles: 8 X\n"
+        ' SG_ Front : 0|16@1+ (0.1,-3200) [-3200|3353.5] "deg" Vector__XXX\n'
+        "BO_ 2566913825 Extra: 8 X\n"
+        ' SG_ Level : 8|8@1+ (0.4,0) [0|100] "%" Vector__XXX\n'
+        'BA_DEF_ BO_ "GtracSourceAddress" INT 0 255;\n'
+        'BA_DEF_DEF_ "GtracSourceAddress" 255;\n'
+        'BA_ "GtracSourceAddress" BO_ 2566913825 39;\n',
+    )
+    db = load_database([user])
+    # overriding 65296 drops the G-trac sender rule with the G-trac layout
+    assert db[65296].name == "MyAxles" and db[65296].source_address is None
+    assert db[65535].source_address == 39 and db[65297].source_address == 0x80
+
+
+def test_a_cache_entry_without_the_new_fields_is_parsed_again(cache):
+    import json
+
+    load_database()
+    (f,) = cache.glob("dbc-*.json")
+    doc = json.loads(f.read_text())
+    assert doc["schema"] == 2 and doc["messages"][0]["signals"][0].keys() >= {"spn"}
+    # an old entry (no spn, no senders) planted under the current key
+    for m in doc["messages"]:
+        m.pop("source_address")
+        m.pop("sender_function")
+        for s in m["signals"]:
+            s.pop("spn")
+    stale = json.dumps(doc)
+    with pytest.raises(ValueError):
+        Database.from_json(stale)
+    with pytest.raises(ValueError):
+        Database.from_json(stale.replace('"schema":2', '"schema":1', 1))
+    f.write_text(stale)
+    db = load_database()
+    assert db[61444].signal("EngSpeed").spn == 190 and db[65296].source_address == 0x13
+    assert json.loads(f.read_text())["messages"][0]["signals"][0].keys() >= {"spn"}  # written again

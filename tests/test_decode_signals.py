@@ -395,3 +395,81 @@ def test_signals_at_the_end_of_the_payload_equal_cantools(tmp_path):
                 assert math.isnan(dec[sig.name][i])
             else:
                 assert dec[sig.name][i] == float(ref[sig.name])
+
+
+# -- a vendor's J1939 DBC: channels by SPN ----------------------------------------------
+
+# EEC1 1500 rpm / 25 % from the engine (0x00), 2000 rpm / 25 % from a second engine
+# controller (0x21); WBSD 2.5 m/s in reverse, then forward, from the TECU.
+VENDOR_LOG = (b"(1700000000.000000) can0 0CF00400#31AF96E02E00F07D\n"
+              b"(1700000000.010000) can0 0CF00421#31AF96803E00F07D\n"
+              b"(1700000000.020000) can0 18FE48F0#C409000000FFFFFC\n"
+              b"(1700000000.030000) can0 18FE48F0#C409000000FFFFFD\n")
+
+
+def test_a_vendor_j1939_dbc_fills_the_channels_by_spn(tmp_path):
+    """``--dbc`` with a vendor's J1939 DBC (EngineSpeed, ActualEnginePercentTorque,
+    WheelBasedSpeed, MachineDirection): its messages replace the project's by PGN and
+    the channels still fill, by SPN, with the source address kept."""
+    from vendor_dbc import write_vendor_dbc
+
+    from gtrac_id.decoding import DecodeOptions, decode
+
+    log = tmp_path / "v.log"
+    log.write_bytes(VENDOR_LOG)
+    vendor = write_vendor_dbc(tmp_path)
+    table, summary = decode(log, options=DecodeOptions(dbc=(vendor,)))
+    assert (summary["frames"], summary["decoded_frames"]) == (4, 4)
+    eng = table[table["pgn"] == 61444]
+    assert eng["source_address"].tolist() == [0x00, 0x21]
+    assert eng["engine_speed_rpm"].tolist() == [1500.0, 2000.0]
+    assert eng["engine_torque_pct"].tolist() == [25.0, 25.0]
+    assert table[table["pgn"] == 65096]["wheel_speed_mps"].tolist() == [-2.5, 2.5]  # MachineDirection, SPN 1864
+    # the same numbers as the project DBC's own names give
+    own, _ = decode(log)
+    cols = ["time_s", "pgn", "source_address", "engine_speed_rpm", "engine_torque_pct", "wheel_speed_mps"]
+    assert table[cols].equals(own[cols])
+
+
+def test_the_decode_command_takes_a_vendor_dbc(tmp_path):
+    import pyarrow.parquet as pq
+    from vendor_dbc import write_vendor_dbc
+
+    from gtrac_id.cli import main
+
+    log = tmp_path / "v.log"
+    log.write_bytes(VENDOR_LOG)
+    out = tmp_path / "v.parquet"
+    assert main(["decode", str(log), "--dbc", str(write_vendor_dbc(tmp_path)), "-o", str(out), "-q"]) == 0
+    t = pq.read_table(out).to_pandas()
+    assert t["engine_speed_rpm"].dropna().tolist() == [1500.0, 2000.0]
+
+
+def _eec1(*signals: SignalLayout):
+    from gtrac_id.can.dbc import MessageLayout
+
+    return MessageLayout("EEC1", 61444, 8, signals=signals)
+
+
+def _sig(name: str, spn: int | None, start: int = 24) -> SignalLayout:
+    return SignalLayout(name, start, 16, scale=0.125, unit="rpm", spn=spn)
+
+
+def test_a_channel_takes_its_signal_by_spn_first_and_by_name_second():
+    from gtrac_id.channels import channels_of_message
+
+    a, b = np.array([1000.0]), np.array([2000.0])
+    # SPN 190 under another name wins over the project's name
+    lay = _eec1(_sig("EngSpeed", 4444, 8), _sig("RPM", 190))
+    assert channels_of_message(61444, {"EngSpeed": a, "RPM": b}, lay)["engine_speed_rpm"].tolist() == [2000.0]
+    # no SPN 190 anywhere: by the project's name, when that signal says no other SPN
+    lay = _eec1(_sig("EngSpeed", None), _sig("RPM", None, 8))
+    assert channels_of_message(61444, {"EngSpeed": a, "RPM": b}, lay)["engine_speed_rpm"].tolist() == [1000.0]
+    lay = _eec1(_sig("EngSpeed", 4444))
+    assert "engine_speed_rpm" not in channels_of_message(61444, {"EngSpeed": a}, lay)
+    # without a layout: by name, as before
+    assert channels_of_message(61444, {"EngSpeed": a})["engine_speed_rpm"].tolist() == [1000.0]
+    # the signals passed in are not changed
+    sigs = {"EngSpeed": a, "RPM": b}
+    channels_of_message(61444, sigs, _eec1(_sig("EngSpeed", 4444, 8), _sig("RPM", 190)))
+    assert sigs == {"EngSpeed": a, "RPM": b}

@@ -52,7 +52,7 @@ from __future__ import annotations
 import json
 import os
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -78,8 +78,10 @@ __all__ = [
 
 MISSING_RULES = ("j1939", "nmea2000", "none")
 
-#: Bump when the cached JSON's layout changes.
-_CACHE_SCHEMA = 1
+#: Bump when the cached JSON's layout changes (2: SignalLayout.spn, MessageLayout.source_address
+#: and sender_function).  The key of a cache file includes it, and :meth:`Database.from_json`
+#: refuses a file of another schema or one that lacks a field.
+_CACHE_SCHEMA = 2
 
 
 @dataclass(frozen=True)
@@ -88,7 +90,10 @@ class SignalLayout:
 
     ``start_bit`` is cantools' ``start``: for ``'little_endian'`` the bit number of the
     least significant bit (byte * 8 + bit in byte); for ``'big_endian'`` the DBC's
-    (sawtooth) number of the most significant bit.
+    (sawtooth) number of the most significant bit.  ``spn`` is the J1939 Suspect
+    Parameter Number (1..524287) where the DBC gives one (the signal attribute ``SPN``,
+    as Vector's J1939 template and vendors' J1939 DBCs write it), else None: a canonical
+    channel finds its signal by SPN first (:func:`gtrac_id.channels.channels_of_message`).
     """
 
     name: str
@@ -105,6 +110,7 @@ class SignalLayout:
     choices: dict[int, str] = field(default_factory=dict)
     comment: str = ""
     is_float: bool = False
+    spn: int | None = None
 
     def missing_range(self) -> tuple[int, int] | None:
         """The raw bit patterns (as unsigned integers) that decode to NaN, or None.
@@ -151,7 +157,19 @@ def missing_range(rule: str, length: int, is_signed: bool, is_float: bool = Fals
 
 @dataclass(frozen=True)
 class MessageLayout:
-    """A message (parameter group) of the database."""
+    """A message (parameter group) of the database.
+
+    ``source_address`` and ``sender_function`` say who may send it, for messages whose
+    meaning depends on the sender (the proprietary ones: other vehicles use the same
+    numbers).  None and None: any address.  ``source_address`` alone (the DBC message
+    attribute ``GtracSourceAddress``): only that address.  ``sender_function`` too
+    (``GtracSenderFunction``, a J1939 NAME function of industry group 2): the address
+    that the NAME of that function holds by the Address Claimed frames seen so far, and
+    ``source_address`` while no such NAME has claimed and no other NAME holds it
+    (:meth:`gtrac_id.can.nodes.NodeTable.function_address`).  The
+    :class:`~gtrac_id.can.stream.LogDecoder` counts a frame from another sender as
+    unknown.
+    """
 
     name: str
     pgn: int
@@ -161,12 +179,21 @@ class MessageLayout:
     signals: tuple[SignalLayout, ...] = ()
     frame_id: int | None = None  # the DBC's 29-bit identifier, for encoders
     comment: str = ""
+    source_address: int | None = None
+    sender_function: int | None = None
 
     def signal(self, name: str) -> SignalLayout:
         for s in self.signals:
             if s.name == name:
                 return s
         raise KeyError(f"{self.name} has no signal {name!r}")
+
+    def signal_by_spn(self, spn: int) -> SignalLayout | None:
+        """The (first) signal that carries SPN ``spn``, or None."""
+        for s in self.signals:
+            if s.spn == spn:
+                return s
+        return None
 
 
 @dataclass
@@ -212,9 +239,15 @@ class Database:
         if doc.get("schema") != _CACHE_SCHEMA:
             raise ValueError("cache schema mismatch")
         out: dict[int, MessageLayout] = {}
+        msg_fields = {f.name for f in fields(MessageLayout)}
+        sig_fields = {f.name for f in fields(SignalLayout)}
         for d in doc["messages"]:
+            if set(d) != msg_fields:  # every field, none defaulted: no stale entry loads
+                raise ValueError("cache entry of another message layout")
             sigs = []
             for s in d["signals"]:
+                if set(s) != sig_fields:
+                    raise ValueError("cache entry of another signal layout")
                 s = dict(s)
                 s["choices"] = {int(k): v for k, v in s["choices"]}
                 sigs.append(SignalLayout(**s))
@@ -290,6 +323,23 @@ def _attr_value(attr, definition=None):
     return str(value).strip('"')
 
 
+def _int_attr(attr, lo: int, hi: int, what: str, path) -> int | None:
+    """An integer attribute's value in [lo, hi], None when the DBC does not set it."""
+    if attr is None:
+        return None
+    value = attr.value
+    if isinstance(value, str):
+        try:
+            value = int(value.strip().strip('"'), 0)
+        except ValueError:
+            raise DbcError(f"{what} {attr.value!r} is not an integer", path) from None
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise DbcError(f"{what} {value!r} is not an integer in {lo}..{hi}", path)
+    return value
+
+
 def _number(x):
     """Keep ints as ints (cantools' integer conversion depends on it)."""
     if x is None:
@@ -353,6 +403,7 @@ def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, Mes
             if s.choices:
                 choices = {int(k): str(v) for k, v in s.choices.items()}
             comment = s.comment if isinstance(s.comment, str) else ""
+            spn = _int_attr(sattrs.get("SPN"), 0, 524287, f"signal {m.name}.{s.name}: SPN", path)
             sigs.append(
                 SignalLayout(
                     name=s.name,
@@ -369,9 +420,18 @@ def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, Mes
                     choices=choices,
                     comment=comment or "",
                     is_float=bool(s.is_float),
+                    spn=spn or None,  # 0: the usual BA_DEF_DEF_, "no SPN"
                 )
             )
         pgn = pgn_from_can_id(m.frame_id)
+        source = _int_attr(mattrs.get("GtracSourceAddress"), 0, 255, f"message {m.name}: GtracSourceAddress", path)
+        function = _int_attr(mattrs.get("GtracSenderFunction"), 0, 255, f"message {m.name}: GtracSenderFunction",
+                             path)
+        source = None if source in (None, 254, 255) else source  # 255 (global), 254 (null): any sender
+        function = None if function == 255 else function  # 255: not available
+        if function is not None and source is None:
+            raise DbcError(f"message {m.name}: GtracSenderFunction needs GtracSourceAddress (the address "
+                           "before a claim)", path)
         layout = MessageLayout(
             name=m.name,
             pgn=pgn,
@@ -381,6 +441,8 @@ def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, Mes
             signals=tuple(sigs),
             frame_id=int(m.frame_id),
             comment=m.comment if isinstance(m.comment, str) else "",
+            source_address=source,
+            sender_function=function,
         )
         out[pgn] = layout  # a later message of the same PGN wins, as across files
     return out

@@ -186,6 +186,45 @@ class NodeTable:
         """Address held by the NAME value ``name`` now, or None."""
         return self._held_by.get(int(name))
 
+    def function_address(self, function: int, default: int, industry_group: int = 2) -> int | None:
+        """The address that the NAME of a J1939 function holds now, by the claims seen.
+
+        The rule by which the tractor takes the automation computer's commands
+        (can-interface.md; :class:`gtrac_id.twin.commands.CommandGate` applies the same):
+        the address held by the lowest NAME value of that function and industry group
+        (J1939 priority, when there are several); while no such NAME has claimed,
+        ``default`` unless another NAME holds it; None when such a NAME has claimed but
+        holds no address now (it lost it, or claimed 'cannot claim').
+
+        Parameters
+        ----------
+        function : int
+            NAME function, 0..255 (130: the automation computer).
+        default : int
+            Its preferred address, taken while it has not claimed (a log may start after
+            the claims), 0..253.
+        industry_group : int
+            NAME industry group (2: agriculture).
+
+        Returns
+        -------
+        int or None
+        """
+        best: tuple[int, int] | None = None
+        seen = False
+        for (address, name) in self._entries:
+            if (name >> 40) & 0xFF != function or (name >> 60) & 0x7 != industry_group:
+                continue
+            seen = True
+            if address != j1939.ADDRESS_NULL and self._owner.get(address) == name:
+                if best is None or name < best[0]:
+                    best = (name, address)
+        if best is not None:
+            return best[1]
+        if seen or self._owner.get(int(default)) is not None:
+            return None
+        return int(default)
+
     def find(self, **fields) -> list[int]:
         """Addresses whose current NAME has all the given field values (e.g. function=130)."""
         out = []

@@ -12,6 +12,7 @@ the bus health and the counts that design.md defines::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Mapping
 
 import numpy as np
 
@@ -27,6 +28,8 @@ from gtrac_id.can.transport import Reassembler
 __all__ = ["MessageSamples", "FrameCounts", "LogDecoder"]
 
 _NO_MESSAGE = 0xFFFF  # code of a PGN the database does not hold
+_ANY = -1  # a message decoded from every sender
+_BY_FUNCTION = -3  # from the address a NAME function holds (never a source address)
 
 
 @dataclass
@@ -81,20 +84,55 @@ class FrameCounts:
 class LogDecoder:
     """Decode a log's chunks one after another.
 
+    A message that the database says only certain senders send (:class:`MessageLayout`
+    ``source_address`` / ``sender_function``: the G-trac proprietary 65296-65299, whose
+    numbers other vehicles use for other messages) is decoded only from them; its
+    frames from any other address are unknown frames.  The sender is that fixed address,
+    or, for a message of a NAME function (the automation computer's commands, function
+    130), the address that function's NAME holds by the Address Claimed frames before
+    the frame (:meth:`NodeTable.function_address`: 0x80 while it has not claimed, as the
+    tractor takes commands).  ``sources`` (``--source PGN=SA``) names the one sender of
+    such a message instead.  Every path that decodes a log (decode, metrics and
+    analysis, replay, the twin's tests) goes through here, so the rule holds on all.
+
     Parameters
     ----------
     database : Database
         The messages to decode, by PGN.
+    sources : mapping of int to int, optional
+        PGN -> source address: for a message restricted to certain senders, the one
+        address it is decoded from (other messages are decoded from every address; the
+        decode's channels narrow them afterwards).
     """
 
-    def __init__(self, database: Database) -> None:
+    def __init__(self, database: Database, sources: Mapping[int, int] | None = None) -> None:
         self.database = database
+        self.sources = {int(k): int(v) for k, v in (sources or {}).items()}
         # PGN -> small message code by table lookup: replaces np.isin, and a stable sort
         # of uint16 codes is a radix sort (a fifth of the cost of sorting the PGNs).
         self._layouts = [database.messages_by_pgn[p] for p in sorted(database.messages_by_pgn)]
         self._code_of_pgn = np.full(1 << 18, _NO_MESSAGE, np.uint16)
         for code, layout in enumerate(self._layouts):
             self._code_of_pgn[layout.pgn] = code
+        # Messages decoded only from certain senders, by message code: the one address
+        # (int16), or _BY_FUNCTION for a message of a NAME function (its address follows
+        # the claims: self._functions), or _ANY.
+        self._sender_of_code = np.full(len(self._layouts), _ANY, np.int16)
+        self._functions: dict[int, tuple[int, int]] = {}  # code -> (NAME function, address before a claim)
+        for code, layout in enumerate(self._layouts):
+            if layout.source_address is None:
+                continue
+            if layout.pgn in self.sources:
+                self._sender_of_code[code] = self.sources[layout.pgn]
+            elif layout.sender_function is not None:
+                self._sender_of_code[code] = _BY_FUNCTION
+                self._functions[code] = (layout.sender_function, layout.source_address)
+            else:
+                self._sender_of_code[code] = layout.source_address
+        self._restricted = np.zeros(1 << 16, bool)  # by code (0xFFFF: no message)
+        self._restricted[: len(self._layouts)] = self._sender_of_code != _ANY
+        self._any_restricted = bool(self._restricted.any())
+        self._claims_taken = False  # this chunk's claims already in the node table
         self.counts = FrameCounts()
         # On a J1939 bus PGN 126720 (0x1EF00) is Proprietary A2, sent as single frames
         # (809 of them in the John Deere logs); NMEA 2000 uses it for proprietary fast
@@ -135,6 +173,11 @@ class LogDecoder:
         transport_mask, long_msgs = self.reassembler.feed(chunk, pgn, src, dest, j1939_frame)
         code = self._code_of_pgn[pgn]
         decodable = j1939_frame & ~transport_mask & (code != _NO_MESSAGE)
+        self._claims_taken = False
+        if self._any_restricted:
+            restricted = decodable & self._restricted[code]
+            if restricted.any():
+                self._from_senders(chunk, decodable, restricted, code, pgn, src)
         n_transport = int(np.count_nonzero(transport_mask))
         n_decoded = int(np.count_nonzero(decodable))
         c.transport_frames += n_transport
@@ -173,9 +216,53 @@ class LogDecoder:
             layout.pgn in CHECKSUM_PGNS and "Checksum" in signals)
         payload = data[rows] if needs_payload else None
         self._track(ms, payload)
-        if layout.pgn == j1939.PGN_ADDRESS_CLAIMED:
+        if layout.pgn == j1939.PGN_ADDRESS_CLAIMED and not self._claims_taken:
             self.nodes.update(t, sa, payload)
         return ms
+
+    def _from_senders(self, chunk: FrameChunk, decodable: np.ndarray, restricted: np.ndarray, code: np.ndarray,
+                      pgn: np.ndarray, src: np.ndarray) -> None:
+        """Clear ``decodable`` (in place) where a restricted message (``restricted``) comes
+        from another sender than its own.
+
+        A message of a NAME function is judged, frame by frame, by the claims before it:
+        then this chunk's Address Claimed frames go to the node table here, one by one
+        (and not again in :meth:`_samples`).
+        """
+        idx = np.flatnonzero(restricted)
+        c = code[idx]
+        allowed = self._sender_of_code[c]
+        by_function = allowed == _BY_FUNCTION
+        ok = src[idx] == allowed  # False where by function, for now
+        if by_function.any():
+            decodable[idx[~ok & ~by_function]] = False  # the fixed senders first: claims may be one
+            sel = np.flatnonzero(by_function)
+            at, cf = idx[sel], c[sel]
+            claims = np.flatnonzero(decodable & (pgn == j1939.PGN_ADDRESS_CLAIMED))
+            present = np.flatnonzero(np.bincount(cf))  # (np.unique imports numpy.ma: 8 ms of start-up)
+            held = self._held_addresses(chunk, src, claims, set(present.tolist()))
+            k = np.searchsorted(claims, at)  # claims before each frame
+            sender = np.empty(sel.size, np.int64)
+            for code_k, addresses in held.items():
+                mine = cf == code_k
+                sender[mine] = addresses[k[mine]]
+            ok[sel] = src[at] == sender
+        decodable[idx[~ok]] = False
+
+    def _held_addresses(self, chunk: FrameChunk, src: np.ndarray, claims: np.ndarray,
+                        codes: set[int]) -> dict[int, np.ndarray]:
+        """Feed the chunk's claims (rows ``claims``) to the node table one by one; return per
+        message code of ``codes`` its sender's address before them and after each
+        (int64, -1 for none; :meth:`NodeTable.function_address`)."""
+        rules = {k: self._functions[k] for k in codes}
+        out = {k: [self.nodes.function_address(f, a)] for k, (f, a) in rules.items()}
+        t, data = chunk.timestamp_s, chunk.data
+        for i in claims.tolist():
+            self.nodes.update(t[i: i + 1], src[i: i + 1], data[i: i + 1])
+            for k, (f, a) in rules.items():
+                out[k].append(self.nodes.function_address(f, a))
+        self._claims_taken = True
+        return {k: np.array([-1 if a is None else a for a in v], np.int64) for k, v in out.items()}
 
     def _long_samples(self, long_msgs) -> list[MessageSamples]:
         out = []
