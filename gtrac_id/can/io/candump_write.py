@@ -3,7 +3,9 @@
 The common chunk (29-bit data frames of 0-8 bytes with a time, on one bus) is formatted
 as one fixed-width byte matrix with two-digit lookup tables; any other chunk goes
 through a masked concatenation of per-field columns.  Read back by
-:func:`gtrac_id.can.io.candump.read_candump`, every frame is the same.
+:func:`gtrac_id.can.io.candump.read_candump`, every frame is the same.  (A frame whose
+time is not finite, which no reader makes, is written without its ``(timestamp)``: the
+reader counts such a line as malformed.)
 """
 
 from __future__ import annotations
