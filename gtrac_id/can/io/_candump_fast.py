@@ -19,7 +19,11 @@ bytes after its last line, so 8-byte windows never run off it):
 Both only *accept* lines: a line they do not mark as parsed goes to the per-line
 parser, which has the last word on it.  A line is accepted only when every one of its
 bytes has been checked, so the fast paths never disagree with
-:func:`gtrac_id.can.io.candump.parse_line`.
+:func:`gtrac_id.can.io.candump.parse_line`.  Their times are ten digits of seconds and
+six of microseconds, always finite and before 2286, inside the readers' range of years
+1..9999; every other time (none, ``inf``, ``nan``, ``1e400``, twelve digits, the ``-ta``
+form) is the per-line parser's, here and in the compiled kernel
+(``gtrac_id/_kernels.c``, ``candump_lines``) alike.
 """
 
 from __future__ import annotations
