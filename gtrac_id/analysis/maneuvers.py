@@ -27,6 +27,11 @@ means and the circle fit exact under noise.  The window of an acceleration test 
 from the first speed-command frame carrying the full-throttle target to the first frame
 of a lower command (the drop).  A manifest entry (:class:`gtrac_id.manifest.ManifestEntry`)
 overrides the test kind, the name and the window.
+
+A gap of more than 0.25 s in the commands ends a stretch (the tractor's watchdog stops
+it), unless the logger lost the whole bus then (:func:`logger_gaps`: no other message
+in it either, and the speed does not drop across it): the tractor got the commands and
+drove on, so the stretch goes on across the gap.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ __all__ = [
     "TestSegment",
     "command_stretches",
     "profile_stretches",
+    "logger_gaps",
     "settle_time",
     "whole_circle_window",
     "find_tests",
@@ -57,6 +63,10 @@ TEST_KINDS = ("turn", "min_turn_radius", "acceleration", "other")
 _ANGLE_TOL_DEG = 0.005  # half the 0.01 deg resolution of the commands: 'unchanged'
 _SPEED_TOL_MPS = 0.0005  # half the 1 mm/s resolution of TargetSpeed
 _MAX_COMMAND_GAP_S = 0.25  # the tractor's 200 ms watchdog, plus a frame
+_LOGGER_EDGE_S = 0.05  # a logger gap's ends: other messages' last/first frames may lie this far inside
+_STOP_DROP_MPS = 0.1  # a watchdog stop: the speed after a gap this much lower (or 10 %)
+_STOP_SPEED_S = 0.5  # speed before and after a gap: the mean over this long
+_HEADING_GAP_S = 0.5  # a heading gap longer than this is unwrapped along the yaw rate
 _STEERED_DEG = 0.5  # an axle commanded to at least this is steered
 _MIN_TURN_STRETCH_S = 8.0
 _MIN_TURN_STEADY_DEG = 180.0  # steady heading change a non-crab turn needs
@@ -116,7 +126,8 @@ class TestSegment:
 
 
 def command_stretches(
-    time_s: np.ndarray, values: list[np.ndarray], tolerances: list[float], max_gap_s: float = _MAX_COMMAND_GAP_S
+    time_s: np.ndarray, values: list[np.ndarray], tolerances: list[float], max_gap_s: float = _MAX_COMMAND_GAP_S,
+    bridges: tuple[tuple[float, float], ...] = (),
 ) -> list[tuple[int, int]]:
     """Runs of unchanged commands.
 
@@ -129,7 +140,12 @@ def command_stretches(
     tolerances : list of float
         A change larger than this (per channel) ends a run.
     max_gap_s : float
-        A gap between frames longer than this ends a run too.
+        A gap between frames longer than this ends a run too, s...
+    bridges : tuple of (float, float)
+        ...unless it lies in one of these logger gaps (:func:`logger_gaps`, log time, s):
+        the gap from frame ``p`` to frame ``q`` is bridged when a logger gap ``(a, b)``
+        has ``p <= a``, ``b <= q`` and neither ``a - p`` nor ``q - b`` exceeds
+        ``max_gap_s``.
 
     Returns
     -------
@@ -138,16 +154,29 @@ def command_stretches(
     def fetch(part: slice) -> tuple[np.ndarray, list[np.ndarray]]:
         return time_s[part], [v[part] for v in values]
 
-    return _runs(_block_changes(time_s.size, fetch, tolerances, max_gap_s, CommandProfile.BLOCK))
+    return _runs(_block_changes(time_s.size, fetch, tolerances, max_gap_s, CommandProfile.BLOCK, bridges))
 
 
-def _changes(time_s: np.ndarray, values: list[np.ndarray], tolerances: list[float], max_gap_s: float) -> np.ndarray:
+def _bridged(p: np.ndarray, q: np.ndarray, bridges: tuple[tuple[float, float], ...], max_gap_s: float) -> np.ndarray:
+    """Which frame gaps ``(p[i], q[i])`` lie in a logger gap (see :func:`command_stretches`)."""
+    out = np.zeros(p.shape, bool)
+    for a, b in bridges:
+        out |= (p <= a) & (b <= q) & (a - p <= max_gap_s) & (q - b <= max_gap_s)
+    return out
+
+
+def _changes(time_s: np.ndarray, values: list[np.ndarray], tolerances: list[float], max_gap_s: float,
+             bridges: tuple[tuple[float, float], ...] = ()) -> np.ndarray:
     """Where a run starts (bool, shape (n,)): the first entry, a gap, or a change."""
     n = time_s.size
     change = np.zeros(n, bool)
     change[0] = True
     if n > 1:
-        change[1:] |= np.diff(time_s) > max_gap_s
+        gap = np.diff(time_s) > max_gap_s
+        if bridges and gap.any():
+            at = np.flatnonzero(gap)
+            gap[at[_bridged(time_s[at], time_s[at + 1], bridges, max_gap_s)]] = False
+        change[1:] |= gap
         for v, tol in zip(values, tolerances):
             a, b = v[1:], v[:-1]
             nan_a, nan_b = np.isnan(a), np.isnan(b)
@@ -157,7 +186,8 @@ def _changes(time_s: np.ndarray, values: list[np.ndarray], tolerances: list[floa
     return change
 
 
-def _block_changes(n: int, fetch, tolerances: list[float], max_gap_s: float, block: int) -> np.ndarray:
+def _block_changes(n: int, fetch, tolerances: list[float], max_gap_s: float, block: int,
+                   bridges: tuple[tuple[float, float], ...] = ()) -> np.ndarray:
     """:func:`_changes` of n entries, ``fetch(slice)`` giving their times and values,
     computed ``block`` entries at a time: each entry's change depends on it and the one
     before only, so the mask is the same, with transients of a block and not of a log."""
@@ -165,7 +195,7 @@ def _block_changes(n: int, fetch, tolerances: list[float], max_gap_s: float, blo
     for start in range(0, n, block):
         lo = max(start - 1, 0)  # one entry before the block: its first entry's change
         t, values = fetch(slice(lo, min(start + block, n)))
-        ch = _changes(t, values, tolerances, max_gap_s)
+        ch = _changes(t, values, tolerances, max_gap_s, bridges)
         parts.append(ch if lo == start else ch[1:])
     return np.concatenate(parts) if parts else np.zeros(0, bool)
 
@@ -179,7 +209,8 @@ def _runs(change: np.ndarray) -> list[tuple[int, int]]:
 
 
 def profile_stretches(prof: CommandProfile, channels: list[str], tolerances: list[float],
-                      max_gap_s: float = _MAX_COMMAND_GAP_S) -> list[tuple[int, int]]:
+                      max_gap_s: float = _MAX_COMMAND_GAP_S,
+                      bridges: tuple[tuple[float, float], ...] = ()) -> list[tuple[int, int]]:
     """:func:`command_stretches` of held channels of a profile, block by block.
 
     The same runs as ``command_stretches(prof.time_s, [getattr(prof, c) ...], ...)``
@@ -193,7 +224,67 @@ def profile_stretches(prof: CommandProfile, channels: list[str], tolerances: lis
     def fetch(part: slice) -> tuple[np.ndarray, list[np.ndarray]]:
         return prof.time_s[part], [prof.held(c, part) for c in channels]
 
-    return _runs(_block_changes(len(prof), fetch, tolerances, max_gap_s, prof.BLOCK))
+    return _runs(_block_changes(len(prof), fetch, tolerances, max_gap_s, prof.BLOCK, bridges))
+
+
+def logger_gaps(data: LogData, profile: CommandProfile | None = None,
+                max_gap_s: float = _MAX_COMMAND_GAP_S) -> tuple[tuple[float, float], ...]:
+    """The gaps in the commands that the logger made, not the automation computer.
+
+    A gap of more than ``max_gap_s`` between two command frames (the union of
+    GTRAC_SteerCommand and GTRAC_SpeedCommand) normally ends a stretch of constant
+    commands: the tractor's watchdog stops it after 200 ms without a command.  But when
+    the logger lost the whole bus for a while (an overflow), the commands are missing
+    from the log while the tractor got them and kept going.  A command gap ``(a, b)``
+    (the frames either side) is the logger's when
+
+    * the log carries messages of the tractor's own (anything but the commands) and none
+      of them has a frame more than 0.05 s inside the gap: nothing at all was logged
+      (a watchdog stop of the tractor leaves its status messages on the bus), and
+    * the speed over ground does not show a watchdog stop: its mean over the 0.5 s after
+      ``b`` is not lower than over the 0.5 s before ``a`` by more than
+      max(0.1 m/s, 10 %) (the stop ramps the speed to standstill).
+
+    Parameters
+    ----------
+    data : LogData
+    profile : CommandProfile, optional
+        :func:`gtrac_id.analysis.logdata.command_profile` of ``data``.
+    max_gap_s : float
+        Shorter gaps are not gaps, s.
+
+    Returns
+    -------
+    tuple of (float, float)
+        The logger gaps, log time of the command frames either side, s, in time order.
+    """
+    def make(data: LogData) -> tuple:
+        prof = profile if profile is not None else command_profile(data)
+        t = prof.time_s
+        if t.size < 2:
+            return ((),)
+        at = np.flatnonzero(np.diff(t) > max_gap_s)
+        others = [m["time_s"] for pgn, m in data.messages.items()
+                  if pgn not in (65297, 65298) and m["time_s"].size > 0]
+        if at.size == 0 or not others:
+            return ((),)
+        vt, vv, _ = ground_speed(data)
+        out = []
+        for i in at.tolist():
+            a, b = float(t[i]), float(t[i + 1])
+            inside = [_between(ts, a + _LOGGER_EDGE_S, b - _LOGGER_EDGE_S) for ts in others]
+            if any(sel.stop > sel.start for sel in inside):
+                continue  # the bus was logged: the automation computer was silent
+            before = vv[_between(vt, a - _STOP_SPEED_S, a)]
+            after = vv[_between(vt, b, b + _STOP_SPEED_S)]
+            if before.size and after.size:
+                v0, v1 = float(np.mean(np.abs(before))), float(np.mean(np.abs(after)))
+                if v1 < v0 - max(_STOP_DROP_MPS, 0.1 * v0):
+                    continue  # slowed down: a watchdog stop
+            out.append((a, b))
+        return (tuple(out),)
+
+    return _derived(data, ("logger_gaps", max_gap_s), make)[0]
 
 
 def ground_speed(data: LogData) -> tuple[np.ndarray, np.ndarray, str | None]:
@@ -230,6 +321,11 @@ def _derived(data: LogData, key: str, make) -> tuple:
 def heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
     """Heading (127250) unwrapped, compass degrees (clockwise); else the yaw rate integrated.
 
+    Across a stretch of more than 0.5 s without heading (a logger gap), the whole turns
+    are those of the yaw rate (61449) integrated over it (interpolated where it is
+    missing too): a tight turn goes through more than half a circle in a few seconds,
+    which plain unwrapping cannot tell.
+
     Returns
     -------
     time_s, heading_deg : ndarray, shape (k,)
@@ -242,12 +338,22 @@ def heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
 def _heading_unwrapped(data: LogData) -> tuple[np.ndarray, np.ndarray]:
     t, h = data.signal(127250, "heading_deg")
     if t.size >= 2:
-        return t, np.unwrap(h, period=360.0)
-    t, r = data.signal(61449, "yaw_rate_dps")
-    if t.size >= 2:
-        # Yaw rate is counter-clockwise positive, compass heading clockwise.
-        steps = -0.5 * (r[1:] + r[:-1]) * np.diff(t)
-        return t, np.concatenate([[0.0], np.cumsum(steps)])
+        u = np.unwrap(h, period=360.0)
+        gaps = np.flatnonzero(np.diff(t) > _HEADING_GAP_S)
+        tr, r = data.signal(61449, "yaw_rate_dps") if gaps.size else (np.empty(0), np.empty(0))
+        for i in gaps.tolist() if tr.size >= 2 else ():
+            a, b = float(t[i]), float(t[i + 1])
+            inside = tr[_between(tr, a, b)]
+            ts = np.concatenate([[a], inside, [b]])
+            rs = np.interp(ts, tr, r)
+            # Yaw rate is counter-clockwise positive, compass heading clockwise.
+            turned = -float(np.sum(0.5 * (rs[1:] + rs[:-1]) * np.diff(ts)))
+            u[i + 1:] += 360.0 * round((turned - (u[i + 1] - u[i])) / 360.0)
+        return t, u
+    tr, r = data.signal(61449, "yaw_rate_dps")
+    if tr.size >= 2:
+        steps = -0.5 * (r[1:] + r[:-1]) * np.diff(tr)
+        return tr, np.concatenate([[0.0], np.cumsum(steps)])
     return np.empty(0), np.empty(0)
 
 
@@ -370,6 +476,7 @@ def _turn_tests(data: LogData, prof: CommandProfile) -> list[TestSegment]:
         prof,
         ["front_deg", "rear_deg", "speed_mps", "command_status"],
         [_ANGLE_TOL_DEG, _ANGLE_TOL_DEG, _SPEED_TOL_MPS, 0.5],
+        bridges=logger_gaps(data, prof),
     )
     for i0, i1 in runs:
         t0, t1 = float(prof.time_s[i0]), float(prof.time_s[i1])
@@ -427,7 +534,7 @@ def _acceleration_tests(data: LogData, prof: CommandProfile) -> list[TestSegment
     t, v, a = sf.get("time_s", np.empty(0)), sf.get("speed_mps", np.empty(0)), sf.get("max_accel_mps2", np.empty(0))
     if t.size < 2:
         return out
-    runs = command_stretches(t, [v], [_SPEED_TOL_MPS])
+    runs = command_stretches(t, [v], [_SPEED_TOL_MPS], bridges=logger_gaps(data, prof))
     vt, vv, _ = ground_speed(data)
     steered = prof.has_steer
     for j, (i0, i1) in enumerate(runs):
