@@ -21,7 +21,8 @@ frame of a lower command.  The top-speed window is the last 5 s before the drop.
 * wheel slip (travel reduction): ``wheel_slip_pct = 100 (1 - v_ground / v_wheel)`` from
   the means over the top-speed window; ``wheel_slip_max_pct``, the largest slip of the
   0.5 s moving means while accelerating (step to the 90 % time, wheel speed above
-  0.5 m/s).
+  0.5 m/s), each moving mean taken at the mean time of its samples (where a logger lost
+  a frame they do not centre on the window).
 """
 
 from __future__ import annotations
@@ -53,10 +54,29 @@ ACCELERATION_KEYS = (
 
 
 def _moving_mean(t: np.ndarray, v: np.ndarray, width_s: float) -> np.ndarray:
+    """Centred moving mean over ``width_s`` of samples (t sorted, s), shape (k,)."""
+    return _moving_mean_at(t, v, width_s)[0]
+
+
+def _moving_mean_at(t: np.ndarray, v: np.ndarray, width_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centred moving mean over ``width_s`` and the mean time of the samples it averages.
+
+    Where samples are missing (frames a logger lost) the window's samples do not centre
+    on its time: the mean of a rising speed is then the speed at their mean time, which
+    is where the moving mean belongs.
+
+    Returns
+    -------
+    mean, at_s : ndarray, shape (k,)
+        The moving mean (v's unit) and its time (s), non-decreasing.
+    """
     c = np.concatenate([[0.0], np.cumsum(v)])
+    ct = np.concatenate([[0.0], np.cumsum(t - t[0])]) if t.size else np.zeros(1)
     lo = np.searchsorted(t, t - 0.5 * width_s, side="left")
     hi = np.searchsorted(t, t + 0.5 * width_s, side="right")
-    return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+    n = np.maximum(hi - lo, 1)
+    at = (ct[hi] - ct[lo]) / n + (t[0] if t.size else 0.0)
+    return (c[hi] - c[lo]) / n, at
 
 
 def time_to_fraction(
@@ -140,8 +160,10 @@ def acceleration_metrics(data: LogData, seg: TestSegment) -> dict:
         end = t90_ground if t90_ground is not None else t_drop
         sw = (tw >= t_step) & (tw <= end)
         if sw.sum() >= 3 and tg.size >= 3:
-            w_ma = _moving_mean(tw, vw, 0.5)[sw]
-            g_ma = np.interp(tw[sw], tg, _moving_mean(tg, vg, 0.5), left=np.nan, right=np.nan)
+            # each moving mean at the mean time of its samples (not biased by lost frames)
+            w_ma, w_at = (a[sw] for a in _moving_mean_at(tw, vw, 0.5))
+            g_ma, g_at = _moving_mean_at(tg, vg, 0.5)
+            g_ma = np.interp(w_at, g_at, g_ma, left=np.nan, right=np.nan)
             ok = np.isfinite(g_ma) & (w_ma > 0.5)
             if ok.any():
                 out["wheel_slip_max_pct"] = float(np.max(100.0 * (1.0 - g_ma[ok] / w_ma[ok])))
