@@ -86,36 +86,43 @@ def difference_row(real: float | None, twin: float | None) -> dict:
     }
 
 
-def _grid(t: np.ndarray, v: np.ndarray, dt: float) -> tuple[float, np.ndarray]:
-    t0 = float(t[0])
-    n = int(math.floor((t[-1] - t0) / dt)) + 1
-    g = np.interp(t0 + dt * np.arange(n), t, v)
-    return t0, g - g.mean()
+def _grid(t: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+    """``v`` on a grid of step ``dt`` from ``t[0]``, mean removed; ``t`` relative to its
+    first sample (s), so that epoch clocks keep their digits."""
+    n = int(math.floor((t[-1] - t[0]) / dt)) + 1
+    g = np.interp(dt * np.arange(n), t - t[0], v)
+    return g - g.mean()
 
 
 def align_by_cross_correlation(t_real: np.ndarray, v_real: np.ndarray, t_twin: np.ndarray, v_twin: np.ndarray,
                                rate_hz: float = _GRID_HZ) -> float | None:
     """The offset to add to the twin's times so that its signal lines up with the real one.
 
+    Each signal is put on its own grid from its first sample, so the two clocks may differ
+    by any amount (epoch seconds against seconds from zero, hours of shift): only the
+    lag between the grids is searched, and the offset is the difference of the first
+    samples' times plus that lag.
+
     Parameters
     ----------
     t_real, v_real, t_twin, v_twin : ndarray, shape (n,) and (m,)
         The two signals (e.g. yaw rate), sorted by time, s.
     rate_hz : float
-        Rate of the common grid.
+        Rate of the common grid, Hz.
 
     Returns
     -------
     float or None
-        ``time_offset_s``: real time = twin time + offset.  None when a signal is flat.
+        ``time_offset_s``: real time = twin time + offset, s.  None when a signal is flat
+        or has fewer than 4 samples.
     """
     from scipy.signal import correlate, correlation_lags
 
     if t_real.size < 4 or t_twin.size < 4:
         return None
     dt = 1.0 / rate_hz
-    t0r, a = _grid(t_real, v_real, dt)
-    t0t, b = _grid(t_twin, v_twin, dt)
+    a = _grid(t_real, v_real, dt)
+    b = _grid(t_twin, v_twin, dt)
     if not (np.any(a) and np.any(b)):
         return None
     c = correlate(a, b, mode="full", method="fft")
@@ -126,8 +133,8 @@ def align_by_cross_correlation(t_real: np.ndarray, v_real: np.ndarray, t_twin: n
         den = c[k - 1] - 2.0 * c[k] + c[k + 1]
         if den < 0:
             frac = 0.5 * (c[k - 1] - c[k + 1]) / den
-    # a[n] ~ b[n - lag]: real time t0r + n dt matches twin time t0t + (n - lag) dt.
-    return float(t0r - t0t + (lags[k] + frac) * dt)
+    # a[n] ~ b[n - lag]: real time t_real[0] + n dt matches twin time t_twin[0] + (n - lag) dt.
+    return float(t_real[0]) - float(t_twin[0]) + (lags[k] + frac) * dt
 
 
 def heading_comparison(real: LogData, twin: LogData, span_s: tuple[float, float], offset_s: float) -> dict:
