@@ -24,6 +24,7 @@ __all__ = [
     "scenario_run",
     "write_scenario_log",
     "message_phase",
+    "command_period_s",
     "replay_commands",
     "replay_inputs",
     "write_replay_log",
@@ -293,7 +294,12 @@ def _log_samples(path: Path, pgns: tuple[int, ...],
     out = {}
     for pgn, items in parts.items():
         if items:
-            out[pgn] = {k: np.concatenate([it[k] for it in items]) for k in items[0]}
+            m = {k: np.concatenate([it[k] for it in items]) for k in items[0]}
+            t = m["time_s"]
+            if t.size > 1 and not np.all(t[1:] >= t[:-1]):  # a log not in time order
+                order = np.argsort(t, kind="stable")
+                m = {k: v[order] for k, v in m.items()}
+            out[pgn] = m
     if decoder.counts.frames == 0:
         from gtrac_id.errors import UnreadableLogError
 
@@ -301,37 +307,96 @@ def _log_samples(path: Path, pgns: tuple[int, ...],
     return out
 
 
+#: message_phase: the first line is fitted over this many nominal periods (a clock 1000 ppm
+#: off moves by a quarter period over it), then the span doubles until it covers the log.
+_PHASE_FIRST_PERIODS = 256
+#: message_phase: samples further off the line than this many periods are left out of it.
+_PHASE_TRIM_PERIODS = 0.25
+
+
+def _line(k: np.ndarray, r: np.ndarray) -> tuple[float, float] | None:
+    """Least-squares ``r = a + b k`` (closed form); None when k does not vary."""
+    km = float(k.mean())
+    dk = k - km
+    den = float(dk @ dk)
+    if not den > 0:
+        return None
+    b = float(dk @ (r - r.mean())) / den
+    return float(r.mean()) - b * km, b
+
+
+def command_period_s(t: np.ndarray) -> float:
+    """The period of a message from its sample times, s: the median positive spacing.
+
+    Equal stamps (a USB logger stamps a burst of frames with one time) are left out, so a
+    burst does not make the period zero; 0 with fewer than two distinct times.
+    """
+    d = np.diff(np.asarray(t, np.float64))
+    d = d[d > 0]
+    return float(np.median(d)) if d.size else 0.0
+
+
 def message_phase(time_s: np.ndarray, period_s: float) -> tuple[float, float]:
     """The schedule of one periodic message from its sample times: ``(t_first, period)``.
 
-    The samples are numbered by whole periods (a gap of n periods counts n, so dropped
-    frames do not shift the count; the local period is the median spacing), and a
-    straight line ``t = t_first + k * period`` is fitted to them by least squares, so that
-    a logger's jitter averages out and a clock drift shows in the period.  For a log
-    without jitter ``t_first`` is the first sample's time.
+    A straight line ``t = t_first + k * period`` is fitted by least squares to the samples
+    numbered by whole periods ``k``, so that a logger's jitter averages out and a clock
+    drift shows in the period.  The numbers come from the line itself, refined over a
+    growing span (the first 256 periods, then twice as many each time): each sample gets
+    the nearest whole period of the line fitted so far, so that dropped frames and gaps
+    (a gap of n periods counts n), equal stamps (a USB logger stamps a burst of frames
+    with one time) and late stamps do not shift the count, and no error adds up from one
+    sample to the next.  Samples more than a quarter period off the line (a burst's late
+    stamp) are left out of it.  The count starts from the nominal period, or, when both
+    the median positive spacing and the mean spacing (the span over the samples) are more
+    than 10 % off it (a message sent at another rate), from the median positive spacing.
+    For a log without jitter ``t_first`` is the first sample's time.
 
     Parameters
     ----------
     time_s : ndarray of float64, shape (n,)
-        The message's sample times, s (epoch), n >= 1.
+        The message's sample times, s (any clock), n >= 1.
     period_s : float
-        The nominal period, s: returned when fewer than 3 samples tell another.
+        The nominal period, s: returned when fewer than 3 samples (or samples that do not
+        span a period) tell another.
 
     Returns
     -------
     (float, float)
-        The fitted time of the first sample (s, epoch) and the period (s).
+        The fitted time of the first sample (s, on the log's clock) and the period (s).
     """
     t = np.sort(np.asarray(time_s, np.float64).reshape(-1))
     if t.size < 3:
         return float(t[0]), float(period_s)
-    d = np.diff(t)
-    local = float(np.median(d))
-    if not local > 0:
+    rel = t - t[0]  # relative to the first sample: epoch seconds lose digits
+    d = np.diff(rel)
+    pos = d[d > 0]
+    if pos.size == 0:
         return float(t[0]), float(period_s)
-    k = np.concatenate([[0.0], np.cumsum(np.round(d / local))])
-    slope, offset = np.polyfit(k, t - t[0], 1)  # relative to t[0]: epoch seconds lose digits
-    return float(t[0] + offset), float(slope)
+    local = float(np.median(pos))
+    mean = float(rel[-1]) / (rel.size - 1)  # counts every sample, those stamped alike too
+    near = period_s > 0 and min(abs(local / period_s - 1.0), abs(mean / period_s - 1.0)) < 0.1
+    b = float(period_s) if near else local
+    # the first sample's phase: the circular mean over the first span (a late first stamp
+    # must not set the count)
+    m = int(np.searchsorted(rel, _PHASE_FIRST_PERIODS * b, side="right"))
+    ang = 2.0 * np.pi * rel[:m] / b
+    a = b / (2.0 * np.pi) * float(np.arctan2(np.sin(ang).mean(), np.cos(ang).mean()))
+    span = _PHASE_FIRST_PERIODS * b
+    while True:
+        m = int(np.searchsorted(rel, span, side="right"))
+        k = np.round((rel[:m] - a) / b)
+        fit = _line(k, rel[:m])
+        if fit is None:
+            return float(t[0]), float(period_s)
+        off = np.abs(rel[:m] - (fit[0] + fit[1] * k)) > _PHASE_TRIM_PERIODS * fit[1]
+        if off.any() and (~off).sum() >= 3:
+            fit = _line(k[~off], rel[:m][~off]) or fit
+        a, b = fit
+        if m == rel.size:
+            break
+        span *= 2.0
+    return float(t[0] + (a + b * float(k[0]))), float(b)
 
 
 def replay_inputs(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, float], dict[int, tuple[float, float]]]:
@@ -349,14 +414,25 @@ def replay_inputs(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, fl
     """
     from gtrac_id.can.encode import BUS_SCHEDULE
 
+    cmd, start, phases, _ = _replay_inputs(Path(path))
+    return cmd, start, phases
+
+
+def _replay_inputs(path: Path) -> tuple[dict[str, np.ndarray], dict[str, float], dict[int, tuple[float, float]],
+                                        dict[str, np.ndarray]]:
+    """:func:`replay_inputs` and the GTRAC_SpeedCommand frames themselves (``time_abs_s``,
+    ``speed_cmd_mps`` signed, ``max_accel_mps2``), each at its own logged time."""
+    from gtrac_id.can.encode import BUS_SCHEDULE
+
     timing: dict[int, list] = {}
-    cmd, start = _replay_commands(Path(path), timing)
+    speed_frames: dict[str, np.ndarray] = {}
+    cmd, start = _replay_commands(path, timing, speed_frames)
     phases = {}
     for pgn, parts in timing.items():
         t = np.concatenate(parts)
         if t.size:
             phases[pgn] = message_phase(t, BUS_SCHEDULE[pgn].period_s)
-    return cmd, start, phases
+    return cmd, start, phases, speed_frames
 
 
 def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, float]]:
@@ -382,7 +458,8 @@ def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
     return _replay_commands(Path(path))
 
 
-def _replay_commands(path: Path, timing: dict[int, list] | None = None
+def _replay_commands(path: Path, timing: dict[int, list] | None = None,
+                     speed_frames: dict[str, np.ndarray] | None = None
                      ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     from gtrac_id.errors import UsageError
 
@@ -401,10 +478,13 @@ def _replay_commands(path: Path, timing: dict[int, list] | None = None
     }
     # the SpeedCommand of each control cycle: the last one before the middle of the next
     # steer period (the two messages of a cycle are sent close together, in either order)
-    half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    half = 0.5 * command_period_s(t)
     k = np.clip(np.searchsorted(speed["time_s"], t + half, side="right") - 1, 0, speed["time_s"].size - 1)
-    cmd["speed_cmd_mps"] = (np.nan_to_num(speed["TargetSpeed"]) * sign)[k]
+    signed = np.nan_to_num(speed["TargetSpeed"]) * sign
+    cmd["speed_cmd_mps"] = signed[k]
     cmd["max_accel_mps2"] = speed["MaxAcceleration"][k]
+    if speed_frames is not None:
+        speed_frames.update(time_abs_s=speed["time_s"], speed_cmd_mps=signed, max_accel_mps2=speed["MaxAcceleration"])
     cmd["time_s"] = t - t[0]
 
     def changed(values: list[np.ndarray], times: np.ndarray) -> float:
@@ -457,6 +537,41 @@ def _replay_commands(path: Path, timing: dict[int, list] | None = None
     return cmd, start
 
 
+def _shown_commands(cmd: Mapping[str, np.ndarray], t_speed: np.ndarray,
+                    speed_frames: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """What the twin's command frames carry: each message's values from its own real frames.
+
+    The twin's frames fall at the real ones' fitted instants (the phases), which a
+    logger's jitter or bursts may put a little before the real frame's stamp, so each
+    twin frame carries the values of the real frame of the same message nearest to it:
+    held from half a period before each real frame.
+
+    Parameters
+    ----------
+    cmd : mapping
+        :func:`replay_commands` output (``time_s`` from the first steer command, s).
+    t_speed : ndarray, shape (m,)
+        The GTRAC_SpeedCommand frames' times on the same axis, s.
+    speed_frames : mapping
+        Their ``speed_cmd_mps`` (signed, m/s) and ``max_accel_mps2`` (NaN: no limit).
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``time_s`` (the union of both messages' hold times) and the command channels that
+        :func:`scenario_run` puts on the bus, each held from its own message.
+    """
+    t_steer = cmd["time_s"] - 0.5 * command_period_s(cmd["time_s"])
+    t_sp = np.asarray(t_speed, np.float64) - 0.5 * command_period_s(t_speed)
+    times = np.unique(np.concatenate([t_steer, t_sp]))
+    out = {"time_s": times}
+    for name in ("front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg", "steer_mode_cmd", "command_status"):
+        out[name] = _hold(t_steer, np.asarray(cmd[name], np.float64), times)
+    for name in ("speed_cmd_mps", "max_accel_mps2"):
+        out[name] = _hold(t_sp, np.asarray(speed_frames[name], np.float64), times)
+    return out
+
+
 def write_replay_log(
     out: str | Path,
     log: str | Path,
@@ -476,6 +591,14 @@ def write_replay_log(
     :func:`message_phase`), so the twin's samples fall at the real ones' times.  A
     message the log lacks keeps the encoder's default schedule.  ``transmission`` is
     ``'cvt'`` or ``'stepped'`` (:class:`gtrac_id.model.ModelOptions`).
+
+    Each command acts from its logged time (a zero-order hold on the log's own time
+    axis, whatever its clock: epoch or from zero), so a logger's jitter, ticks and drift
+    reach the model as the log shows them.  Where the log has no command for a while (a
+    logger overflow), the last logged one is held: the tractor got the commands the
+    logger lost, and it is exact while they stay the same; a change inside the gap acts
+    from the first command after it.  The twin's own bus has every message through the
+    gap.  Each twin command frame carries the command of the real frame nearest to it.
     """
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.encode_channels import ChannelNoise, encode_run
@@ -484,7 +607,7 @@ def write_replay_log(
     from gtrac_id.model.simulate import limit_acceleration
 
     params = params or Params()
-    cmd, start, phases = replay_inputs(log)
+    cmd, start, phases, speed_frames = _replay_inputs(Path(log))
     yaw_deg = 90.0 - start["heading_deg"]
     # The first fix is the antenna's: put the rear-axle centre behind it by the lever arm.
     c, s_ = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
@@ -495,13 +618,17 @@ def write_replay_log(
         engine_speed_rpm=start.get("engine_speed_rpm"),
     )
     t = cmd["time_s"]
-    # each command acts from its own message: the speed command from the SpeedCommand's time
-    t_speed = np.maximum(t + start.get("speed_cmd_offset_s", 0.0), t[0])
-    speed = limit_acceleration(t_speed, cmd["speed_cmd_mps"], cmd["max_accel_mps2"], v0=start["speed_mps"])
+    # each command acts from its own message at its logged time: the speed command from
+    # its SpeedCommand frame's (not from the steer cycle it belongs to: a logger's bursts
+    # stamp the two a period apart), ramped by MaxAcceleration at the frames' times
+    t_speed_frames = speed_frames["time_abs_s"] - start["t0_s"]
+    t_speed = np.maximum(t_speed_frames, t[0])
+    speed = limit_acceleration(t_speed, speed_frames["speed_cmd_mps"], speed_frames["max_accel_mps2"],
+                               v0=start["speed_mps"])
     t_u, u = _input_grid(t, cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], t_speed, speed,
                          speed0=start["speed_mps"])
     sim = simulate(model, params, t_u, u, x0, dt=dt_s, options=ModelOptions(transmission=transmission))
-    run = scenario_run(sim, cmd, params, transmission=transmission)
+    run = scenario_run(sim, _shown_commands(cmd, t_speed_frames, speed_frames), params, transmission=transmission)
     origin = LocalFrame(start["lat_deg"], start["lon_deg"], start.get("height_m", DEFAULT_ORIGIN.height0_m))
     frames = encode_run(
         load_database(), run, start_s=start["t0_s"], noise=ChannelNoise() if noise else None, seed=seed, origin=origin,
