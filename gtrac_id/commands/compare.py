@@ -15,12 +15,6 @@ from gtrac_id.commands._output import write_json_document
 
 __all__ = ["build_parser", "run", "format_comparison", "format_alignment"]
 
-#: A log time at or above this (s, 1973) is an epoch clock; below, a clock from the
-#: logger's start (ASC, TRC, a logger without a real-time clock).
-_EPOCH_MIN_S = 1e8
-#: Offsets up to this (s, a day) between clocks of one kind are printed as they are.
-_PLAIN_OFFSET_S = 86400.0
-
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -45,44 +39,12 @@ def _f(v, spec: str = "9.3f") -> str:
     return f"{'-':>{spec.split('.')[0]}}" if v is None else format(v, spec)
 
 
-def _clock_kind(t: float) -> str:
-    return "epoch" if abs(t) >= _EPOCH_MIN_S else "from zero"
-
-
 def format_alignment(c: dict) -> str:
-    """How the twin was put on the real log's time line, in words.
+    """How the twin was put on the real log's time line, in words
+    (:func:`gtrac_id.analysis.comparison.alignment_text`)."""
+    from gtrac_id.analysis.comparison import alignment_text
 
-    ``time_offset_s`` (real time = twin time + offset) is the exact offset between the
-    two clocks, which may be anything: epoch seconds against seconds from zero, or hours
-    apart.  The text gives it as it is only when both logs have the same kind of clock
-    and it is under a day; otherwise it names the clocks.  It always gives the lag that
-    is left after the two test spans' starts (``span_s[0]``: the first frame of the held
-    commands, the full-throttle step, the log's start) are lined up, which is small:
-    how far ahead of or behind the real log the twin runs.
-
-    Returns
-    -------
-    str
-        E.g. ``aligned by yaw_rate: real clock epoch, twin clock from zero; from the test
-        start the twin runs 0.012 s ahead of the real log``.
-    """
-    off = c["time_offset_s"]
-    r0, t0 = float(c["real"]["span_s"][0]), float(c["twin"]["span_s"][0])
-    kinds = _clock_kind(r0), _clock_kind(t0)
-    if kinds[0] == kinds[1] and abs(off) < _PLAIN_OFFSET_S:
-        clocks = f"real time = twin time {'-' if off < 0 else '+'} {abs(off):.3f} s"
-    elif kinds[0] != kinds[1]:
-        clocks = f"real clock {kinds[0]}, twin clock {kinds[1]}"
-    else:
-        clocks = f"the clocks are {abs(off) / 86400.0:.1f} days apart"
-    # The real log's events come this much later after its test start than the twin's:
-    # the twin runs ahead by it (behind when negative).
-    lag = (off - r0) + t0
-    if abs(lag) < 0.0005:
-        rel = "from the test start the twin runs in step with the real log"
-    else:
-        rel = f"from the test start the twin runs {abs(lag):.3f} s {'ahead of' if lag > 0 else 'behind'} the real log"
-    return f"aligned by {c['alignment']}: {clocks}; {rel}"
+    return alignment_text(c)
 
 
 def format_comparison(c: dict) -> str:
