@@ -71,7 +71,7 @@ def hessian_comparison(exp, max_iter: int) -> None:
     for hessian in ("gauss-newton", "newton"):
         saved = fitting.vehicle_hessian
         if hessian == "gauss-newton":
-            fitting.vehicle_hessian = lambda h, model: h  # pure Gauss-Newton in the vehicle stages
+            fitting.vehicle_hessian = lambda h, model, torque_input=True: h  # pure Gauss-Newton in the vehicle stages
         try:
             c = time.process_time()
             r = fit([exp], FitOptions(model="dynamic-lugre", free=bench.SMALL, initial=bench.TRUE, progress=False,

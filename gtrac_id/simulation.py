@@ -29,6 +29,7 @@ __all__ = [
     "replay_inputs",
     "write_replay_log",
     "with_fixes",
+    "model_options",
     "bus_quantised_commands",
     "applied_commands",
 ]
@@ -49,7 +50,8 @@ def _hold(t_cmd: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def simulate_scenario(
-    scenario, params=None, *, model: str = "dynamic-linear", dt_s: float = 0.001, transmission: str = "cvt"
+    scenario, params=None, *, model: str = "dynamic-linear", dt_s: float = 0.001, transmission: str = "cvt",
+    engine=None, command_period_s: float | None = None,
 ) -> dict:
     """Simulate one scenario with the built-in model.
 
@@ -63,20 +65,35 @@ def simulate_scenario(
         Integration step, s.
     transmission : {'cvt', 'stepped'}
         The power-split CVT, or the stepped box (:class:`gtrac_id.model.ModelOptions`).
+    engine : EngineMap, optional
+        The engine (default the built-in one; a parameters file's identified engine:
+        :attr:`gtrac_id.model.ParamsFile.engine`).
+    command_period_s : float, optional
+        The automation computer's command period, s (default the bus's 20 ms): the
+        tractor acts on each command from its message at that period.
 
     Returns
     -------
     dict of str to ndarray, each shape (m,)
         The run of canonical channels on the step grid (see :func:`scenario_run`).
     """
-    from gtrac_id.model import ModelOptions, Params, simulate
+    from gtrac_id.model import Params, simulate
     from gtrac_id.model.scenarios import commands
 
     params = params or Params()
     cmd = bus_quantised_commands(commands(scenario))
-    t_u, u = applied_commands(cmd)
-    sim = simulate(model, params, t_u, u, dt=dt_s, options=ModelOptions(transmission=transmission))
+    t_u, u = applied_commands(cmd, command_period_s)
+    sim = simulate(model, params, t_u, u, dt=dt_s, options=model_options(transmission, engine))
     return scenario_run(sim, cmd, params, transmission=transmission)
+
+
+def model_options(transmission: str = "cvt", engine=None):
+    """The :class:`~gtrac_id.model.ModelOptions` of a transmission and an engine map
+    (None: the built-in engine)."""
+    from gtrac_id.model import ModelOptions
+    from gtrac_id.model.powertrain import DEFAULT_ENGINE
+
+    return ModelOptions(transmission=transmission, engine=engine or DEFAULT_ENGINE)
 
 
 def bus_quantised_commands(cmd: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -117,7 +134,7 @@ def bus_quantised_commands(cmd: Mapping[str, np.ndarray]) -> dict[str, np.ndarra
     return out
 
 
-def applied_commands(cmd: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def applied_commands(cmd: Mapping[str, np.ndarray], period_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The model's input as the simulated tractor gets it: each command from its message.
 
     The automation computer computes command ``k`` at ``time_s[k]``; GTRAC_SteerCommand
@@ -133,6 +150,8 @@ def applied_commands(cmd: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndar
     ----------
     cmd : mapping
         As for :func:`bus_quantised_commands`, ``time_s`` from 0 (s).
+    period_s : float, optional
+        The automation computer's command period, s (default the bus schedule's 20 ms).
 
     Returns
     -------
@@ -147,8 +166,8 @@ def applied_commands(cmd: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndar
 
     t_cmd = np.asarray(cmd["time_s"], np.float64)
     t0, t1 = float(t_cmd[0]), float(t_cmd[-1])
-    t_steer = sample_times(65297, t0, t1)
-    t_speed = sample_times(65298, t0, t1)
+    t_steer = sample_times(65297, t0, t1, period_s=period_s)
+    t_speed = sample_times(65298, t0, t1, period_s=period_s)
     front = _hold(t_cmd, np.asarray(cmd["front_axle_angle_cmd_deg"], np.float64), t_steer)
     rear = _hold(t_cmd, np.asarray(cmd["rear_axle_angle_cmd_deg"], np.float64), t_steer)
     speed = limit_acceleration(t_speed, _hold(t_cmd, np.asarray(cmd["speed_cmd_mps"], np.float64), t_speed),
@@ -237,8 +256,14 @@ def write_scenario_log(
     origin: LocalFrame = DEFAULT_ORIGIN,
     start_s: float | None = None,
     transmission: str = "cvt",
+    engine=None,
+    command_period_s: float | None = None,
 ) -> dict:
     """Simulate a scenario and write the whole bus to a log (format from the suffix).
+
+    ``engine``: an :class:`~gtrac_id.model.powertrain.EngineMap` (default the built-in
+    engine); ``command_period_s``: GTRAC_SteerCommand's and GTRAC_SpeedCommand's period
+    on the bus and as the tractor acts on them (default the bus schedule's 20 ms).
 
     Returns
     -------
@@ -246,18 +271,23 @@ def write_scenario_log(
         ``frames`` written, ``duration_s``, ``model``, ``scenario``.
     """
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.encode_channels import DEFAULT_START_S, ChannelNoise, encode_run
+    from gtrac_id.can.encode_channels import DEFAULT_START_S, MESSAGE_OFFSETS_S, ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
 
-    run = simulate_scenario(scenario, params, model=model, transmission=transmission)
+    run = simulate_scenario(scenario, params, model=model, transmission=transmission, engine=engine,
+                            command_period_s=command_period_s)
+    start_s = DEFAULT_START_S if start_s is None else start_s
+    phases = None if command_period_s is None else {
+        pgn: (start_s + MESSAGE_OFFSETS_S[pgn], float(command_period_s)) for pgn in (65297, 65298)}
     frames = encode_run(
         load_database(),
         run,
-        start_s=DEFAULT_START_S if start_s is None else start_s,
+        start_s=start_s,
         noise=ChannelNoise() if noise else None,
         seed=seed,
         drop_fraction=drop_fraction,
         origin=origin,
+        phases=phases,
     )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -435,8 +465,12 @@ def _replay_inputs(path: Path) -> tuple[dict[str, np.ndarray], dict[str, float],
     return cmd, start, phases, speed_frames
 
 
-def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+def replay_commands(path: str | Path, *, speed_frames: bool = False):
     """The automation computer's commands in a log, and the state the log starts in.
+
+    With ``speed_frames`` the GTRAC_SpeedCommand frames themselves come third, each at
+    its own logged time (``time_abs_s``, ``speed_cmd_mps`` signed, ``max_accel_mps2``):
+    a logger's bursts can stamp a cycle's two command frames a period apart.
 
     Returns
     -------
@@ -453,9 +487,13 @@ def replay_commands(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
         speed and axle angles: their mean while the commands are those of the start,
         over at most :data:`START_SETTLE_S`);
         ``speed_cmd_offset_s``: the median time from each SteerCommand to its cycle's
-        SpeedCommand, s (the replay applies the speed command from then).
+        SpeedCommand, s.
     """
-    return _replay_commands(Path(path))
+    if not speed_frames:
+        return _replay_commands(Path(path))
+    frames: dict[str, np.ndarray] = {}
+    cmd, start = _replay_commands(Path(path), None, frames)
+    return cmd, start, frames
 
 
 def _replay_commands(path: Path, timing: dict[int, list] | None = None,
@@ -582,6 +620,7 @@ def write_replay_log(
     noise: bool = False,
     dt_s: float = 0.001,
     transmission: str = "cvt",
+    engine=None,
 ) -> dict:
     """Drive the model with the commands recorded in ``log`` and write the twin's bus.
 
@@ -590,7 +629,8 @@ def write_replay_log(
     to the same message of the log (its first sample there, then its period,
     :func:`message_phase`), so the twin's samples fall at the real ones' times.  A
     message the log lacks keeps the encoder's default schedule.  ``transmission`` is
-    ``'cvt'`` or ``'stepped'`` (:class:`gtrac_id.model.ModelOptions`).
+    ``'cvt'`` or ``'stepped'`` (:class:`gtrac_id.model.ModelOptions`); ``engine`` an
+    :class:`~gtrac_id.model.powertrain.EngineMap` (default the built-in engine).
 
     Each command acts from its logged time (a zero-order hold on the log's own time
     axis, whatever its clock: epoch or from zero), so a logger's jitter, ticks and drift
@@ -603,7 +643,7 @@ def write_replay_log(
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.encode_channels import ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
-    from gtrac_id.model import ModelOptions, Params, initial_state, simulate
+    from gtrac_id.model import Params, initial_state, simulate
     from gtrac_id.model.simulate import limit_acceleration
 
     params = params or Params()
@@ -612,11 +652,6 @@ def write_replay_log(
     # The first fix is the antenna's: put the rear-axle centre behind it by the lever arm.
     c, s_ = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     ax, ay = params.antenna_x_m, params.antenna_y_m
-    x0 = initial_state(
-        model, params, speed_mps=start["speed_mps"], front_deg=start["front_deg"], rear_deg=start["rear_deg"],
-        x_m=-(c * ax - s_ * ay), y_m=-(s_ * ax + c * ay), yaw_deg=yaw_deg,
-        engine_speed_rpm=start.get("engine_speed_rpm"),
-    )
     t = cmd["time_s"]
     # each command acts from its own message at its logged time: the speed command from
     # its SpeedCommand frame's (not from the steer cycle it belongs to: a logger's bursts
@@ -627,7 +662,13 @@ def write_replay_log(
                                v0=start["speed_mps"])
     t_u, u = _input_grid(t, cmd["front_axle_angle_cmd_deg"], cmd["rear_axle_angle_cmd_deg"], t_speed, speed,
                          speed0=start["speed_mps"])
-    sim = simulate(model, params, t_u, u, x0, dt=dt_s, options=ModelOptions(transmission=transmission))
+    options = model_options(transmission, engine)
+    x0 = initial_state(
+        model, params, speed_mps=start["speed_mps"], front_deg=start["front_deg"], rear_deg=start["rear_deg"],
+        x_m=-(c * ax - s_ * ay), y_m=-(s_ * ax + c * ay), yaw_deg=yaw_deg,
+        engine_speed_rpm=start.get("engine_speed_rpm"), engine=options.engine,
+    )
+    sim = simulate(model, params, t_u, u, x0, dt=dt_s, options=options)
     run = scenario_run(sim, _shown_commands(cmd, t_speed_frames, speed_frames), params, transmission=transmission)
     origin = LocalFrame(start["lat_deg"], start["lon_deg"], start.get("height_m", DEFAULT_ORIGIN.height0_m))
     frames = encode_run(

@@ -48,12 +48,13 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.model import Params, load_params, parse_fix
     from gtrac_id.simulation import with_fixes, write_replay_log, write_scenario_log
 
-    model, transmission = args.model, args.transmission
+    model, transmission, engine = args.model, args.transmission, None
     if args.params is not None:
         pf = load_params(args.params)
         params = pf.params
         model = model or pf.model
         transmission = transmission or pf.transmission
+        engine = pf.engine  # an engine identified from logs, if the file has one
     else:
         params = Params()
     transmission = transmission or "cvt"
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     if args.replay is not None:
         info = write_replay_log(
             args.output, args.replay, params, model=model or "dynamic-linear", seed=args.seed, noise=args.noise,
-            transmission=transmission,
+            transmission=transmission, engine=engine,
         )
         print(f"{info['log']}: {info['scenario']}, {info['duration_s']:.1f} s, {info['frames']} frames ({info['model']})",
               file=sys.stderr)
@@ -76,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         noise=args.noise,
         drop_fraction=args.drop_fraction,
         transmission=transmission,
+        engine=engine,
     )
     print(f"{info['log']}: {info['scenario']}, {info['duration_s']:.1f} s, {info['frames']} frames ({info['model']})",
           file=sys.stderr)

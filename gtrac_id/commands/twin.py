@@ -57,19 +57,21 @@ def summary_line(stats: dict, why: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gtrac_id.model import parse_fix
+    from gtrac_id.model import load_params, parse_fix
     from gtrac_id.simulation import with_fixes
     from gtrac_id.twin.bus import check_duration, describe_bus, open_bus, sigterm_as_interrupt, wait_until
     from gtrac_id.twin.twin import Twin, resolve_params
 
     check_duration(args.duration)
-    params, model, transmission = resolve_params(args.params, args.model, args.transmission)
+    pf = load_params(args.params) if args.params is not None else None
+    params, model, transmission = resolve_params(pf, args.model, args.transmission)
     params = with_fixes(params, dict(parse_fix(f) for f in args.fix))
     bus = open_bus(args.interface, args.channel, bitrate=args.bitrate)
     try:
         twin = Twin(bus, params, model=model, transmission=transmission, rate_hz=args.rate_hz, seed=args.seed,
                     noise=args.noise, stop_decel_mps2=args.stop_decel, lead_s=args.lead_ms / 1000.0,
-                    spin_s=args.spin_ms / 1000.0, realtime_priority=args.realtime_priority)
+                    spin_s=args.spin_ms / 1000.0, realtime_priority=args.realtime_priority,
+                    engine=pf.engine if pf is not None else None)
         with sigterm_as_interrupt():
             twin.start()
             print(f"twin: on {describe_bus(args.interface, args.channel)} as engine 0x00, transmission 0x03, "

@@ -2,12 +2,14 @@
 
 - ``json`` / ``yaml``: the same file in the other format.  Exact: loading the export
   gives a :class:`~gtrac_id.model.params.ParamsFile` equal to the source's (the same
-  entries in the same order, values, std, fixed, model, transmission, correlation and
-  fit block; floats are written with ``repr`` so that no digit is lost).
+  entries in the same order, values, std, fixed, status, model, transmission, the
+  identified engine, correlation and fit block; floats are written with ``repr`` so that
+  no digit is lost).
 - ``twin``: the config that ``gtrac-id simulate --params`` and ``gtrac-id twin --params``
   read, resolved: the model level and transmission they would pick (``dynamic-linear``
-  and ``cvt`` when the file says nothing) written out, and every parameter written with
-  its value, so that the twin does not change when the model's defaults do.
+  and ``cvt`` when the file says nothing) and the identified engine written out, and
+  every parameter written with its value, so that the twin does not change when the
+  model's defaults do.
 """
 
 from __future__ import annotations
@@ -25,12 +27,22 @@ YAML_SUFFIXES = (".yaml", ".yml")
 
 
 def _entry(pf: ParamsFile, name: str) -> dict[str, Any]:
-    return {
+    entry = {
         "value": float(getattr(pf.params, name)),
         "std": pf.std.get(name),
         "unit": PARAM_INFO[name].unit,
         "fixed": bool(pf.fixed.get(name, False)),
     }
+    if name in pf.status:
+        entry["status"] = pf.status[name]
+    return entry
+
+
+def _engine_block(pf: ParamsFile) -> dict[str, Any]:
+    block = pf.engine.to_dict()
+    if pf.engine_identification is not None:
+        block["identification"] = pf.engine_identification
+    return block
 
 
 def params_file_document(pf: ParamsFile) -> dict[str, Any]:
@@ -39,6 +51,8 @@ def params_file_document(pf: ParamsFile) -> dict[str, Any]:
     if pf.model is not None:
         doc["model"] = pf.model
     doc["transmission"] = pf.transmission
+    if pf.engine is not None:
+        doc["engine"] = _engine_block(pf)
     doc["parameters"] = {name: _entry(pf, name) for name in pf.given}
     if pf.correlation is not None:
         doc["correlation"] = pf.correlation
@@ -57,6 +71,9 @@ def twin_document(pf: ParamsFile) -> dict[str, Any]:
         transmission=pf.transmission,
         correlation=pf.correlation,
         fit=pf.fit,
+        engine=pf.engine,
+        engine_identification=pf.engine_identification,
+        status=pf.status,
     )
 
 

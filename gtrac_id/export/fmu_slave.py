@@ -71,23 +71,22 @@ _START = (
 
 
 @lru_cache(maxsize=64)
-def _stepper(level: int, dt: float, transmission: str, n: int):
+def _stepper(level: int, dt: float, transmission: str, n: int, engine=None):
     """``n`` RK4 steps of ``dt`` with the input held: ``F(x, U, p) -> (X, Y)``."""
     from gtrac_id.model.simulate import rk4_step
-    from gtrac_id.model.vehicle import ModelOptions
 
-    step = rk4_step(level, dt, ModelOptions(transmission=transmission))
+    step = rk4_step(level, dt, _options(transmission, engine))
     return step if n == 1 else step.mapaccum("run", n)
 
 
 @lru_cache(maxsize=8)
-def _rk4_any_step(level: int, transmission: str):
+def _rk4_any_step(level: int, transmission: str, engine=None):
     """One RK4 step of a length given as an input, ``F(x, u, p, h) -> x_next``, for the
     remainder of a communication step (the same formula as ``rk4_step``; a function per
     remainder length would be built and cached anew for every length a host uses)."""
     import casadi as ca
 
-    f = _model(level, transmission)
+    f = _model(level, transmission, engine)
     x, u = ca.SX.sym("x", f.size1_in(0)), ca.SX.sym("u", f.size1_in(1))
     p, h = ca.SX.sym("p", f.size1_in(2)), ca.SX.sym("h")
     k1, _ = f(x, u, p)
@@ -98,10 +97,19 @@ def _rk4_any_step(level: int, transmission: str):
 
 
 @lru_cache(maxsize=8)
-def _model(level: int, transmission: str):
-    from gtrac_id.model.vehicle import ModelOptions, model_function
+def _model(level: int, transmission: str, engine=None):
+    from gtrac_id.model.vehicle import model_function
 
-    return model_function(level, ModelOptions(transmission=transmission))
+    return model_function(level, _options(transmission, engine))
+
+
+def _options(transmission: str, engine):
+    """The model's options of a transmission and an engine map (None: the built-in);
+    only the FMU's bundled ``gtrac_id.model`` is at hand here."""
+    from gtrac_id.model.powertrain import DEFAULT_ENGINE
+    from gtrac_id.model.vehicle import ModelOptions
+
+    return ModelOptions(transmission=transmission, engine=engine or DEFAULT_ENGINE)
 
 
 class GtracTwin(Fmi2Slave):
@@ -124,6 +132,7 @@ class GtracTwin(Fmi2Slave):
         levels = {name: k for k, name in MODEL_NAMES.items()}
         self.model_level = int(levels[pf.model or "dynamic-linear"])
         self.stepped_transmission = pf.transmission == "stepped"
+        self._engine = pf.engine  # an engine identified from logs, if the file has one (None: built-in)
         self.internal_step_s = 0.001
         for name in PARAM_NAMES:
             info = PARAM_INFO[name]
@@ -210,7 +219,7 @@ class GtracTwin(Fmi2Slave):
         u = self._inputs()
         key = (self._x.tobytes(), u.tobytes())
         if key != self._y_key:
-            _, y = _model(int(self.model_level), self._transmission)(self._x, u, self._pvec)
+            _, y = _model(int(self.model_level), self._transmission, self._engine)(self._x, u, self._pvec)
             y = np.asarray(y, dtype=float).reshape(-1)
             for name in ("heading_deg", "course_deg"):
                 k = self._outputs.index(name)
@@ -231,11 +240,11 @@ class GtracTwin(Fmi2Slave):
         level, trans = int(self.model_level), self._transmission
         x = self._x
         if n > 0:
-            run = _stepper(level, dt, trans, n)
+            run = _stepper(level, dt, trans, n, self._engine)
             xs = run(x, np.tile(u.reshape(-1, 1), (1, n)), self._pvec)[0]
             x = np.asarray(xs, dtype=float)[:, -1]
         if rest > 1e-9 * dt:
-            x = np.asarray(_rk4_any_step(level, trans)(x, u, self._pvec, rest), dtype=float).reshape(-1)
+            x = np.asarray(_rk4_any_step(level, trans, self._engine)(x, u, self._pvec, rest), dtype=float).reshape(-1)
         self._x = np.asarray(x, dtype=float).reshape(-1)
         self._time = float(current_time) + float(step_size)
         return bool(np.all(np.isfinite(self._x)))

@@ -52,7 +52,7 @@ def relax_hidden_states(pb: "ShootingProblem", X: np.ndarray, params: Params, *,
     from gtrac_id.ident.shooting import HIDDEN_STATES
 
     hidden = [i for i, n in enumerate(pb.state_names) if n in HIDDEN_STATES]
-    if not hidden or pb.driven_names:
+    if not hidden:
         return X
     nx, N = pb.nx, X.shape[1]
     mask = np.zeros(nx)
@@ -60,7 +60,7 @@ def relax_hidden_states(pb: "ShootingProblem", X: np.ndarray, params: Params, *,
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", pb.f.size1_in(1))
     p = ca.SX.sym("p", pb.f.size1_in(3))
-    xd = ca.SX(pb.f.size1_in(2), 1)
+    xd = ca.SX.sym("xd", pb.f.size1_in(2))  # the driven states, frozen at each node's start
     m, h = ca.DM(mask), float(step_s)
 
     def rate(xx: Any) -> Any:
@@ -71,13 +71,14 @@ def relax_hidden_states(pb: "ShootingProblem", X: np.ndarray, params: Params, *,
     k3 = rate(x + h / 2 * k2)
     k4 = rate(x + h * k3)
     n_steps = max(1, int(round(seconds / h)))
-    step = ca.Function("relax", [x, u, p], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    step = ca.Function("relax", [x, u, xd, p], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
     fm = step.map(N)
     U0 = ca.DM(pb.U[:, ::pb.M][:, :N])
+    D0 = ca.DM(pb.D[:, ::2 * pb.M * pb.n_sub + 1][:, :N])
     pv = ca.DM(params.to_vector())
     Xr = ca.DM(X)
     for _ in range(n_steps):
-        Xr = fm(Xr, U0, pv)
+        Xr = fm(Xr, U0, D0, pv)
     Xr = np.asarray(Xr)
     return Xr if np.all(np.isfinite(Xr)) else X
 

@@ -24,11 +24,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
+import scipy.sparse as sp
 
 from gtrac_id.errors import UsageError
+from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
+from gtrac_id.model.simulate import limit_acceleration
 
 __all__ = [
     "CHANNEL_RESOLUTION",
@@ -44,6 +47,8 @@ __all__ = [
     "GridCommands",
     "grid_commands",
     "median_period_s",
+    "cell_means_of_samples",
+    "cell_mean_weights",
 ]
 
 #: Channels the fit can compare with model outputs (:data:`gtrac_id.model.OUTPUT_NAMES`).
@@ -171,6 +176,9 @@ class Experiment:
         The log's own command period, s (:func:`median_period_s`).
     gaps : tuple of (float, float)
         Stretches without commands that the fit does not bridge, s.
+    full_demand : ndarray of bool, shape (n,) or None
+        Grid cells where the commands asked for full throttle
+        (:attr:`GridCommands.full_demand`).
     """
 
     name: str
@@ -182,6 +190,7 @@ class Experiment:
     warnings: list[str] = field(default_factory=list)
     command_period_s: float = GRID_STEP_S
     gaps: tuple[tuple[float, float], ...] = ()
+    full_demand: np.ndarray | None = None
 
     @property
     def step_s(self) -> float:
@@ -192,6 +201,30 @@ class Experiment:
     def duration_s(self) -> float:
         """End of the last grid cell, s."""
         return float(self.t_grid[-1] + self.step_s)
+
+    @property
+    def has_torque(self) -> bool:
+        """Whether the log gives the engine's torque in Nm (EEC1 with the EC1 reference)."""
+        return "engine_torque_pct" in self.channels
+
+    def torque_samples_nm(self) -> tuple[np.ndarray, np.ndarray]:
+        """The engine's indicated torque as the bus measured it: EEC1 actual percent
+        torque times the log's EC1 reference torque, Nm, at its sample times (s).
+
+        (``engine_torque_pct`` is in percent of the model's reference torque:
+        :func:`experiment_from_run` converts the log's percent through the log's own EC1.)
+        """
+        ch = self.channels["engine_torque_pct"]
+        return ch.t, ch.y * (ENGINE_REFERENCE_TORQUE_NM / 100.0)
+
+    def torque_cells_nm(self, starts: np.ndarray) -> np.ndarray:
+        """The measured indicated torque (:meth:`torque_samples_nm`), Nm, as each cell
+        ``[starts[k], starts[k] + step)``'s mean of the samples' interpolant: the input of
+        the fit's torque-driven stages (``ModelOptions(torque_input=True)``), taken at
+        the cells' times on the log's own clock (a command delay shifts the cells, not
+        the torque)."""
+        t, y = self.torque_samples_nm()
+        return cell_means_of_samples(t, y, np.asarray(starts, float), self.step_s)
 
     def speed_at(self, t: np.ndarray) -> np.ndarray:
         """Measured longitudinal speed, m/s, at times ``t``: radar, else wheel speed, else SOG."""
@@ -389,12 +422,16 @@ class GridCommands:
     gaps : tuple of (float, float)
         Stretches without a logged command that are not bridged, s (the last command
         before, the next one after).
+    full_demand : ndarray of bool, shape (n,)
+        Cells where the automation computer asked for full throttle: a speed command of
+        at least 0.5 m/s with MaxAcceleration 'no limit' for the whole cell.
     """
 
     t: np.ndarray
     u: np.ndarray
     period_s: float
     gaps: tuple[tuple[float, float], ...]
+    full_demand: np.ndarray
 
 
 def _cell_means(t_change: np.ndarray, values: np.ndarray, before: float, grid: np.ndarray, step: float) -> np.ndarray:
@@ -417,7 +454,8 @@ def _cell_means(t_change: np.ndarray, values: np.ndarray, before: float, grid: n
 
 
 def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed_offset_s: float = 0.0,
-                  step_s: float = GRID_STEP_S) -> GridCommands:
+                  step_s: float = GRID_STEP_S, speed_frames: Mapping[str, np.ndarray] | None = None,
+                  speed_after_gap: Callable[[float], float] | None = None) -> GridCommands:
     """The logged commands as the model's inputs on the fit grid.
 
     Each command acts from its logged time (a zero-order hold on the log's time axis, as
@@ -426,7 +464,8 @@ def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed
     quantised stamps); the model's input over a grid cell is the hold's mean over the
     cell, so the integral of every command is exact.  The speed command is ramped by its
     MaxAcceleration first (:func:`gtrac_id.model.simulate.limit_acceleration`) and acts
-    ``speed_offset_s`` after its cycle's SteerCommand.
+    from its own frame's logged time (``speed_frames``), else ``speed_offset_s`` after
+    its cycle's SteerCommand.
 
     Missing commands: a stretch of up to :data:`COMMAND_GAP_S` without a logged command
     is the logger's loss, not the tractor's (CAN retransmits what no node acknowledged):
@@ -448,9 +487,16 @@ def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed
         When each cycle's SpeedCommand comes after its SteerCommand, s.
     step_s : float
         The grid step, s.
+    speed_frames : mapping of str to ndarray, optional
+        The GTRAC_SpeedCommand frames: ``time_s`` (s from the first steer command),
+        ``speed_cmd_mps`` (signed), ``max_accel_mps2`` (NaN: no limit).
+    speed_after_gap : callable, optional
+        The measured speed (m/s) at a time (s): the ramp of the speed command restarts
+        from it after each gap, since what the tractor was commanded in a gap (a ramp
+        begun there) is unknown; the gap lasts until the restarted ramp has reached its
+        target, from when the command is known again.  Without it the ramp carries on
+        from before the gap.
     """
-    from gtrac_id.model.simulate import limit_acceleration
-
     t = np.asarray(cmd["time_s"], float)
     order = np.argsort(t, kind="stable")  # a logger that reorders slightly: hold by time
     t = t[order]
@@ -483,14 +529,50 @@ def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed
     gaps = tuple((float(t[i]), float(t[i + 1])) for i in big)
     n = int(np.floor(t[-1] / step_s + 1e-6)) + 1
     grid = step_s * np.arange(n)
-    t_speed = t + float(speed_offset_s)
-    ramped = limit_acceleration(t_speed, speed, np.where(np.isfinite(accel), accel, np.inf), v0=start_speed)
+    if speed_frames is not None:  # each speed command from its own frame
+        t_speed = np.asarray(speed_frames["time_s"], float)
+        keep = np.argsort(t_speed, kind="stable")
+        t_speed = t_speed[keep]
+        speed = np.asarray(speed_frames["speed_cmd_mps"], float)[keep]
+        accel = np.asarray(speed_frames["max_accel_mps2"], float)[keep]
+    else:
+        t_speed = t + float(speed_offset_s)
+    ramped = _ramped_setpoint(t_speed, speed, accel, start_speed, gaps, speed_after_gap)
+    # after a gap the ramp of the speed command is known once it has reached its target
+    # (a ramp begun in the gap is further along than one restarted at its end): until
+    # then the gap goes on
+    gaps = tuple((a, max(b, _ramp_settled_s(t_speed, speed, ramped, b))) for a, b in gaps)
     u = np.column_stack([
         _cell_means(t, front, front[0], grid, step_s),
         _cell_means(t, rear, rear[0], grid, step_s),
         _cell_means(t_speed, ramped, start_speed, grid, step_s),
     ])
-    return GridCommands(grid, u, period, gaps)
+    unlimited = (~np.isfinite(accel) & (np.abs(speed) >= 0.5)).astype(float)
+    full = _cell_means(t_speed, unlimited, 0.0, grid, step_s) > 1.0 - 1e-9
+    return GridCommands(grid, u, period, gaps, full)
+
+
+def _ramped_setpoint(t_speed: np.ndarray, speed: np.ndarray, accel: np.ndarray, start_speed: float,
+                     gaps: Sequence[tuple[float, float]], speed_after_gap: Callable[[float], float] | None) -> np.ndarray:
+    """The speed command ramped by MaxAcceleration
+    (:func:`gtrac_id.model.simulate.limit_acceleration`), restarted after each gap from
+    the measured speed when ``speed_after_gap`` gives it."""
+    limit = np.where(np.isfinite(accel), accel, np.inf)
+    cuts = [0] + ([int(np.searchsorted(t_speed, b - 1e-9)) for _, b in gaps] if speed_after_gap is not None else [])
+    out = np.empty_like(speed)
+    for k, (i, j) in enumerate(zip(cuts, cuts[1:] + [t_speed.size])):
+        if j > i:
+            v0 = start_speed if k == 0 else float(speed_after_gap(float(t_speed[i])))
+            out[i:j] = limit_acceleration(t_speed[i:j], speed[i:j], limit[i:j], v0=v0)
+    return out
+
+
+def _ramp_settled_s(t_speed: np.ndarray, target: np.ndarray, ramped: np.ndarray, after_s: float) -> float:
+    """The first speed-command time at or after ``after_s`` where the ramp has reached its
+    target, s (``after_s`` if none does)."""
+    i = int(np.searchsorted(t_speed, after_s - 1e-9))
+    done = np.flatnonzero(np.abs(ramped[i:] - target[i:]) < 1e-9)
+    return float(t_speed[i + done[0]]) if done.size else float(after_s)
 
 
 def _series(table, name: str, t0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -512,6 +594,7 @@ def experiment_from_run(
     t0_epoch_s: float = 0.0,
     test: str | None = None,
     speed_cmd_offset_s: float = 0.0,
+    speed_frames: Mapping[str, np.ndarray] | None = None,
 ) -> Experiment:
     """Build an experiment from channel samples and commands (no log file involved).
 
@@ -536,17 +619,25 @@ def experiment_from_run(
         Test name.
     speed_cmd_offset_s : float
         When each cycle's speed command arrives after its steer command, s
-        (:func:`gtrac_id.simulation.replay_commands`' ``speed_cmd_offset_s``).
+        (:func:`gtrac_id.simulation.replay_commands`' ``speed_cmd_offset_s``), where
+        ``speed_frames`` are not given.
+    speed_frames : mapping of str to ndarray, optional
+        The GTRAC_SpeedCommand frames at their own times (:func:`grid_commands`).
 
     Returns
     -------
     Experiment
     """
-    from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
+    measured = next(((np.asarray(run[n][0], float), np.asarray(run[n][1], float))
+                     for n in ("ground_speed_mps", "wheel_speed_mps", "sog_mps") if n in run and len(run[n][0])), None)
 
-    grid = grid_commands(cmd, start_speed_mps, name, speed_cmd_offset_s)
+    def speed_after_gap(t: float) -> float:  # (signed: the radar and wheel speeds carry the direction)
+        return float(np.interp(t, *measured))
+
+    grid = grid_commands(cmd, start_speed_mps, name, speed_cmd_offset_s, speed_frames=speed_frames,
+                         speed_after_gap=speed_after_gap if measured is not None else None)
     exp = Experiment(name=name, t_grid=grid.t, u=grid.u, channels={}, t0_epoch_s=t0_epoch_s, test=test,
-                     command_period_s=grid.period_s, gaps=grid.gaps)
+                     command_period_s=grid.period_s, gaps=grid.gaps, full_demand=grid.full_demand)
     for a, b in grid.gaps:
         exp.warnings.append(f"no command logged from {a:.3f} s to {b:.3f} s (after the first command): "
                             "the fit does not bridge it")
@@ -593,6 +684,32 @@ def experiment_from_run(
     return exp
 
 
+def cell_mean_weights(t: np.ndarray, grid: np.ndarray, step: float, points: int = 8):
+    """The weights ``W`` (n_cells, n_samples, sparse) with ``W @ y`` each grid cell's mean
+    of the linear interpolant of samples ``y`` at times ``t`` (held beyond the ends), from
+    ``points`` evenly spaced values in the cell."""
+    import scipy.sparse as sp
+
+    t = np.asarray(t, float)
+    x = (grid[:, None] + ((np.arange(points) + 0.5) / points * step)[None, :]).ravel()
+    j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 1)
+    j1 = np.minimum(j + 1, t.size - 1)
+    span = t[j1] - t[j]
+    frac = np.where(span > 0, np.clip((x - t[j]) / np.where(span > 0, span, 1.0), 0.0, 1.0), 0.0)
+    rows = np.repeat(np.arange(grid.size), points)
+    W = sp.csr_matrix((np.concatenate([1.0 - frac, frac]) / points, (np.concatenate([rows, rows]),
+                                                                     np.concatenate([j, j1]))),
+                      shape=(grid.size, t.size))
+    W.sum_duplicates()
+    return W
+
+
+def cell_means_of_samples(t: np.ndarray, y: np.ndarray, grid: np.ndarray, step: float) -> np.ndarray:
+    """Each grid cell's mean of the samples' linear interpolant (:func:`cell_mean_weights`),
+    shape ``grid.shape``."""
+    return cell_mean_weights(t, grid, step) @ np.asarray(y, float)
+
+
 def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
     """Decode a log into an :class:`Experiment`.
 
@@ -616,16 +733,18 @@ def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
     from gtrac_id.simulation import replay_commands
 
     path = Path(path)
-    cmd, start = replay_commands(path)
+    cmd, start, frames = replay_commands(path, speed_frames=True)
     table, _ = decode(path)
     t0 = float(start["t0_s"])
+    frames = {"time_s": frames["time_abs_s"] - t0, "speed_cmd_mps": frames["speed_cmd_mps"],
+              "max_accel_mps2": frames["max_accel_mps2"]}
     run = {ch: _series(table, ch, t0) for ch in FIT_CHANNELS if ch in table.columns}
     ref = table["engine_reference_torque_nm"].to_numpy(np.float64) if "engine_reference_torque_nm" in table else []
     ref = np.asarray(ref)[np.isfinite(ref)] if len(ref) else np.empty(0)
     exp = experiment_from_run(
         str(path), run, cmd, start_speed_mps=float(start["speed_mps"]),
         reference_torque_nm=float(np.median(ref)) if ref.size else None, t0_epoch_s=t0, test=test,
-        speed_cmd_offset_s=float(start.get("speed_cmd_offset_s", 0.0)))
+        speed_frames=frames)
     if not exp.channels:
         raise UsageError("the log has none of the measured channels the fit compares", path)
     return exp

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES, Params, params_document, save_params
+from gtrac_id.model.powertrain import EngineMap
 
 __all__ = ["NEWTON_MODELS", "FitOptions", "FitResult", "vehicle_hessian", "write_params"]
 
@@ -58,6 +59,11 @@ class FitOptions:
         relax within milliseconds and make longer RK4 steps diverge.
     min_speed_mps : float
         The vehicle stages leave out stretches slower than this (m/s).
+    max_chain_s : float or None
+        The vehicle stages' shooting chains are at most this long, s (each with its own
+        free initial state; None: one chain per stretch of driving): a tractor unlike
+        the model drifts from it along a chain, and the GNSS positions integrate every
+        small mismatch (:func:`gtrac_id.ident.stages.vehicle_segments`).
     command_delay_s : float or None
         Command delay (s); None estimates it in the steering stage.
     identifiability_threshold : float
@@ -88,6 +94,7 @@ class FitOptions:
     interval_periods: int = 10
     steps_per_period: int | None = None
     min_speed_mps: float = 0.8
+    max_chain_s: float | None = 10.0
     command_delay_s: float | None = None
     identifiability_threshold: float = 0.2
     threads: int = field(default_factory=lambda: os.cpu_count() or 1)
@@ -129,6 +136,19 @@ class FitResult:
     warnings : list of str
     validation : dict or None
         Per held-out log: RMSE per channel of a simulation with the fitted parameters.
+    status : dict of str to str
+        What each parameter's value is: ``fitted`` (by a solve that converged; it has a
+        std), ``fixed`` (given, or not among the parameters to fit), ``held`` (the logs
+        cannot determine it: held at its prior), ``unused`` (the model level does not
+        use it), ``identified`` (found by the engine identification, without a std:
+        ``cvt_ratio_rate_per_s``, and ``engine_torque_scale`` = 1 with an identified
+        full-load curve), ``not converged`` (its start value: the solve that was to fit
+        it did not converge) or ``not fitted`` (no stage asked for fitted it).
+    engine : EngineMap or None
+        The engine identified from the logs (:func:`gtrac_id.ident.engine.identify_engine`),
+        None where the logs could not give one.
+    engine_identification : dict or None
+        How it was found (the parameters file's ``engine.identification``).
     """
 
     params: Params
@@ -145,6 +165,14 @@ class FitResult:
     logs: list[str]
     warnings: list[str] = field(default_factory=list)
     validation: dict[str, Any] | None = None
+    status: dict[str, str] = field(default_factory=dict)
+    engine: EngineMap | None = None
+    engine_identification: dict[str, Any] | None = None
+
+    @property
+    def converged(self) -> bool:
+        """Whether every solve of the fit converged."""
+        return bool(self.solver.get("converged", True))
 
     def document(self) -> dict[str, Any]:
         """The ``gtrac-id/params/1`` document of this result."""
@@ -170,7 +198,9 @@ class FitResult:
         if self.validation is not None:
             fit["validation"] = _jsonable(self.validation)
         corr = {"names": list(self.names), "matrix": [[float(x) for x in row] for row in self.correlation]}
-        return {"std": self.std, "fixed": self.fixed, "model": self.model, "correlation": corr, "fit": fit}
+        return {"std": self.std, "fixed": self.fixed, "status": self.status or None, "model": self.model,
+                "correlation": corr, "fit": fit, "engine": self.engine,
+                "engine_identification": _jsonable(self.engine_identification)}
 
     def save(self, path: str | Path) -> Path:
         """Write the ``gtrac-id/params/1`` file (JSON, or YAML by suffix)."""
@@ -180,16 +210,21 @@ class FitResult:
         """A plain-text table of the parameters: value, std, unit, status."""
         from gtrac_id.model.params import PARAM_INFO
 
-        held = set(self.identifiability.get("held", ()))
-        unused = set(self.identifiability.get("unused", ()))
         lines = [f"{'parameter':<38} {'value':>12} {'std':>10}  {'unit':<7} status"]
         for n in PARAM_NAMES:
-            if n in unused:
+            status = self.status.get(n, "fixed" if self.fixed.get(n) else "fitted")
+            if status == "unused":
                 continue
             v = getattr(self.params, n)
             s = self.std.get(n)
-            status = "held (not identifiable)" if n in held else ("fixed" if self.fixed.get(n) else "fitted")
-            lines.append(f"{n:<38} {v:>12.6g} {('' if s is None else f'{s:.3g}'):>10}  {PARAM_INFO[n].unit:<7} {status}")
+            label = "held (not identifiable)" if status == "held" else status
+            lines.append(f"{n:<38} {v:>12.6g} {('' if s is None else f'{s:.3g}'):>10}  {PARAM_INFO[n].unit:<7} {label}")
+        if self.engine is not None:
+            e = self.engine
+            curve = ", ".join(f"{r:.0f}:{t:.0f}" for r, t in zip(e.full_load_rpm, e.full_load_nm))
+            lines.append(f"engine (identified): rated {e.rated_rpm:.0f} rpm, idle {e.idle_rpm:.0f} rpm, droop "
+                         f"{e.droop:.3f}, friction {e.friction_nm[0]:.1f} Nm + {e.friction_nm[1]:.3g} Nm s/rad; "
+                         f"full load rpm:Nm {curve}")
         return "\n".join(lines)
 
 
@@ -217,16 +252,25 @@ def write_params(path: str | Path, result: FitResult) -> Path:
 NEWTON_MODELS = ("dynamic-lugre",)
 
 
-def vehicle_hessian(hessian: str, model: str) -> str:
+def vehicle_hessian(hessian: str, model: str, torque_input: bool = True) -> str:
     """The Hessian a vehicle stage of ``model`` uses when ``hessian`` is asked for.
 
     ``gauss-newton`` becomes ``newton`` (Gauss-Newton plus the model's second-order
     terms, :meth:`gtrac_id.ident.gauss_newton.StructuredDerivatives.lagrangian_hessian_values`)
     for the LuGre model: its bristle states make the continuity constraints curved
     enough that Gauss-Newton steps cycle near the optimum instead of converging
-    (measured in benchmarks/fit_lugre.py); the other levels keep Gauss-Newton.
+    (measured in benchmarks/fit_lugre.py); and for the dynamic levels on the model's own
+    engine (``torque_input`` False: a log without the engine torque in Nm), where the
+    governor and the CVT close the loop through the tyres' slip, whose stiffness is the
+    cornering stiffnesses': Gauss-Newton cycled there too (a period of four iterations
+    at an infeasibility of 2e-4, in tests/test_fit.py's robust-covariance run), Newton
+    converged in 7.  The torque-driven dynamic-linear and the kinematic stages keep
+    Gauss-Newton.
     """
-    return "newton" if hessian == "gauss-newton" and model in NEWTON_MODELS else hessian
+    if hessian != "gauss-newton":
+        return hessian
+    closed_loop = not torque_input and model != "kinematic"
+    return "newton" if model in NEWTON_MODELS or closed_loop else hessian
 
 
 #: RK4 steps per grid cell by model, where ``steps_per_period`` is None.

@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from gtrac_id.errors import UsageError
 from gtrac_id.ident.experiments import Experiment
 from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, Params
 from gtrac_id.model.vehicle import DEFAULT_OPTIONS, OUTPUT_NAMES, ModelOptions, model_function, state_names
@@ -299,15 +300,11 @@ class ShootingProblem:
         self.experiments = list(experiments)
         self.segments = [s for s in segments if s.n_int >= 1]
         if not self.segments:
-            from gtrac_id.errors import UsageError
-
             raise UsageError("no stretch of the logs is long enough to fit (too short, or never moving)")
         self.level, self.space = level, space
         self.M, self.n_sub = int(M), int(n_sub)
         steps = {round(self.experiments[s.exp].step_s, 9) for s in self.segments}
         if len(steps) != 1:
-            from gtrac_id.errors import UsageError
-
             raise UsageError(f"the experiments were built on different fit grids {sorted(steps)} s: build them "
                              "with one grid step (gtrac_id.ident.experiments.GRID_STEP_S)")
         self.step_s = steps.pop()
@@ -317,6 +314,7 @@ class ShootingProblem:
         self.priors = {k: v for k, v in (priors or {}).items() if k in space.names}
         self.driven = dict(driven or {})
         self.driven_names = tuple(self.driven.get("names", ()))
+        self.model_options = model_options
         self.f, self.state_names = submodel_function(level, model_options, states, self.driven_names)
         self.nx = len(self.state_names)
         self.x_scale = np.array([STATE_SCALE.get(n, 1.0) for n in self.state_names])
@@ -335,16 +333,23 @@ class ShootingProblem:
     def _layout(self) -> None:
         first, cont, U = [], [], []
         i = 0
+        torque_input = self.f.size1_in(1) > self.experiments[0].u.shape[1]
         for s in self.segments:
             e = self.experiments[s.exp]
             first.append(i)
             k = s.k0 + np.arange(s.n_int * self.M)
-            U.append(e.u[k].T)
+            if torque_input:  # ModelOptions(torque_input=True): the measured torque, Nm
+                if not e.has_torque:
+                    raise UsageError("the log has no engine torque in Nm (EEC1 with EC1) for a torque-driven stage",
+                                     e.name)
+                U.append(np.vstack([e.u[k].T, e.torque_cells_nm(e.t_grid[k] + self.delay_s)]))
+            else:
+                U.append(e.u[k].T)
             cont.extend(range(i, i + s.n_int - 1))
             i += s.n_int
         self.seg_first = np.array(first, dtype=int)
         self.cont = np.array(cont, dtype=int)
-        self.U = np.hstack(U)  # (3, n_int * M)
+        self.U = np.hstack(U)  # (n_u, n_int * M)
         # driven states every half step of every interval (the RK4 stages' times)
         nh = 2 * self.M * self.n_sub + 1
         D = []
@@ -520,6 +525,13 @@ class ShootingProblem:
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
             "ipopt.acceptable_tol": max(1e-6, float(tol) * 100),
+            # Gauss-Newton converges only linearly where the residuals stay large (a model
+            # that is not quite the tractor): a solve whose error has stayed under the
+            # acceptable level for five iterations, its continuity gaps closed, has
+            # converged (IPOPT's default waits fifteen, and the step left then is a few
+            # parts in 1e5 of the scaled parameters)
+            "ipopt.acceptable_iter": 5,
+            "ipopt.acceptable_constr_viol_tol": 1e-6,
             "ipopt.print_level": 5 if verbose else 0,
             "ipopt.sb": "yes",
             "print_time": bool(verbose),
@@ -536,8 +548,6 @@ class ShootingProblem:
             if hessian in ("gauss-newton", "newton"):
                 opts["hess_lag"] = keep["hess_lag"]
         elif hessian != "exact":
-            from gtrac_id.errors import UsageError
-
             raise UsageError(f"unknown hessian '{hessian}' (expected gauss-newton, newton, exact or limited-memory)")
         for k, v in dict(ipopt or {}).items():
             opts[k if k.startswith("ipopt.") else f"ipopt.{k}"] = v

@@ -31,12 +31,16 @@ import numpy as np
 from gtrac_id.ident.experiments import Experiment
 from gtrac_id.ident.shooting import STEERING_STATES, ParamSpace, Segment, ShootingProblem, SolveResult, submodel_function
 from gtrac_id.model.params import PARAM_NAMES, Params
+from gtrac_id.model.powertrain import DEFAULT_ENGINE, EngineMap
+from gtrac_id.model.vehicle import DEFAULT_OPTIONS, ModelOptions, level_of
 
 __all__ = [
     "STAGE_PARAMS",
     "STAGE_CHANNELS",
     "SteeringTrajectory",
     "steering_stage",
+    "VehicleModel",
+    "measured_drive_model",
     "vehicle_segments",
     "vehicle_problem",
     "window_segments",
@@ -131,7 +135,7 @@ def steering_stage(
         if delay_s is not None or abs(moved) < 0.5 * problem.h:
             break
     S, _, _ = problem.split(result.w)
-    for si, s in enumerate(problem.segments):
+    for si, s in reversed(list(enumerate(problem.segments))):  # each log's first chain's start
         x0[s.exp] = S[:, problem.seg_first[si]]
     return SteeringResult(result, problem, float(result.delay_s), x0, rounds)
 
@@ -200,9 +204,12 @@ class SteeringTrajectory:
         rows = [problem.channel_names.index(n) if n in problem.channel_names else None
                 for n in ("front_axle_angle_deg", "rear_axle_angle_deg")]
         for s, (tt, Y, xend) in zip(problem.segments, problem.grid_outputs(w)):
+            # a log's chains (several where the commands have a gap) one after another
             ang = np.vstack([Y[r] * deg if r is not None else np.zeros(tt.size) for r in rows])
-            t[s.exp] = np.concatenate([tt, [tt[-1] + problem.h]])
-            x[s.exp] = np.hstack([ang, np.asarray(xend, float).reshape(2, 1)])
+            t.setdefault(s.exp, []).append(np.concatenate([tt, [tt[-1] + problem.h]]))
+            x.setdefault(s.exp, []).append(np.hstack([ang, np.asarray(xend, float).reshape(2, 1)]))
+        t = {i: np.concatenate(parts) for i, parts in t.items()}
+        x = {i: np.hstack(parts) for i, parts in x.items()}
         missing = [i for i in range(len(experiments)) if i not in t]
         if missing:
             rest = cls.integrate(experiments, params, delay_s, {i: _first_angles(experiments[i]) for i in missing},
@@ -246,30 +253,116 @@ class SteeringTrajectory:
 
 
 def window_segments(e: Experiment, index: int, windows: Sequence[tuple[float, float]], M: int,
-                    min_intervals: int = 1) -> list[Segment]:
+                    min_intervals: int = 1, max_chain_s: float | None = None) -> list[Segment]:
     """The shooting chains of experiment ``e`` (number ``index``) over time ``windows`` (s):
-    each window's whole intervals of ``M`` grid cells, a chain of its own."""
+    each window's whole intervals of ``M`` grid cells, a chain of its own, cut into
+    chains of at most ``max_chain_s`` (None: uncut)."""
     segs = []
+    most = None if max_chain_s is None else max(1, int(round(max_chain_s / (M * e.step_s))))
     for a, b in windows:
         k0 = int(np.ceil(a / e.step_s - 1e-9))
         k1 = min(int(np.floor(b / e.step_s + 1e-9)), e.t_grid.size - 1)
         n_int = (k1 - k0) // M
-        if n_int >= min_intervals:
-            segs.append(Segment(index, k0, n_int))
+        if n_int < min_intervals:
+            continue
+        # equal chains, none longer than max_chain_s
+        parts = 1 if most is None else -(-n_int // most)
+        edges = np.round(np.linspace(0, n_int, parts + 1)).astype(int)
+        for j0, j1 in zip(edges[:-1], edges[1:]):
+            if j1 - j0 >= min_intervals:
+                segs.append(Segment(index, k0 + int(j0) * M, int(j1 - j0)))
     return segs
 
 
 def vehicle_segments(experiments: Sequence[Experiment], M: int, min_speed_mps: float,
-                     min_duration_s: float = 2.0) -> list[Segment]:
+                     min_duration_s: float = 2.0, max_chain_s: float | None = None) -> list[Segment]:
     """The shooting segments of the vehicle stages: the windows where each log moves.
 
     Below ``min_speed_mps`` the tyres' low-speed damping makes the model stiff (and a
     standing tractor tells nothing about its dynamics), so those stretches are left out;
-    each window is a chain with its own free initial state, and none spans a gap of the
-    commands (:attr:`Experiment.gaps`).
+    each window is a chain with its own free initial state, none spans a gap of the
+    commands (:attr:`Experiment.gaps`), and none is longer than ``max_chain_s``: a
+    tractor that is not the model drifts away from it along a chain (the GNSS
+    positions integrate every small mismatch), and a fresh initial state every so
+    often keeps the fit's residuals, and so its Gauss-Newton steps, near the noise.
     """
     return [seg for i, e in enumerate(experiments)
-            for seg in window_segments(e, i, e.moving_windows(min_speed_mps, min_duration_s), M, min_intervals=2)]
+            for seg in window_segments(e, i, e.moving_windows(min_speed_mps, min_duration_s), M, min_intervals=2,
+                                       max_chain_s=max_chain_s)]
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """The model of the vehicle stages and what it takes from the bus.
+
+    Attributes
+    ----------
+    level : int or str
+        Model level.
+    options : ModelOptions
+        With ``torque_input`` the engine's indicated torque is the measured one
+        (:meth:`Experiment.torque_cells_nm`), not the model engine's.
+    ratio_driven : bool
+        The DriveSpeedRatio is the measured one (a driven state), not the model CVT's.
+    steering : SteeringTrajectory or None
+        The axle angles are the steering stage's fitted trajectory (driven states), not
+        decision variables.
+    """
+
+    level: int | str
+    options: ModelOptions = DEFAULT_OPTIONS
+    ratio_driven: bool = False
+    steering: "SteeringTrajectory | None" = None
+
+    @property
+    def measured_channels(self) -> tuple[str, ...]:
+        """The channels that are inputs here, so compare nothing."""
+        return (("engine_torque_pct",) if self.options.torque_input else ()) + \
+            (("drive_speed_ratio",) if self.ratio_driven else ()) + \
+            (STAGE_CHANNELS["steering"] if self.steering is not None else ())
+
+    def driven(self, experiments: Sequence[Experiment]) -> dict[str, Any] | None:
+        """The ShootingProblem's ``driven`` states: the fitted axle angles and the measured
+        ratio, those that are driven."""
+        names = (STEERING_STATES if self.steering is not None else ()) + \
+            (("drive_speed_ratio",) if self.ratio_driven else ())
+        if not names:
+            return None
+        steering = self.steering
+
+        def trajectory(i: int, t: np.ndarray) -> np.ndarray:
+            rows = [steering(i, t)] if steering is not None else []
+            if self.ratio_driven:
+                rows.append(experiments[i].channels["drive_speed_ratio"].at(t)[None, :])
+            return np.vstack(rows)
+
+        return {"names": names, "trajectory": trajectory}
+
+
+def measured_drive_model(experiments: Sequence[Experiment], level: int | str,
+                         engine: EngineMap = DEFAULT_ENGINE) -> tuple[VehicleModel, list[str]]:
+    """The vehicle stages' model: at the dynamic levels torque-driven where every log has
+    the engine torque in Nm and the engine speed, the ratio driven as well where every
+    log has the DriveSpeedRatio; else the model's own powertrain with ``engine``.  With
+    the warnings that say what falls back to the model's own engine or CVT.
+
+    The kinematic level's rigid drive ties the vehicle's speed to the engine's through
+    the ratio's own rate, which a measured ratio does not give: it keeps the model's
+    powertrain, with ``engine`` (the identified one).
+    """
+    warnings = []
+    dynamic = level_of(level) >= 2
+    torque = dynamic and all(e.has_torque and "engine_speed_rpm" in e.channels for e in experiments)
+    if dynamic and not torque:
+        names = ", ".join(e.name for e in experiments if not e.has_torque or "engine_speed_rpm" not in e.channels)
+        warnings.append(f"{names}: no engine torque in Nm (EEC1 with EC1) or engine speed: the vehicle stages take "
+                        "the engine's torque from the model's engine, so the mass and the driveline rest on its "
+                        "full-load curve")
+    ratio = torque and all("drive_speed_ratio" in e.channels for e in experiments)
+    if torque and not ratio:
+        warnings.append("a log has no DriveSpeedRatio: the vehicle stages take the CVT's ratio from the model's "
+                        "strategy")
+    return VehicleModel(level, ModelOptions(engine=engine, torque_input=torque), ratio), warnings
 
 
 def vehicle_problem(
@@ -278,9 +371,8 @@ def vehicle_problem(
     params: Params,
     names: Sequence[str],
     channels: Sequence[str],
-    trajectory: SteeringTrajectory,
+    model: VehicleModel,
     *,
-    level: int | str,
     delay_s: float,
     M: int,
     n_sub: int,
@@ -295,13 +387,16 @@ def vehicle_problem(
     it moves the vehicle parameters (the CVT's ratio rate by several of its standard
     deviations per tenth of a millisecond), so its uncertainty must be part of theirs.
 
-    The steering states stay decision variables (started on ``trajectory`` by the
-    caller) rather than being driven by the fitted trajectory: inside the deadband an
-    axle holds whatever angle it stopped at, and a thousandth of a degree there bends a
-    long straight run by decimetres, which the GNSS sees far better than the axle
-    angle sensor.
+    The steering states stay decision variables (started on the steering stage's
+    trajectory by the caller) rather than being driven by the fitted trajectory: inside
+    the deadband an axle holds whatever angle it stopped at, and a thousandth of a
+    degree there bends a long straight run by decimetres, which the GNSS sees far
+    better than the axle angle sensor.  The channels that ``model`` takes as inputs are
+    not compared.
     """
     names = tuple(n for n in PARAM_NAMES if n in names)
+    channels = tuple(c for c in channels if c not in model.measured_channels)
     return ShootingProblem(
-        experiments, segments, level, ParamSpace(names, params.to_vector()), channels, M=M, n_sub=n_sub,
-        delay_s=delay_s, free_delay=free_delay, huber_k=huber_k, priors=priors, threads=threads)
+        experiments, segments, model.level, ParamSpace(names, params.to_vector()), channels, M=M, n_sub=n_sub,
+        delay_s=delay_s, free_delay=free_delay, huber_k=huber_k, priors=priors, threads=threads,
+        driven=model.driven(experiments), model_options=model.options)

@@ -36,16 +36,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Sequence
 
+import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from gtrac_id.ident.experiments import cell_mean_weights
 from gtrac_id.ident.gauss_newton import interval_gram
+from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
 
 if TYPE_CHECKING:  # pragma: no cover
     from gtrac_id.ident.shooting import ShootingProblem
 
 __all__ = ["Covariance", "Identifiability", "covariance", "correlation", "identifiability", "information",
-           "robust_information"]
+           "robust_information", "torque_input_variance"]
 
 
 @dataclass
@@ -79,6 +82,28 @@ class Covariance:
     @property
     def std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.matrix), 0.0))
+
+    def widened(self, other: "Covariance") -> "Covariance":
+        """This covariance, never smaller than ``other`` on the parameters both estimate:
+        the larger of the two in the Loewner order on their common block (as the robust
+        covariance takes the larger of the sandwich and Gauss-Newton)."""
+        common = [n for n in self.names if n in other.names and n not in self.at_bound and n not in other.at_bound]
+        if not common:
+            return self
+        i = [self.names.index(n) for n in common]
+        j = [other.names.index(n) for n in common]
+        diff = other.matrix[np.ix_(j, j)] - self.matrix[np.ix_(i, i)]
+        mu, W = np.linalg.eigh(0.5 * (diff + diff.T))
+        C = self.matrix.copy()
+        C[np.ix_(i, i)] += (W * np.maximum(mu, 0.0)) @ W.T
+        return Covariance(self.names, C, self.s2, self.dof, self.at_bound, self.delay_std_s)
+
+    def restricted(self, names: Sequence[str]) -> "Covariance":
+        """The marginal covariance of ``names`` (those of them estimated here), the
+        others taken as nuisance parameters."""
+        keep = [i for i, n in enumerate(self.names) if n in names]
+        return Covariance(tuple(self.names[i] for i in keep), self.matrix[np.ix_(keep, keep)], self.s2, self.dof,
+                          tuple(n for n in self.at_bound if n in names), self.delay_std_s)
 
 
 def information(pb: "ShootingProblem", w: np.ndarray) -> np.ndarray:
@@ -329,6 +354,88 @@ def _robust_meat(pb: "ShootingProblem", parts: _SampleParts, min_window_s: float
     return 0.5 * (M + M.T)
 
 
+def _torque_jacobians(pb: "ShootingProblem", sd) -> tuple[np.ndarray, np.ndarray]:
+    """Each interval's sensitivities to its cells' measured torque (the fourth input):
+    ``JXu`` (N, nx, M) of the end state (scaled node units) and ``JYu`` (N, Mn, n_out, M)
+    of the compared outputs, at the derivatives' point."""
+    nx, M, N = pb.nx, pb.M, pb.n_int
+    x = ca.SX.sym("x", nx)
+    U0 = ca.SX.sym("U0", pb.F.size1_in(1) - 1, M)
+    ut = ca.SX.sym("ut", 1, M)
+    D = ca.SX.sym("D", pb.F.size1_in(2), pb.F.size2_in(2))
+    b, T = pb.space.embed()
+    th = ca.SX.sym("th", len(pb.space.names))
+    p = ca.DM(b) + ca.mtimes(ca.DM(T), th) if th.numel() else ca.DM(b)
+    xe, Y = pb.F(x, ca.vertcat(U0, ut), D, p)
+    jf = ca.Function("torque_jac", [x, U0, ut, D, th], [ca.densify(ca.jacobian(xe, ut)),
+                                                          ca.densify(ca.jacobian(ca.vec(Y), ut))])
+    fm = jf.map(N, "thread", pb.threads) if pb.threads > 1 else jf.map(N)
+    S = sd.S  # node states, physical (nx, N)
+    jx, jy = fm(S, ca.DM(pb.U[:-1]), ca.DM(pb.U[-1:]), ca.DM(pb.D), sd.theta / pb.space.scale if th.numel() else [])
+    JXu = np.asarray(jx).reshape(nx, N, M, order="F").transpose(1, 0, 2) / pb.x_scale[None, :, None]
+    n_out = len(pb.channel_names)
+    JYu = np.asarray(jy).reshape(pb.steps_per_int, n_out, N, M, order="F").transpose(2, 0, 1, 3)
+    return JXu, JYu
+
+
+def torque_input_variance(pb: "ShootingProblem", w: np.ndarray) -> np.ndarray:
+    """The variance the measured torque's errors give the objective's gradient (scaled
+    parameters, delay last), for a problem whose fourth input is the bus's engine torque
+    (``ModelOptions(torque_input=True)``); zeros otherwise.
+
+    The torque read from EEC1 is no exact input: each sample carries its noise (the
+    channel's, from its second differences, or a whole bit where that is smaller), and
+    every grid cell's input is a mean of its samples' interpolant
+    (:func:`gtrac_id.ident.experiments.cell_mean_weights`).  A sample's error moves each
+    residual along the chain it feeds (the node states following the dynamics, each
+    chain's initial state re-estimated), so it moves the gradient by
+    ``b_j = sum_i a_i dr_i/dT_j``, found by one adjoint pass per chain; the variance is
+    ``sum_j sigma_j^2 b_j b_j^T``, added beside the quantisation variance ``Q``.
+    """
+    F, sd, G, gains, nd = _information_parts(pb, w)
+    nq = gains.shape[2]
+    if pb.F.size1_in(1) <= pb.experiments[0].u.shape[1]:
+        return np.zeros((nq, nq))
+    nx, N, Mn, M = pb.nx, pb.n_int, pb.steps_per_int, pb.M
+    n_out = G.shape[2]
+    seg_of_int = np.zeros(N, dtype=int)
+    for si, seg in enumerate(pb.segments):
+        seg_of_int[pb.seg_first[si]:pb.seg_first[si] + seg.n_int] = si
+    seg_of_step = np.repeat(seg_of_int, Mn)
+    Jflat = G.reshape(N * Mn, n_out, -1)
+    lam = np.zeros((N * Mn, n_out, nq))  # each step output's weight in the gradient's change
+    for c, A, _, om, gd in sd.terms:
+        J = A @ Jflat[:, c.row, :]
+        if nd:
+            J = np.hstack([J, gd[:, None]])
+        step = A.indices[A.indptr[:-1]]
+        Jt = J[:, nx:] - np.einsum("ni,nij->nj", J[:, :nx], gains[seg_of_step[step]])
+        lam[:, c.row, :] += A.T @ (Jt * om[:, None])
+    lam = lam.reshape(N, Mn, n_out, nq)
+    JXu, JYu = _torque_jacobians(pb, sd)
+    JXs = sd.JX[:, :, :nx] / pb.x_scale[None, :, None]
+    JYx = sd.JY[..., :nx]
+    Bc = np.zeros((N, M, nq))  # the gradient's change per unit of each cell's torque
+    for si, seg in enumerate(pb.segments):
+        mu = np.zeros((nx, nq))
+        for n in range(pb.seg_first[si] + seg.n_int - 1, pb.seg_first[si] - 1, -1):
+            Bc[n] = np.einsum("kom,koq->mq", JYu[n], lam[n]) + JXu[n].T @ mu
+            mu = np.einsum("koi,koq->iq", JYx[n], lam[n]) + JXs[n].T @ mu
+    Q = np.zeros((nq, nq))
+    for si, seg in enumerate(pb.segments):
+        e = pb.experiments[seg.exp]
+        ch = e.channels.get("engine_torque_pct")
+        if ch is None:
+            continue
+        cells = seg.k0 + np.arange(seg.n_int * M)
+        W = cell_mean_weights(ch.t, e.t_grid[cells] + pb.delay_s, e.step_s)
+        a = pb.seg_first[si]
+        b = (W.T @ Bc[a:a + seg.n_int].reshape(-1, nq))  # (n_samples, nq)
+        sigma_nm = ch.sigma * ENGINE_REFERENCE_TORQUE_NM / 100.0
+        Q += sigma_nm ** 2 * (b.T @ b)
+    return 0.5 * (Q + Q.T)
+
+
 def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6, robust: bool = False) -> Covariance:
     """The parameter covariance of problem ``pb`` at ``w`` (see the module docstring).
 
@@ -345,6 +452,7 @@ def covariance(pb: "ShootingProblem", w: np.ndarray, *, bound_tol: float = 1e-6,
     w = np.asarray(w, float)
     F, sd, G, gains, nd = _information_parts(pb, w)
     parts = _sample_parts(pb, sd, G, gains, nd, None, scores=robust)
+    parts.Q = parts.Q + torque_input_variance(pb, w)
     names = pb.space.names
     n_s, n_th = pb.nx * pb.n_int, len(names)
     lo, hi = pb.space.bounds_scaled()

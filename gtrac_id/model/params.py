@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from gtrac_id.errors import ParamsError
+from gtrac_id.model.powertrain import EngineMap
 
 __all__ = [
     "MODEL_NAMES",
@@ -260,6 +261,15 @@ class ParamsFile:
     transmission : str
         The file's ``transmission`` (one of :data:`TRANSMISSIONS`), ``"cvt"`` when the
         file does not say.
+    engine : EngineMap or None
+        The file's ``engine`` block (full-load curve, governor, friction: an engine
+        identified from logs, :func:`gtrac_id.ident.engine.identify_engine`), None when
+        the file has none (the built-in engine).
+    engine_identification : dict or None
+        What the engine block says of how it was identified, as read.
+    status : dict of str to str
+        Each entry's ``status`` where the file gives one (:data:`STATUSES`: what a fit
+        says its value is).
     """
 
     params: Params
@@ -270,10 +280,38 @@ class ParamsFile:
     correlation: dict[str, Any] | None = None
     fit: dict[str, Any] | None = None
     transmission: str = "cvt"
+    engine: EngineMap | None = None
+    engine_identification: dict[str, Any] | None = None
+    status: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
-_TOP_KEYS = {"schema", "model", "transmission", "parameters", "correlation", "fit"}
-_ENTRY_KEYS = {"value", "std", "unit", "fixed"}
+_TOP_KEYS = {"schema", "model", "transmission", "engine", "parameters", "correlation", "fit"}
+_ENGINE_KEYS = {"full_load_curve", "rated_speed_rpm", "idle_speed_rpm", "governor_droop", "friction_torque_nm",
+                "identification"}
+
+
+def _engine_block(block: Any, path: str | Path | None) -> tuple[EngineMap | None, dict[str, Any] | None]:
+    """The ``engine`` block as an :class:`EngineMap` (one-line ParamsError when malformed)."""
+    if block is None:
+        return None, None
+    if not isinstance(block, dict):
+        raise ParamsError("'engine' must be an object", path)
+    for key in block:
+        if key not in _ENGINE_KEYS:
+            raise ParamsError(f"engine: unknown key '{key}' (expected {', '.join(sorted(_ENGINE_KEYS))})", path)
+    curve = block.get("full_load_curve")
+    if curve is not None and not (isinstance(curve, dict) and set(curve) <= {"engine_speed_rpm", "torque_nm"}):
+        raise ParamsError("engine: 'full_load_curve' must be an object of engine_speed_rpm and torque_nm lists", path)
+    ident = block.get("identification")
+    if ident is not None and not isinstance(ident, dict):
+        raise ParamsError("engine: 'identification' must be an object", path)
+    try:
+        return EngineMap.from_dict(block), ident
+    except (TypeError, ValueError) as exc:
+        raise ParamsError(f"engine: {exc}", path) from None
+_ENTRY_KEYS = {"value", "std", "unit", "fixed", "status"}
+#: The values of a parameter entry's ``status`` (:attr:`gtrac_id.ident.FitResult.status`).
+STATUSES = ("fitted", "fixed", "held", "unused", "identified", "not converged", "not fitted")
 
 
 def read_params_document(path: Path) -> Any:
@@ -328,6 +366,7 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
     values: dict[str, float] = {}
     std: dict[str, float | None] = {n: None for n in PARAM_NAMES}
     fixed: dict[str, bool] = {n: False for n in PARAM_NAMES}
+    status: dict[str, str] = {}
     for name, entry in entries.items():
         _check_name(str(name), path)
         if not isinstance(entry, dict) or "value" not in entry:
@@ -353,9 +392,15 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
             if not isinstance(entry["fixed"], bool):
                 raise ParamsError(f"parameter '{name}': fixed must be true or false", path)
             fixed[name] = entry["fixed"]
+        if entry.get("status") is not None:
+            if entry["status"] not in STATUSES:
+                raise ParamsError(f"parameter '{name}': status {entry['status']!r} is not one of {', '.join(STATUSES)}",
+                                  path)
+            status[name] = entry["status"]
     for section in ("correlation", "fit"):
         if doc.get(section) is not None and not isinstance(doc[section], dict):
             raise ParamsError(f"'{section}' must be an object", path)
+    engine, engine_ident = _engine_block(doc.get("engine"), path)
     return ParamsFile(
         params=Params(**values).check(path),
         std=std,
@@ -365,6 +410,9 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
         correlation=doc.get("correlation"),
         fit=doc.get("fit"),
         transmission=transmission,
+        engine=engine,
+        engine_identification=engine_ident,
+        status=status,
     )
 
 
@@ -393,10 +441,15 @@ def params_document(
     correlation: Mapping[str, Any] | None = None,
     fit: Mapping[str, Any] | None = None,
     transmission: str | None = None,
+    engine: EngineMap | None = None,
+    engine_identification: Mapping[str, Any] | None = None,
+    status: Mapping[str, str] | None = None,
 ) -> dict[str, Any]:
     """The ``gtrac-id/params/1`` document of ``params`` as a plain dict (every parameter).
 
-    ``model`` and ``transmission`` (one of :data:`TRANSMISSIONS`) are written when given.
+    ``model``, ``transmission`` (one of :data:`TRANSMISSIONS`), ``engine`` (an
+    :class:`EngineMap`, with ``engine_identification`` beside it) and each entry's
+    ``status`` are written when given.
     """
     std = dict(std or {})
     fixed_map = dict(fixed or {})
@@ -409,12 +462,17 @@ def params_document(
         if transmission not in TRANSMISSIONS:
             raise ParamsError(f"unknown transmission {transmission!r} (expected {' or '.join(TRANSMISSIONS)})")
         doc["transmission"] = transmission
+    if engine is not None:
+        doc["engine"] = engine.check().to_dict()
+        if engine_identification is not None:
+            doc["engine"]["identification"] = dict(engine_identification)
     doc["parameters"] = {
         n: {
             "value": float(getattr(params, n)),
             "std": None if std.get(n) is None else float(std[n]),  # type: ignore[arg-type]
             "unit": PARAM_INFO[n].unit,
             "fixed": bool(fixed_map.get(n, False)),
+            **({"status": status[n]} if status and n in status else {}),
         }
         for n in PARAM_NAMES
     }
@@ -429,7 +487,7 @@ def save_params(path: str | Path, params: Params, **kwargs: Any) -> Path:
     """Write every parameter (value, std or null, unit, fixed) to ``path``.
 
     JSON, or YAML by a ``.yaml``/``.yml`` suffix.  Keyword arguments are those of
-    :func:`params_document` (std, fixed, model, correlation, fit, transmission).
+    :func:`params_document` (std, fixed, model, correlation, fit, transmission, engine).
     Returns the path.
     """
     path = Path(path)

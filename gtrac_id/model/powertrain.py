@@ -1,13 +1,18 @@
 """Powertrain: engine full-load curve and droop governor, power-split CVT strategy.
 
-The engine is a 4.4 l four-cylinder of 100 kW (136 hp) at 2200 rpm, the Lintrac 130's
-class.  Its nominal full-load (brake) torque curve :data:`FULL_LOAD_RPM` /
-:data:`FULL_LOAD_NM` (peak 540 Nm at 1400 rpm, 434 Nm = 100 kW at rated speed, a 24 %
-torque rise typical of tractor engines) is smoothed by a cubic fit so that it can be
-differentiated; ``engine_torque_scale`` multiplies it.
+The engine is described by an :class:`EngineMap`: its full-load (brake) torque curve as
+a table of torque against engine speed, the governor's rated and idle set speeds and
+droop, and the friction torque.  The default, :data:`DEFAULT_ENGINE`, is a 4.4 l
+four-cylinder of 100 kW (136 hp) at 2200 rpm, the Lintrac 130's class:
+:data:`FULL_LOAD_RPM` / :data:`FULL_LOAD_NM` (peak 540 Nm at 1400 rpm, 434 Nm = 100 kW
+at rated speed, a 24 % torque rise typical of tractor engines).  An engine identified
+from a tractor's logs (:func:`gtrac_id.ident.engine.identify_engine`) replaces it in the
+twin.  The table is interpolated linearly with its corners rounded over
+:data:`CURVE_CORNER_RPM` (smooth, so that it can be differentiated) and held flat beyond
+its ends; ``engine_torque_scale`` multiplies it.
 
 Governor (all-speed droop governor): the throttle (0..1) falls linearly from 1 at the
-set speed to 0 at ``(1 + DROOP)`` times it.  Engine speed strategy: idle when the speed
+set speed to 0 at ``(1 + droop)`` times it.  Engine speed strategy: idle when the speed
 command is zero, rated speed when driving.
 
 CVT: the DriveSpeedRatio ``rho`` (rear wheel over engine angular speed) tracks the
@@ -50,6 +55,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -58,8 +64,11 @@ import numpy as np
 from gtrac_id.model.smooth import smooth_abs, smooth_clamp, smooth_sat, softplus
 
 __all__ = [
+    "CURVE_CORNER_RPM",
+    "DEFAULT_ENGINE",
     "DROOP",
     "ENGINE_REFERENCE_TORQUE_NM",
+    "FRICTION_NM",
     "FULL_LOAD_NM",
     "FULL_LOAD_RPM",
     "GEAR_RATIOS",
@@ -68,6 +77,7 @@ __all__ = [
     "RATIO_MAX",
     "RATIO_MIN",
     "RPM_PER_RAD_S",
+    "EngineMap",
     "cvt_ratio_rate",
     "droop_compensated_setpoint",
     "engine_speed_setpoint",
@@ -85,7 +95,7 @@ RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 #: Nominal full-load brake torque curve of a 100 kW / 2200 rpm tractor engine.
 FULL_LOAD_RPM = np.array([800.0, 1000.0, 1200.0, 1400.0, 1600.0, 1800.0, 2000.0, 2200.0, 2400.0])
 FULL_LOAD_NM = np.array([330.0, 430.0, 505.0, 540.0, 532.0, 508.0, 472.0, 434.0, 380.0])
-#: EC1 reference engine torque (SPN 544): the nominal peak.
+#: EC1 reference engine torque (SPN 544) of the built-in engine: its nominal peak.
 ENGINE_REFERENCE_TORQUE_NM = 540.0
 IDLE_RPM = 850.0
 RATED_RPM = 2200.0
@@ -99,6 +109,85 @@ RATIO_TIME_CONSTANT_S = 0.2
 LUG_MARGIN_RPM = 100.0
 #: Engine friction and accessory torque at the crankshaft: a + b * omega (Nm, rad/s).
 FRICTION_NM = (25.0, 0.06)
+#: The full-load table's corners are rounded over about this engine speed, rpm: the curve
+#: is within 0.7 of it times the change of slope (Nm/rpm) of the table's polyline.
+CURVE_CORNER_RPM = 10.0
+
+
+@dataclass(frozen=True)
+class EngineMap:
+    """An engine as the model's powertrain sees it.
+
+    Attributes
+    ----------
+    full_load_rpm : tuple of float
+        Engine speeds of the full-load table, rpm, increasing (at least two).
+    full_load_nm : tuple of float
+        Full-load brake torque at those speeds, Nm (before ``engine_torque_scale``).
+    rated_rpm : float
+        The governor's set speed when driving, rpm.
+    idle_rpm : float
+        The governor's set speed at a zero speed command, rpm.
+    droop : float
+        Governor droop: the throttle falls from 1 at the set speed to 0 at ``(1 + droop)``
+        times it.
+    friction_nm : (float, float)
+        Friction and accessory torque ``a + b * omega`` at the crankshaft (Nm, Nm s/rad):
+        EEC1's actual percent torque is the indicated torque, this plus the brake torque.
+    """
+
+    full_load_rpm: tuple[float, ...] = tuple(float(v) for v in FULL_LOAD_RPM)
+    full_load_nm: tuple[float, ...] = tuple(float(v) for v in FULL_LOAD_NM)
+    rated_rpm: float = RATED_RPM
+    idle_rpm: float = IDLE_RPM
+    droop: float = DROOP
+    friction_nm: tuple[float, float] = FRICTION_NM
+
+    def __post_init__(self) -> None:
+        # tuples of floats, so that a map is hashable (the built model functions are cached)
+        for name in ("full_load_rpm", "full_load_nm", "friction_nm"):
+            object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        for name in ("rated_rpm", "idle_rpm", "droop"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    def check(self) -> "EngineMap":
+        """Raise ValueError unless the map is physical; return it."""
+        x, y = np.asarray(self.full_load_rpm), np.asarray(self.full_load_nm)
+        if x.size < 2 or x.size != y.size:
+            raise ValueError("the full-load table needs at least two speeds, each with a torque")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.all(np.diff(x) > 0) and x[0] > 0):
+            raise ValueError("the full-load table's speeds must be positive and increasing, its torques finite")
+        if not np.all(y > 0):
+            raise ValueError("the full-load torques must be positive")
+        if not (0 < self.idle_rpm < self.rated_rpm and 0 < self.droop < 1):
+            raise ValueError("the governor needs 0 < idle < rated speed and 0 < droop < 1")
+        if len(self.friction_nm) != 2 or not all(math.isfinite(v) and v >= 0 for v in self.friction_nm):
+            raise ValueError("the friction torque needs two coefficients a, b >= 0")
+        return self
+
+    def to_dict(self) -> dict:
+        """The map as the parameters file's ``engine`` block (plain JSON types)."""
+        return {"full_load_curve": {"engine_speed_rpm": list(self.full_load_rpm), "torque_nm": list(self.full_load_nm)},
+                "rated_speed_rpm": self.rated_rpm, "idle_speed_rpm": self.idle_rpm, "governor_droop": self.droop,
+                "friction_torque_nm": list(self.friction_nm)}
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> "EngineMap":
+        """The inverse of :meth:`to_dict`; a key left out keeps the built-in engine's value."""
+        curve = doc.get("full_load_curve") or {}
+        base = cls()
+        return cls(
+            full_load_rpm=tuple(curve.get("engine_speed_rpm", base.full_load_rpm)),
+            full_load_nm=tuple(curve.get("torque_nm", base.full_load_nm)),
+            rated_rpm=doc.get("rated_speed_rpm", base.rated_rpm),
+            idle_rpm=doc.get("idle_speed_rpm", base.idle_rpm),
+            droop=doc.get("governor_droop", base.droop),
+            friction_nm=tuple(doc.get("friction_torque_nm", base.friction_nm)),
+        ).check()
+
+
+#: The built-in engine.
+DEFAULT_ENGINE = EngineMap()
 
 #: Overall ratios (rear wheel over engine angular speed) of the stepped alternative: a
 #: 16-speed powershift box (4 ranges x 4 powershift steps, the layout of 130-140 hp
@@ -109,36 +198,36 @@ FRICTION_NM = (25.0, 0.06)
 GEAR_RATIOS: tuple[float, ...] = tuple(
     float(f"{(2.0 / 3.6) / (RATED_RPM / RPM_PER_RAD_S * 0.74) * 20.0 ** (k / 15.0):.4g}") for k in range(16))
 
-_X0, _XS = 1600.0, 800.0
-_COEF = np.polyfit((FULL_LOAD_RPM - _X0) / _XS, FULL_LOAD_NM, 3)
 
+def full_load_torque_nm(omega_rad_s: Any, engine: EngineMap = DEFAULT_ENGINE) -> Any:
+    """Full-load brake torque, Nm, at engine speed ``omega_rad_s`` (rad/s).
 
-def full_load_torque_nm(omega_rad_s: Any) -> Any:
-    """Nominal full-load brake torque, Nm, at engine speed ``omega_rad_s`` (rad/s).
-
-    A cubic fit of :data:`FULL_LOAD_NM`, evaluated with the speed clamped (smoothly) to
-    the table's range.
+    The table of ``engine`` interpolated linearly, its corners rounded over
+    :data:`CURVE_CORNER_RPM` (a sum of softplus kinks), flat beyond its ends.
     """
-    rpm = smooth_clamp(omega_rad_s * RPM_PER_RAD_S, FULL_LOAD_RPM[0], FULL_LOAD_RPM[-1], 20.0)
-    x = (rpm - _X0) / _XS
-    c3, c2, c1, c0 = (float(c) for c in _COEF)
-    return ((c3 * x + c2) * x + c1) * x + c0
+    x, y = engine.full_load_rpm, engine.full_load_nm
+    rpm = smooth_clamp(omega_rad_s * RPM_PER_RAD_S, x[0], x[-1], CURVE_CORNER_RPM)
+    slopes = [(y[i + 1] - y[i]) / (x[i + 1] - x[i]) for i in range(len(x) - 1)]
+    torque = y[0] + slopes[0] * (rpm - x[0])
+    for i in range(1, len(slopes)):
+        torque = torque + (slopes[i] - slopes[i - 1]) * softplus(rpm - x[i], CURVE_CORNER_RPM)
+    return torque
 
 
-def friction_torque_nm(omega_rad_s: Any) -> Any:
+def friction_torque_nm(omega_rad_s: Any, engine: EngineMap = DEFAULT_ENGINE) -> Any:
     """Engine friction and accessory torque, Nm (positive, a drag)."""
-    return FRICTION_NM[0] + FRICTION_NM[1] * omega_rad_s
+    return engine.friction_nm[0] + engine.friction_nm[1] * omega_rad_s
 
 
-def engine_speed_setpoint(speed_cmd_mps: Any) -> Any:
+def engine_speed_setpoint(speed_cmd_mps: Any, engine: EngineMap = DEFAULT_ENGINE) -> Any:
     """Governor set speed, rad/s: idle at a zero speed command, rated speed above ~0.3 m/s."""
     k = smooth_sat(smooth_abs(speed_cmd_mps, 1e-3) / 0.3, 1.0)
-    return (IDLE_RPM + (RATED_RPM - IDLE_RPM) * k) / RPM_PER_RAD_S
+    return (engine.idle_rpm + (engine.rated_rpm - engine.idle_rpm) * k) / RPM_PER_RAD_S
 
 
-def governor_throttle(omega_rad_s: Any, omega_set_rad_s: Any) -> Any:
-    """Droop-governor throttle, 0..1: 1 at or below the set speed, 0 at (1 + DROOP) times it."""
-    z = (omega_set_rad_s * (1 + DROOP) - omega_rad_s) / (omega_set_rad_s * DROOP)
+def governor_throttle(omega_rad_s: Any, omega_set_rad_s: Any, engine: EngineMap = DEFAULT_ENGINE) -> Any:
+    """Droop-governor throttle, 0..1: 1 at or below the set speed, 0 at (1 + droop) times it."""
+    z = (omega_set_rad_s * (1 + engine.droop) - omega_rad_s) / (omega_set_rad_s * engine.droop)
     return smooth_clamp(z, 0.0, 1.0, 0.01)
 
 
@@ -188,11 +277,11 @@ def _engaged_ratio(rho: Any, ratios: tuple[float, ...]) -> Any:
 
 
 def stepped_engine_speed_setpoint(speed_cmd_mps: Any, rho: Any, rolling_radius_m: Any,
-                                  ratios: tuple[float, ...] = GEAR_RATIOS) -> Any:
+                                  ratios: tuple[float, ...] = GEAR_RATIOS, engine: EngineMap = DEFAULT_ENGINE) -> Any:
     """Governor set speed with the stepped box, rad/s: idle at a zero speed command, else
     the speed that gives the command in the engaged gear, between idle and rated."""
     k = smooth_sat(smooth_abs(speed_cmd_mps, 1e-3) / 0.3, 1.0)
-    idle, rated = IDLE_RPM / RPM_PER_RAD_S, RATED_RPM / RPM_PER_RAD_S
+    idle, rated = engine.idle_rpm / RPM_PER_RAD_S, engine.rated_rpm / RPM_PER_RAD_S
     w_gear = smooth_abs(speed_cmd_mps, 1e-3) / (_engaged_ratio(rho, ratios) * rolling_radius_m)
     w_drive = smooth_clamp(w_gear, idle, rated, 1.0)
     return idle + (w_drive - idle) * k
@@ -258,16 +347,17 @@ def stepped_ratio_rate(
     return smooth_sat((target - rho) / shift_time_constant_s, limit)
 
 
-def droop_compensated_setpoint(omega_target_rad_s: Any, load_torque_nm: Any, torque_scale: Any) -> Any:
+def droop_compensated_setpoint(omega_target_rad_s: Any, load_torque_nm: Any, torque_scale: Any,
+                               engine: EngineMap = DEFAULT_ENGINE) -> Any:
     """The stepped box's speed control: the governor set speed, rad/s, whose droop line
     passes through ``omega_target_rad_s`` at the throttle the load needs.
 
-    A droop governor settles ``DROOP * (1 - throttle)`` above its set speed, which in a
+    A droop governor settles ``droop * (1 - throttle)`` above its set speed, which in a
     fixed gear is the same error in ground speed (up to 8 % at light load).  A tractor's
     cruise control in a fixed gear trims the engine speed demand until the speed is
     right; its steady state is this set speed: with the throttle that holds the load
     ``thr* = (T_load + T_friction) / (T_full_load * scale + T_friction)`` (clamped
-    smoothly to 0..1, at the target speed), ``omega_set = omega_target / (1 + DROOP (1 -
+    smoothly to 0..1, at the target speed), ``omega_set = omega_target / (1 + droop (1 -
     thr*))`` puts the governor's steady state at ``omega_target`` whatever the load.  The
     load enters as a feed-forward, so there is no integrator state; at full load the set
     speed is ``omega_target`` as without it (full-throttle behaviour is unchanged).
@@ -277,10 +367,11 @@ def droop_compensated_setpoint(omega_target_rad_s: Any, load_torque_nm: Any, tor
     omega_target_rad_s : the engine speed that gives the commanded speed in the gear, rad/s.
     load_torque_nm : the driveline's torque at the crankshaft, Nm (positive when driving).
     torque_scale : ``engine_torque_scale``.
+    engine : the engine map.
     """
-    t_fr = friction_torque_nm(omega_target_rad_s)
-    need = (load_torque_nm + t_fr) / (full_load_torque_nm(omega_target_rad_s) * torque_scale + t_fr)
-    return omega_target_rad_s / (1.0 + DROOP * (1.0 - smooth_clamp(need, 0.0, 1.0, 0.01)))
+    t_fr = friction_torque_nm(omega_target_rad_s, engine)
+    need = (load_torque_nm + t_fr) / (full_load_torque_nm(omega_target_rad_s, engine) * torque_scale + t_fr)
+    return omega_target_rad_s / (1.0 + engine.droop * (1.0 - smooth_clamp(need, 0.0, 1.0, 0.01)))
 
 
 def gear_of_ratio(rho: Any, ratios: tuple[float, ...] = GEAR_RATIOS) -> np.ndarray:

@@ -158,10 +158,11 @@ def initial_state(
     y_m: float = 0.0,
     yaw_deg: float = 0.0,
     engine_speed_rpm: float | None = None,
+    engine: pt.EngineMap = pt.DEFAULT_ENGINE,
 ) -> np.ndarray:
     """A state vector, shape (n_x,): at rest with the engine at idle, or rolling straight.
 
-    With ``speed_mps`` not zero the engine runs at rated speed (or at ``engine_speed_rpm``
+    With ``speed_mps`` not zero the engine runs at ``engine``'s rated speed (or at ``engine_speed_rpm``
     when given and finite, e.g. the first EEC1 sample of a replayed log) and the CVT
     ratio gives that speed (levels 2, 3: ``vx = speed_mps``, ``vy = r = 0``; level 3:
     bristles undeflected); the axles stand at ``front_deg`` / ``rear_deg``.
@@ -169,7 +170,7 @@ def initial_state(
     params = params or Params()
     lv = level_of(level)
     names = state_names(lv)
-    rpm = pt.IDLE_RPM if speed_mps == 0.0 else pt.RATED_RPM
+    rpm = engine.idle_rpm if speed_mps == 0.0 else engine.rated_rpm
     if engine_speed_rpm is not None and np.isfinite(engine_speed_rpm) and engine_speed_rpm > 0.0:
         rpm = float(engine_speed_rpm)
     we = rpm / pt.RPM_PER_RAD_S
@@ -252,7 +253,7 @@ def simulate(
         raise UsageError("command times must be finite and increasing")
     if not dt > 0:
         raise UsageError(f"step {dt} must be > 0")
-    x0 = initial_state(lv, params) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+    x0 = initial_state(lv, params, engine=options.engine) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
     n_steps = int(np.floor((t[-1] - t[0]) / dt + 1e-9))
     grid = t[0] + dt * np.arange(n_steps + 1)
     idx = np.clip(np.searchsorted(t, grid + 1e-9 * dt, side="right") - 1, 0, t.size - 1)

@@ -8,8 +8,9 @@ Levels (design.md, 'The built-in model'):
 2. ``dynamic-linear``: single track with body velocities ``vx, vy`` at the CoG, yaw
    rate, linear lateral tyres per axle (low-speed-safe slip, :mod:`gtrac_id.model.tyre`),
    a longitudinal slip coupling of the driven wheels through an ideal inter-axle
-   differential (``front_drive_torque_share``), rolling resistance and a friction circle
-   per axle (static axle loads).
+   differential (``front_drive_torque_share``) whose slip stiffness is the axles'
+   cornering stiffnesses together (an isotropic tyre, as at level 3), rolling resistance
+   and a friction circle per axle (static axle loads).
 3. ``dynamic-lugre``: level 2 with a lumped LuGre tyre per axle (lateral and
    longitudinal bristle states), a quasi-static longitudinal load transfer, the same
    inter-axle split (each axle with its own slip, as an ideal differential shares them)
@@ -73,6 +74,7 @@ __all__ = [
     "DEFAULT_OPTIONS",
     "INPUT_NAMES",
     "OUTPUT_NAMES",
+    "TORQUE_INPUT_NAME",
     "STATE_NAMES",
     "G",
     "ModelOptions",
@@ -86,6 +88,8 @@ G = 9.81
 DEG = math.pi / 180.0
 
 INPUT_NAMES: tuple[str, ...] = ("front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg", "speed_cmd_mps")
+#: The fourth input of ``ModelOptions(torque_input=True)``: the engine's indicated torque, Nm.
+TORQUE_INPUT_NAME = "engine_torque_nm"
 
 OUTPUT_NAMES: tuple[str, ...] = (
     "front_axle_angle_deg",
@@ -129,9 +133,6 @@ class ModelOptions:
     ----------
     low_speed_mps : float
         ``v_eps`` of the slip denominators (m/s): below it tyres act as dampers.
-    slip_stiffness_per_load : float
-        Level 2: longitudinal slip stiffness of the driven wheels per unit slip, in
-        units of the vehicle weight (agricultural tyres on firm soil: about 5-10).
     sign_speed_mps : float
         Width of the smooth sign of rolling resistance, m/s.
     cog_height_m : float
@@ -154,10 +155,18 @@ class ModelOptions:
         Stepped box: relative ratio-rate limit, 1/s (at most this times the ratio per
         second: a 22 % step in about 0.1 s at 2/s, plus the first-order tail);
         ``cvt_ratio_rate_per_s`` is not used by the stepped box.
+    engine : EngineMap
+        The engine: full-load curve, governor, friction
+        (:class:`gtrac_id.model.powertrain.EngineMap`; default the built-in engine).
+    torque_input : bool
+        The engine's indicated torque is a fourth input, Nm (:data:`TORQUE_INPUT_NAME`:
+        EEC1's actual percent torque times EC1's reference torque, as the bus measures
+        it) in place of the governor and the full-load curve: what the fit's vehicle
+        stages use, so that an engine unlike the model's cannot pull the vehicle's
+        parameters.  The engine speed still follows from the torque balance.
     """
 
     low_speed_mps: float = 0.3
-    slip_stiffness_per_load: float = 8.0
     sign_speed_mps: float = 0.05
     cog_height_m: float = 1.0
     transmission: str = "cvt"
@@ -166,6 +175,8 @@ class ModelOptions:
     downshift_rpm: float = 1500.0
     shift_time_constant_s: float = 0.05
     shift_rate_per_s: float = 2.0
+    engine: pt.EngineMap = pt.DEFAULT_ENGINE
+    torque_input: bool = False
 
     def __post_init__(self) -> None:
         # a tuple, so that the options stay hashable (the built functions are cached)
@@ -208,20 +219,25 @@ def _steering(P: dict[str, Any], df: Any, dr: Any, u: Any) -> tuple[Any, Any]:
     return ddf, ddr
 
 
-def _engine(P: dict[str, Any], we: Any, rho: Any, vcmd: Any,
+def _engine(P: dict[str, Any], we: Any, rho: Any, u: Any,
             options: ModelOptions = DEFAULT_OPTIONS, load_nm: Any = None) -> dict[str, Any]:
-    """The engine and transmission terms; ``load_nm``: the driveline's torque at the
-    crankshaft, Nm, for the stepped box's speed control (the CVT does not use it)."""
+    """The engine and transmission terms; ``u`` the input vector; ``load_nm``: the
+    driveline's torque at the crankshaft, Nm, for the stepped box's speed control (the
+    CVT does not use it)."""
+    vcmd, engine = u[2], options.engine
     if options.transmission == "stepped":
         ratios = tuple(float(r) for r in options.gear_ratios)
-        w_set = pt.stepped_engine_speed_setpoint(vcmd, rho, P["rolling_radius_m"], ratios)
+        w_set = pt.stepped_engine_speed_setpoint(vcmd, rho, P["rolling_radius_m"], ratios, engine)
         if load_nm is not None:
-            w_set = pt.droop_compensated_setpoint(w_set, load_nm, P["engine_torque_scale"])
+            w_set = pt.droop_compensated_setpoint(w_set, load_nm, P["engine_torque_scale"], engine)
     else:
-        w_set = pt.engine_speed_setpoint(vcmd)
-    thr = pt.governor_throttle(we, w_set)
-    t_fr = pt.friction_torque_nm(we)
-    t_ind = thr * (pt.full_load_torque_nm(we) * P["engine_torque_scale"] + t_fr)
+        w_set = pt.engine_speed_setpoint(vcmd, engine)
+    t_fr = pt.friction_torque_nm(we, engine)
+    if options.torque_input:
+        t_ind = u[3]
+    else:
+        thr = pt.governor_throttle(we, w_set, engine)
+        t_ind = thr * (pt.full_load_torque_nm(we, engine) * P["engine_torque_scale"] + t_fr)
     if options.transmission == "stepped":
         drho = pt.stepped_ratio_rate(rho, we, vcmd, P["rolling_radius_m"], ratios, options.upshift_rpm,
                                      options.downshift_rpm, options.shift_time_constant_s,
@@ -277,7 +293,7 @@ def kinematic(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIONS) 
     v = rho * we * R  # rear-axle centre speed, along the rear wheels
     f_roll = P["rolling_resistance_coeff"] * m * G * ca.tanh(v / options.sign_speed_mps)
     # (the steady load, for the stepped box's speed control)
-    e = _engine(P, we, rho, u[2], options, load_nm=rho * R * f_roll / eta)
+    e = _engine(P, we, rho, u, options, load_nm=rho * R * f_roll / eta)
     # Rigid CVT and no slip: J_e*dwe = T_e - rho/eta * (wheel torque), with the wheel
     # torque m R^2 d(rho*we)/dt + R F_roll; solved for dwe.
     dwe = (e["t_e"] - rho / eta * (m * R * R * e["drho"] * we + R * f_roll)) / (
@@ -331,7 +347,7 @@ def _build_forces(lv: int, options: ModelOptions) -> ca.Function:
     if lv not in (2, 3):
         raise UsageError(f"model level {lv} has no tyre forces (levels 2 and 3 have)")
     xs = ca.SX.sym("x", len(state_names(lv)))
-    u = ca.SX.sym("u", len(INPUT_NAMES))
+    u = ca.SX.sym("u", len(INPUT_NAMES) + options.torque_input)
     p = ca.SX.sym("p", len(PARAM_NAMES))
     forces: dict[str, Any] = {}
     {2: dynamic_linear, 3: dynamic_lugre}[lv](xs, u, p, options, forces)
@@ -392,7 +408,9 @@ def dynamic_linear(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTI
     lr = L - lf
     ddf, ddr = _steering(P, df, dr, u)
     veps = options.low_speed_mps
-    c_x = options.slip_stiffness_per_load * m * G
+    # the tyres' longitudinal slip stiffness is their cornering stiffness (an isotropic
+    # tyre, as level 3's LuGre bristles are: both levels agree at small slip)
+    c_x = P["cornering_stiffness_front_n_per_rad"] + P["cornering_stiffness_rear_n_per_rad"]
     w_speed = rho * we * R  # circumferential speed of the driven wheels (lead ratio 1)
     share = P["front_drive_torque_share"]
     fz = {"f": m * G * lr / L, "r": m * G * lf / L}
@@ -416,7 +434,7 @@ def dynamic_linear(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTI
         fx_b[k], fy_b[k] = to_body(scale * fx_w, scale * fy_w, d)
         _record(forces, k, scale * drive, scale * fx_w, scale * fy_w, fz[k], slip_v)
     # (the tyres do not depend on the engine terms: the drive's torque feeds them forward)
-    e = _engine(P, we, rho, u[2], options, load_nm=rho * R * f_drive / P["driveline_efficiency"])
+    e = _engine(P, we, rho, u, options, load_nm=rho * R * f_drive / P["driveline_efficiency"])
     return _single_track(P, xs, fx_b, fy_b, f_drive, ddf, ddr, e, wheel, slip_v)
 
 
@@ -527,7 +545,7 @@ def dynamic_lugre(xs: Any, u: Any, p: Any, options: ModelOptions = DEFAULT_OPTIO
         f_drive = f_drive + scale * fx_t
         fx_b[k], fy_b[k] = to_body(scale * (fx_t - roll), scale * fy_t, axles[k][2])
         _record(forces, k, scale * fx_t, scale * (fx_t - roll), scale * fy_t, fz[k], slip[k])
-    e = _engine(P, we, rho, u[2], options, load_nm=rho * R * f_drive / P["driveline_efficiency"])
+    e = _engine(P, we, rho, u, options, load_nm=rho * R * f_drive / P["driveline_efficiency"])
     return _single_track(P, xs, fx_b, fy_b, f_drive, ddf, ddr, e, wheel, slip,
                          (dz["f"][0], dz["f"][1], dz["r"][0], dz["r"][1]))
 
@@ -562,9 +580,13 @@ def _build(lv: int, options: ModelOptions) -> ca.Function:
         step = max([b / a for a, b in itertools.pairwise(ratios)], default=1.0)
         if not options.upshift_rpm / options.downshift_rpm > step:
             raise UsageError(f"upshift_rpm / downshift_rpm must exceed the largest gear step {step:.3f}")
+    try:
+        options.engine.check()
+    except ValueError as exc:
+        raise UsageError(f"engine map: {exc}") from None
     names = state_names(lv)
     xs = ca.SX.sym("x", len(names))
-    u = ca.SX.sym("u", len(INPUT_NAMES))
+    u = ca.SX.sym("u", len(INPUT_NAMES) + options.torque_input)
     p = ca.SX.sym("p", len(PARAM_NAMES))
     rhs = {1: kinematic, 2: dynamic_linear, 3: dynamic_lugre}[lv]
     xdot, yout = rhs(xs, u, p, options)

@@ -168,7 +168,8 @@ def _simulate_twin(item: tuple[str, int, ManifestEntry | None], *, pf: Any, work
     out = Path(workdir) / f"{index:03d}_{Path(real_path).name.split('.')[0]}.twin.blf"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        write_replay_log(out, real_path, pf.params, model=pf.model or "dynamic-linear", transmission=pf.transmission)
+        write_replay_log(out, real_path, pf.params, model=pf.model or "dynamic-linear", transmission=pf.transmission,
+                         engine=pf.engine)
         twin_entry = (dataclasses.replace(base, log=out, kind="twin") if base is not None
                       else ManifestEntry(log=out, kind="twin"))
         if man is not None:

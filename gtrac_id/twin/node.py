@@ -149,6 +149,8 @@ class TwinNode:
     database : Database, optional
     stop_decel_mps2 : float
         Deceleration of the controlled stop after the watchdog, m/s^2.
+    engine : EngineMap, optional
+        The engine (default the built-in one; a parameters file's identified engine).
     """
 
     def __init__(
@@ -165,10 +167,11 @@ class TwinNode:
         names: Mapping[int, int] | None = None,
         database: Database | None = None,
         stop_decel_mps2: float = 1.5,
+        engine=None,
     ) -> None:
-        from gtrac_id.model import ModelOptions, Params, initial_state, model_function, rk4_step, state_names
+        from gtrac_id.model import Params, initial_state, model_function, rk4_step, state_names
         from gtrac_id.model.vehicle import OUTPUT_NAMES, level_of
-        from gtrac_id.simulation import DEFAULT_ORIGIN
+        from gtrac_id.simulation import DEFAULT_ORIGIN, model_options
 
         if not dt_s > 0:
             raise ValueError(f"model step {dt_s} must be > 0")
@@ -180,11 +183,11 @@ class TwinNode:
         self.origin = DEFAULT_ORIGIN if origin is None else origin
         self.start_epoch_s = float(start_epoch_s)
         self.db = database or load_database()
-        options = ModelOptions(transmission=transmission)
+        options = model_options(transmission, engine)
         # the same RK4 step the simulator integrates, evaluated through CasADi's buffers
         self._step_fn = rk4_step(self.level, self.dt_s, options)
         self._out_fn = model_function(self.level, options)
-        x0 = initial_state(self.level, self.params)
+        x0 = initial_state(self.level, self.params, engine=options.engine)
         self._nx, self._ny = x0.size, len(OUTPUT_NAMES)
         self._x = np.array(x0, dtype=float)
         self._u = np.zeros(3)

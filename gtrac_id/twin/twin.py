@@ -51,6 +51,7 @@ import can
 import numpy as np
 
 from gtrac_id.errors import ParamsError
+from gtrac_id.model.params import ParamsFile, load_params
 from gtrac_id.twin.bus import BusClock, BusWorker, one_line
 from gtrac_id.twin.claims import Frame
 from gtrac_id.twin.node import MAX_LEAD_S, TwinNode
@@ -126,6 +127,8 @@ class Twin(BusWorker):
         priority (1..99; Linux, with root or CAP_SYS_NICE), as ``chrt -f`` does for a
         whole process: other processes then cannot delay its deadlines.  Not permitted,
         the loop ends at once and :meth:`stop` raises a one-line UsageError.
+    engine : EngineMap, optional
+        The engine (default: the parameters file's identified one, else the built-in).
     """
 
     thread_name = "gtrac-id twin"
@@ -133,7 +136,7 @@ class Twin(BusWorker):
     def __init__(self, bus: can.BusABC, params=None, *, model: str | None = None, transmission: str | None = None,
                  rate_hz: float = 1000.0, seed: int | None = None, noise=False, origin=None,
                  stop_decel_mps2: float = 1.5, send_timeout_s: float = 0.005, lead_s: float = DEFAULT_LEAD_S,
-                 spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None) -> None:
+                 spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None, engine=None) -> None:
         super().__init__(bus)
         from gtrac_id.can.encode_channels import ChannelNoise
         from gtrac_id.errors import UsageError
@@ -146,11 +149,16 @@ class Twin(BusWorker):
             raise UsageError(f"spin {spin_s} s: must be within 0..{_MAX_SPIN_S} s")
         if realtime_priority is not None and not 1 <= int(realtime_priority) <= 99:
             raise UsageError(f"real-time priority {realtime_priority}: must be within 1..99")
+        if isinstance(params, (str, os.PathLike)):
+            params = load_params(Path(params))
+        if engine is None and isinstance(params, ParamsFile):
+            engine = params.engine  # an engine identified from logs, if the file has one
         p, model, transmission = resolve_params(params, model, transmission)
         if noise is True:
             noise = ChannelNoise()
         self.node = TwinNode(p, model=model, transmission=transmission, dt_s=1.0 / float(rate_hz),
-                             noise=noise or None, seed=seed, origin=origin, stop_decel_mps2=stop_decel_mps2)
+                             noise=noise or None, seed=seed, origin=origin, stop_decel_mps2=stop_decel_mps2,
+                             engine=engine)
         self.model = model
         self.send_timeout_s = float(send_timeout_s)
         self.lead_s = float(lead_s)
