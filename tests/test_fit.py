@@ -358,6 +358,46 @@ def test_log_without_commands_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "p.json").exists()
 
 
+def test_a_log_too_short_or_standing_still_is_one_line_naming_it(tmp_path, capsys):
+    """Checked before fitting: a log of a second of commands is too short (the line says
+    how long is needed); a tractor that never moves cannot give the vehicle."""
+    from gtrac_id.model.scenarios import Scenario, Setpoints, hold
+    from gtrac_id.simulation import write_scenario_log
+
+    short = tmp_path / "short.log"
+    write_scenario_log(short, Scenario("s", "", "other", Setpoints(), 1.0, (hold(S, 0, 1, 1.0),)), TRUE)
+    assert main(["fit", str(short), "-o", str(tmp_path / "p.json")]) == 2
+    line = _one_line_error(capsys)
+    assert "short.log" in line and "too short to fit" in line and "at least 2 s" in line
+    still = tmp_path / "still.log"
+    write_scenario_log(still, Scenario("t", "", "other", Setpoints(), 20.0,
+                                       (hold(S, 0, 20, 0.0), ramp(F, 2, 3, 10.0))), TRUE)
+    assert main(["fit", str(still), "-o", str(tmp_path / "p.json")]) == 2
+    line = _one_line_error(capsys)
+    assert "moves faster than 0.8 m/s" in line and "--stages steering" in line
+    assert not (tmp_path / "p.json").exists()
+    # the steering alone it can give, and says why the vehicle is not in it
+    assert main(["fit", str(still), "-o", str(tmp_path / "p.json"), "--stages", "steering", "-q"]) == 0
+    assert "never moves faster than 0.8 m/s" in capsys.readouterr().err
+
+
+def test_without_gnss_and_ec1_the_lever_arm_and_the_mass_are_held_not_guessed():
+    """No GNSS: the antenna offsets cannot be seen and are held, never given a confident
+    std; no EC1: the engine torque is not known in Nm, so the mass is held."""
+    from gtrac_id.ident import FitOptions, fit
+
+    exp = direct_experiment(TRUE, seed=11)
+    for name in ("x_m", "y_m", "course_deg", "sog_mps", "engine_torque_pct"):
+        del exp.channels[name]
+    # (decided before any vehicle stage: the steering stage alone shows it)
+    r = fit([exp], FitOptions(fixed={k: v for k, v in FIXES.items() if k != "antenna_x_m"}, progress=False,
+                              stages=("steering",)))
+    for name in ("antenna_x_m", "antenna_y_m", "mass_kg"):
+        assert r.status[name] == "held" and r.std[name] is None, (name, r.status[name], r.std[name])
+    assert any("no log has GNSS" in w and "antenna_x_m" in w for w in r.warnings), r.warnings
+    assert any("torque in Nm" in w and "mass_kg" in w for w in r.warnings), r.warnings
+
+
 @pytest.mark.parametrize("args, expect", [
     (["--fix", "mass=5000"], "unknown parameter 'mass'"),
     (["--fix", "mass_kg=abc"], "not a number"),

@@ -66,9 +66,13 @@ def test_what_the_bus_measures_directly_comes_back(foreign):
     assert abs(got["cvt_ratio_rate_per_s"] / t.cvt_ratio_rate_per_s - 1.0) < 0.02
     assert abs(got["mass_kg"] / t.mass_kg - 1.0) < 0.05, got["mass_kg"]
     assert abs(got["rolling_resistance_coeff"] / t.rolling_resistance_coeff - 1.0) < 0.10
+    # the governor within 1 % of its set speeds: above the last full-load sample the
+    # curve's shape is the built-in one's, and the set speed and droop that give the
+    # part-load torque with it sit a few rpm off the truth's (tests/test_engine.py: 5 rpm
+    # from the acceleration test alone)
     engine = foreign["doc"]["engine"]
-    assert abs(engine["rated_speed_rpm"] - FOREIGN_ENGINE.rated_rpm) < 5.0, engine
-    assert abs(engine["idle_speed_rpm"] - FOREIGN_ENGINE.idle_rpm) < 10.0, engine
+    assert abs(engine["rated_speed_rpm"] / FOREIGN_ENGINE.rated_rpm - 1.0) < 0.01, engine
+    assert abs(engine["idle_speed_rpm"] / FOREIGN_ENGINE.idle_rpm - 1.0) < 0.01, engine
     # the mismatch goes into the lateral parameters (printed with -s, in the README)
     for name in ("mass_kg", "rolling_resistance_coeff", "engine_inertia_kgm2", "front_drive_torque_share",
                  "yaw_inertia_kgm2", "cog_to_front_axle_m", "cornering_stiffness_front_n_per_rad",

@@ -122,5 +122,8 @@ def run(args: argparse.Namespace) -> int:
             for log, v in result.validation.items():
                 print(f"  {log}: " + ", ".join(f"{k} {x:.3g}" for k, x in v["rmse"].items()))
     sv = result.solver
-    print(f"{args.output}: {len(result.logs)} logs, {sv['iterations']} iterations, {sv['seconds']:.1f} s", file=sys.stderr)
+    state = "" if result.converged else "; a solve did not converge: its values are not in the file as fitted (see " \
+        "each parameter's status and the warnings)"
+    print(f"{args.output}: {len(result.logs)} logs, {sv['iterations']} iterations, {sv['seconds']:.1f} s{state}",
+          file=sys.stderr)
     return 0
