@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from gtrac_id.analysis.comparison import alignment_text
 from gtrac_id.report.collect import Collection, LogRecord, Pair
 from gtrac_id.report.document import FigureBlock, Heading, Para, Section, Table
 from gtrac_id.report.figures import (
@@ -214,10 +215,10 @@ def _log_line(p: Pair) -> str:
         return text + " Twin: simulated for this report from the params file, replaying the real log's commands."
     c = p.comparison or {}
     text += f" Twin: {display_path(p.twin.path)}."
-    off = c.get("time_offset_s")
-    if off is not None:
-        text += (f" Real time = twin time {'-' if off < 0 else '+'} {fmt_number(abs(off), 3)} s"
-                 f" (aligned by {c['alignment']}).")
+    if c.get("time_offset_s") is not None:
+        # the clocks may be epoch seconds against seconds from zero: the words of compare
+        words = alignment_text(c)
+        text += f" {words[0].upper()}{words[1:]}."
     return text
 
 
