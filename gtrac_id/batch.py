@@ -42,7 +42,8 @@ def _at(base: str | None, path: Any) -> Any:
 
 
 def decode_log(item: tuple[str | Path, Path | None], *, rate_hz: float | None = None, options: Any = None,
-               compression: str = "lz4", cache: Any = None, base: str | None = None) -> dict:
+               compression: str = "lz4", cache: Any = None, base: str | None = None,
+               kind: str | None = None) -> dict:
     """Decode one log as ``gtrac-id decode`` does: to parquet, CSV or MCAP, or the summary only.
 
     Parameters
@@ -59,18 +60,22 @@ def decode_log(item: tuple[str | Path, Path | None], *, rate_hz: float | None = 
         Take the decoded table and summary from it (MCAP needs the raw frames: decoded).
     base : str, optional
         The folder relative paths are relative to (the command's working folder).
+    kind : {'.parquet', '.csv', '.mcap'}, optional
+        The format of an output without a suffix (a device such as ``/dev/null``).
 
     Returns
     -------
     dict
         The decode summary; its ``log`` is the log as given.
     """
-    summary = _decode_log(Path(_at(base, item[0])), _at(base, item[1]), rate_hz, options, compression, cache)
+    summary = _decode_log(Path(_at(base, item[0])), _at(base, item[1]), rate_hz, options, compression, cache,
+                          kind)
     summary["log"] = str(Path(item[0]))
     return summary
 
 
-def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compression: str, cache: Any) -> dict:
+def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compression: str, cache: Any,
+                kind: str | None = None) -> dict:
     from gtrac_id.decoding import ChannelStream, DecodeOptions, decode_to_file
 
     options = options or DecodeOptions()
@@ -83,7 +88,7 @@ def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compre
             pass
         return stream.summary
     out = Path(out)
-    if out.suffix.lower() == ".mcap":
+    if (out.suffix.lower() or kind) == ".mcap":
         from gtrac_id.errors import UsageError
         from gtrac_id.mcap_export import decode_to_mcap
 
@@ -92,8 +97,9 @@ def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compre
         return decode_to_mcap(log, out, options=options, database=database)
     if cache is not None:
         return cache.decode_to_file(log, out, rate_hz=rate_hz, options=options, database=database,
-                                    compression=compression)
-    return decode_to_file(log, out, rate_hz=rate_hz, options=options, database=database, compression=compression)
+                                    compression=compression, kind=kind)
+    return decode_to_file(log, out, rate_hz=rate_hz, options=options, database=database, compression=compression,
+                          kind=kind)
 
 
 def metrics_entry(log: str, *, manifest: Any = None, params: Any = None, track_m: Any = None,

@@ -39,7 +39,6 @@ import hashlib
 import json
 import os
 import shutil
-import uuid
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -136,12 +135,9 @@ def _options_doc(options: Any) -> dict:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    from gtrac_id.outputs import replace_atomically
+
+    replace_atomically(path, data)
 
 
 class DecodeCache:
@@ -210,7 +206,9 @@ class DecodeCache:
         return path
 
     def _prepare(self, folder: Path) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
+        from gtrac_id.outputs import make_folder
+
+        make_folder(folder)  # a --cache that names a file: 'DIR: Not a directory
         tag = self.root / "CACHEDIR.TAG"
         if not tag.exists():
             try:
@@ -264,12 +262,8 @@ class DecodeCache:
             return table, summary
         self.misses += 1
         self._prepare(table.parent)
-        tmp = table.with_name(f".{key}.{uuid.uuid4().hex}.parquet")
-        try:
-            summary = decode_to_file(path, tmp, options=options, database=database, compression=CACHE_COMPRESSION)
-            os.replace(tmp, table)
-        finally:
-            tmp.unlink(missing_ok=True)
+        # written whole under a temporary name, then renamed (gtrac_id.outputs)
+        summary = decode_to_file(path, table, options=options, database=database, compression=CACHE_COMPRESSION)
         self._write_summary(meta, summary)
         return table, summary
 
@@ -293,7 +287,8 @@ class DecodeCache:
         return stream.summary
 
     def decode_to_file(self, path: str | Path, out: str | Path, *, rate_hz: float | None = None,
-                       options: Any = None, database: Any = None, compression: str = "lz4") -> dict:
+                       options: Any = None, database: Any = None, compression: str = "lz4",
+                       kind: str | None = None) -> dict:
         """:func:`gtrac_id.decoding.decode_to_file` through the cache: the same file, byte
         for byte, made from the cached table (a copy at the native rate and the cache's
         codec; otherwise rewritten row group by row group, or resampled).
@@ -303,8 +298,11 @@ class DecodeCache:
         dict
             The summary.
         """
+        from gtrac_id.outputs import check_not_input
+
+        check_not_input(out, (path,))
         table, summary = self.channels(path, options, database)
-        write_from_table(table, out, rate_hz=rate_hz, compression=compression)
+        write_from_table(table, out, rate_hz=rate_hz, compression=compression, kind=kind, inputs=(path,))
         return summary
 
     # -- log data (metrics, report) -------------------------------------------------
@@ -327,39 +325,39 @@ class DecodeCache:
         self.misses += 1
         data = read_log_data(path, channel=channel)
         self._prepare(entry.parent)
-        tmp = entry.with_name(f".{key}.{uuid.uuid4().hex}.parquet")
-        try:
-            _write_log_data(data, tmp)
-            os.replace(tmp, entry)
-        finally:
-            tmp.unlink(missing_ok=True)
+        _write_log_data(data, entry)
         return data
 
 
 def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | None = None,
-                     compression: str = "lz4") -> None:
+                     compression: str = "lz4", kind: str | None = None, inputs: Any = ()) -> None:
     """Write a decode output (``.parquet`` or ``.csv``) from a decoded native-rate parquet
     file, as :func:`gtrac_id.decoding.decode_to_file` would have written it from the log.
+
+    ``kind`` is the format of an ``out`` without a suffix; ``out`` must be none of
+    ``inputs`` (the log it was decoded from).
 
     Raises
     ------
     UsageError
-        ``out`` is neither ``.parquet`` nor ``.csv``.
+        ``out`` is neither ``.parquet`` nor ``.csv``, or one of ``inputs``.
     """
     import pyarrow.parquet as pq
 
     from gtrac_id.decoding import resampled_table, table_output
+    from gtrac_id.outputs import AtomicOutput
     from gtrac_id.rows import rows_from_arrow
-    from gtrac_id.table_writer import TableWriter, publish
+    from gtrac_id.table_writer import TableWriter
 
-    out, kind, tmp = table_output(out)
-    try:
+    out, kind = table_output(out, kind)
+    with AtomicOutput(out, inputs=inputs) as target:  # whole or not at all (gtrac_id.outputs)
         if kind == ".parquet" and rate_hz is None and compression == CACHE_COMPRESSION:
-            shutil.copyfile(table, tmp)
+            with open(table, "rb") as src_file, target.open("wb") as dst:
+                shutil.copyfileobj(src_file, dst, 1 << 20)
         else:
             src = pq.ParquetFile(table)
             epoch = _is_epoch_table(src)
-            writer = TableWriter(tmp, kind, compression=compression, epoch=epoch)
+            writer = TableWriter(target.native_path, kind, compression=compression, epoch=epoch)
             try:
                 if rate_hz is not None:
                     rows = (rows_from_arrow(src.read_row_group(i)) for i in range(src.num_row_groups))
@@ -368,11 +366,10 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
                     for i in range(src.num_row_groups):
                         rg = src.read_row_group(i)
                         writer.put(rg.drop_columns(["time"]) if kind == ".csv" else rg)
-            finally:
-                writer.close()
-        publish(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+            except BaseException:
+                writer.abort()
+                raise
+            writer.close()
 
 
 def _readable_parquet(path: Path) -> bool:
@@ -438,7 +435,10 @@ def _write_log_data(data: Any, path: Path) -> None:
     }
     table = pa.Table.from_arrays(list(cols.values()), names=list(cols))
     table = table.replace_schema_metadata({b"schema": _LOGDATA_SCHEMA, b"logdata": json.dumps(meta).encode()})
-    pq.write_table(table, path, compression=CACHE_COMPRESSION)
+    from gtrac_id.outputs import AtomicOutput
+
+    with AtomicOutput(path) as target:
+        pq.write_table(table, target.native_path, compression=CACHE_COMPRESSION)
 
 
 def _read_log_data(entry: Path, log: Path):

@@ -5,14 +5,24 @@ runs, so that ``gtrac-id decode`` does not pay for the imports of ``fit`` or
 ``report``.  A subcommand module provides ``build_parser(prog) -> ArgumentParser`` and
 ``run(args) -> int``.
 
-Errors the toolkit raises on purpose (:class:`gtrac_id.errors.GtracError`) are printed
-as ``error: <file>: <problem>`` on one line with exit status 2; ``--debug`` (anywhere
-on the command line) shows the traceback instead.
+Exit status and the one line on stderr (``--debug``, anywhere on the command line, shows
+the traceback instead):
+
+* 0: done.
+* 1: an OS error, ``error: <file>: <reason>`` (``error: out/m.json: No space left on
+  device``); a fit that did not converge (its result is not written under ``-o``); or a
+  bug of gtrac-id, ``error: internal error: ...``.
+* 2: an error the toolkit raises on purpose (:class:`gtrac_id.errors.GtracError`: a bad
+  log, option, parameters file or manifest), ``error: <file>: <problem>``; argparse's own
+  usage errors.
+* 130: interrupted by Ctrl-C or SIGTERM, ``error: interrupted``; every output is left as
+  it was (or absent), never partly written (:mod:`gtrac_id.outputs`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -78,6 +88,53 @@ def _exit_now(status: int) -> None:
     os._exit(status)
 
 
+def _one_line_usage_errors(parser: argparse.ArgumentParser, name: str) -> None:
+    """A bad option or value of a subcommand is one line on stderr (exit status 2), as
+    every other error is: ``error: argument --max-iter: expected ...``."""
+
+    def error(message: str):
+        message = message.removeprefix("argument ")  # 'error: --rate: ...', as the toolkit's own lines
+        parser.exit(2, f"error: {message} (see 'gtrac-id {name} --help')\n")
+
+    parser.error = error  # type: ignore[method-assign]
+
+
+def _interrupt_seen() -> bool:
+    outputs = sys.modules.get("gtrac_id.outputs")
+    return outputs is not None and outputs.interrupted()
+
+
+@contextlib.contextmanager
+def _interrupts_noted():
+    """Within the block, Ctrl-C and SIGTERM raise KeyboardInterrupt (the outputs'
+    temporary files are removed, exit status 130) and are noted
+    (:func:`gtrac_id.outputs.note_interrupt`), so that no output is committed after one
+    even where Python swallowed the exception.  Only in the main thread."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    from gtrac_id import outputs
+
+    def handler(signum, frame):
+        outputs.note_interrupt()
+        raise KeyboardInterrupt
+
+    old = {}
+    for name in ("SIGINT", "SIGTERM"):
+        signum = getattr(signal, name, None)
+        if signum is not None and (name == "SIGTERM" or signal.getsignal(signum) is signal.default_int_handler):
+            old[signum] = signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        for signum, previous in old.items():
+            signal.signal(signum, previous)
+        outputs.clear_interrupt()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line and return the process exit status."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -106,10 +163,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: the {name!r} command is not installed in this build", file=sys.stderr)
         return 2
     parser = module.build_parser(f"gtrac-id {name}")
-    ns = parser.parse_args(rest)
+    _one_line_usage_errors(parser, name)
+    try:
+        ns = parser.parse_args(rest)
+    except SystemExit as stop:  # --help (0) or a usage error (2): a status, as every other end
+        return int(stop.code or 0)
     ns.debug = debug
     try:
-        status = int(module.run(ns) or 0)
+        with _interrupts_noted():
+            status = int(module.run(ns) or 0)
+            if _interrupt_seen():  # a KeyboardInterrupt that Python swallowed (in a finalizer)
+                raise KeyboardInterrupt
         if argv is None and getattr(module, "EXIT_WITHOUT_TEARDOWN", False):
             _exit_now(status)
         return status
@@ -125,6 +189,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # a full disk, a folder that cannot be made: not a bug
+        if debug:
+            raise
+        from gtrac_id.outputs import os_error_line
+
+        print(f"error: {os_error_line(exc)}", file=sys.stderr)
+        return 1
     except Exception as exc:  # a bug of ours: still one line, unless --debug
         if debug:
             raise

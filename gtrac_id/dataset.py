@@ -30,14 +30,17 @@ expect.  The files hold the columns of ``gtrac-id decode`` parquet output (``tim
 the inputs' common folder, a categorical that tells the logs of a partition apart.  Each
 log is one file, written under a temporary name (readers skip names that start with a
 dot) and renamed into place; a log that lands in another partition than in an earlier run
-is removed from the old one (:func:`prune_moved`, once per run), so the dataset holds
-each log once.
+is removed from the old one, so the dataset holds each log once.  How it knows which file
+is its own: the dataset's index, ``OUT/.gtrac-id-dataset.json``, lists each log's file
+with its size and modification time as written (:func:`update_index`, once per run); only such a file,
+still as it was written, is ever removed, never another file under ``OUT/``.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import os
+import stat
 import uuid
 from pathlib import Path
 from typing import Any
@@ -55,6 +58,9 @@ __all__ = [
     "write_dataset_file",
     "dataset_file_name",
     "decode_to_dataset",
+    "INDEX_NAME",
+    "read_index",
+    "update_index",
     "prune_moved",
 ]
 
@@ -150,8 +156,8 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    from gtrac_id.outputs import AtomicOutput
     from gtrac_id.rows import arrow_from_numpy, parquet_schema, parquet_writer_options
-    from gtrac_id.table_writer import publish
 
     src = pq.ParquetFile(table)
     base = src.schema_arrow
@@ -159,55 +165,141 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
                          metadata={"description": "the log, below the inputs' common folder"})
     schema = parquet_schema(pa.schema([*base, log_field]))
     dest = Path(dest)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.name}.{uuid.uuid4().hex}.tmp")
     # One value, built from buffers (pa.array would import pandas in every worker).
     text = label.encode("utf-8")
     dictionary = pa.Array.from_buffers(pa.string(), 1, [None, pa.py_buffer(np.array([0, len(text)], np.int32)),
                                                         pa.py_buffer(text)])
     rows = 0
-    try:
-        with pq.ParquetWriter(tmp, schema, compression=compression, **parquet_writer_options(schema)) as writer:
+    # a dot-name readers skip, renamed onto ``dest`` once complete (gtrac_id.outputs)
+    with AtomicOutput(dest, inputs=(table,)) as target:
+        with pq.ParquetWriter(target.native_path, schema, compression=compression,
+                              **parquet_writer_options(schema)) as writer:
             for i in range(src.num_row_groups):
                 rg = src.read_row_group(i)
                 n = rg.num_rows
                 log = pa.DictionaryArray.from_arrays(arrow_from_numpy(np.zeros(n, np.int32), pa.int32()), dictionary)
                 writer.write_table(pa.Table.from_arrays([*rg.columns, log], schema=schema))
                 rows += n
-        publish(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)
     return rows
 
 
-def prune_moved(root: str | Path, written: list[str | Path]) -> list[Path]:
-    """Remove the files of these logs that earlier runs left in other partitions.
+#: The dataset's index of its own files, in the dataset folder (a dot-name readers skip).
+INDEX_NAME = ".gtrac-id-dataset.json"
+INDEX_SCHEMA = "gtrac-id/dataset-index/1"
 
-    One walk of the dataset per run (not one per log: a year of a fleet has tens of
-    thousands of partition folders).
+
+def _index_path(root: Path) -> Path:
+    return Path(root) / INDEX_NAME
+
+
+def read_index(root: str | Path) -> dict[str, dict]:
+    """The files earlier runs wrote into the dataset: label -> ``{"file": path below the
+    dataset folder, "size": bytes, "mtime_ns": its modification time}``; empty without an
+    index (or with one that does not parse: nothing is then removed)."""
+    import json
+
+    try:
+        doc = json.loads(_index_path(Path(root)).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(doc, dict) or doc.get("schema") != INDEX_SCHEMA or not isinstance(doc.get("files"), dict):
+        return {}
+    return {str(k): v for k, v in doc["files"].items() if isinstance(v, dict) and isinstance(v.get("file"), str)}
+
+
+def _own_file(root: Path, entry: dict) -> Path | None:
+    """The file of an index entry if it is still the one this tool wrote: a regular file
+    (not a link) three partition folders below the dataset, with the recorded size and
+    modification time (a copy of the dataset made with ``cp -p``, ``rsync -a`` or
+    ``shutil.copytree`` keeps both); else None (a file of the user's, or one gone)."""
+    rel = Path(entry["file"])
+    if rel.is_absolute() or ".." in rel.parts or len(rel.parts) != len(PARTITION_KEYS) + 1:
+        return None
+    if not all(part.startswith(f"{key}=") for part, key in zip(rel.parts, PARTITION_KEYS)):
+        return None
+    path = root / rel
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    if not stat.S_ISREG(st.st_mode) or st.st_size != entry.get("size") or st.st_mtime_ns != entry.get("mtime_ns"):
+        return None
+    return path
+
+
+def update_index(root: str | Path, written: dict[str, str | Path]) -> list[Path]:
+    """Record this run's files in the dataset's index and remove the files earlier runs
+    wrote for the same logs in other partitions (a log whose partition changed).
+
+    Only files the index lists, that are still the files written then (size and
+    modification time, regular files in partition folders), are ever removed: nothing
+    else under the dataset folder is touched, and a dataset without an index loses nothing.
 
     Parameters
     ----------
     root : str or Path
         The dataset folder.
-    written : list of str or Path
-        The files this run wrote.
+    written : dict of str to path
+        Each log's label and the file this run wrote for it.
 
     Returns
     -------
     list of Path
         The files removed.
     """
-    keep = {Path(f).resolve() for f in written}
-    names = {Path(f).name for f in written}
-    removed = []
-    for folder, _dirs, files in os.walk(root):
-        for name in files:
-            path = Path(folder) / name
-            if name in names and path.resolve() not in keep:
-                path.unlink(missing_ok=True)
-                removed.append(path)
+    import json
+
+    from gtrac_id.outputs import replace_atomically
+
+    root = Path(root)
+    with _index_lock(root):
+        index = read_index(root)
+        removed = []
+        for label, file in written.items():
+            path = Path(file)
+            rel = Path(os.path.relpath(os.path.abspath(path), os.path.abspath(root)))
+            old = index.get(label)
+            if old is not None and Path(old["file"]) != rel:
+                own = _own_file(root, old)
+                if own is not None:
+                    own.unlink(missing_ok=True)
+                    removed.append(own)
+            st = os.lstat(path)
+            index[label] = {"file": rel.as_posix(), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+        doc = {"schema": INDEX_SCHEMA, "files": dict(sorted(index.items()))}
+        replace_atomically(_index_path(root), json.dumps(doc, indent=1) + "\n")
     return removed
+
+
+def prune_moved(root: str | Path, written: dict[str, str | Path]) -> list[Path]:
+    """Former name of :func:`update_index` (it no longer walks the dataset)."""
+    return update_index(root, written)
+
+
+class _index_lock:
+    """An exclusive lock of the dataset's index (``flock`` of the dataset folder itself),
+    so that runs sharing a dataset do not lose each other's entries; none on Windows."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.fd = -1
+
+    def __enter__(self) -> None:
+        try:
+            import fcntl
+        except ImportError:
+            return
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.fd = os.open(self.root, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        except OSError:  # a file system without locks (some network ones): unlocked
+            pass
+
+    def __exit__(self, *exc) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)  # releases the lock
+            self.fd = -1
 
 
 def decode_to_dataset(item: tuple[str | Path, str], *, root: str | Path, options: Any = None, manifest: Any = None,
@@ -257,6 +349,9 @@ def decode_to_dataset(item: tuple[str | Path, str], *, root: str | Path, options
             data = cache.log_data(log) if cache is not None else None
         values = {"vehicle": vehicle_of(summary, entry), "date": date_of(summary), "test": test_of(log, entry, data)}
         dest = partition_folder(root, values) / dataset_file_name(label)
+        from gtrac_id.outputs import check_not_input
+
+        check_not_input(dest, (log,))
         rows = write_dataset_file(table, dest, label, compression=compression)
     finally:
         if tmp is not None:

@@ -31,7 +31,7 @@ from gtrac_id.rows import (
     arrow_schema,
     empty_columns,
 )
-from gtrac_id.table_writer import MatrixPool, TableWriter, publish
+from gtrac_id.table_writer import MatrixPool, TableWriter
 
 #: NMEA 2000 GNSS Position Data: full resolution and the altitude.
 GNSS_POSITION_PGN = 129029
@@ -322,9 +322,10 @@ def _resampled(chunks: list[dict], rate_hz: float) -> dict[str, np.ndarray]:
     return resample(samples, rate_hz)
 
 
-def table_output(out: str | Path) -> tuple[Path, str, Path]:
-    """A decode output's path, its kind (``.parquet`` or ``.csv``) and the ``.partial``
-    file it is written to first (its folder made).
+def table_output(out: str | Path, kind: str | None = None) -> tuple[Path, str]:
+    """A decode output's path and its kind (``.parquet`` or ``.csv``): by its suffix, or
+    ``kind`` for a name without one (a device such as ``/dev/null``).  The file is written
+    with :class:`gtrac_id.outputs.AtomicOutput` (a temporary file renamed onto it).
 
     Raises
     ------
@@ -332,13 +333,12 @@ def table_output(out: str | Path) -> tuple[Path, str, Path]:
         ``out`` is neither ``.parquet`` nor ``.csv``.
     """
     out = Path(out)
-    kind = out.suffix.lower()
-    if kind not in (".parquet", ".csv"):
+    suffix = out.suffix.lower() or (kind or "")
+    if suffix not in (".parquet", ".csv"):
         from gtrac_id.errors import UsageError
 
         raise UsageError(f"output must end in .parquet or .csv, not {out.suffix or 'nothing'}", out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return out, kind, out.with_name(out.name + ".partial")
+    return out, suffix
 
 
 def decode_to_file(
@@ -350,6 +350,7 @@ def decode_to_file(
     database: Database | None = None,
     compression: str = "lz4",
     writer: str = "auto",
+    kind: str | None = None,
 ) -> dict:
     """Decode a log and write its canonical channels to parquet or CSV, streaming.
 
@@ -371,6 +372,11 @@ def decode_to_file(
         forked process (:mod:`gtrac_id.process_writer`; 'auto' chooses it on Linux when
         this process runs a single thread, as the CLI's decode does) or in a thread of
         this process (always for a resampled decode).  The file is the same.
+    kind : {'.parquet', '.csv'}, optional
+        The format of an ``out`` without a suffix (a device); default: by the suffix.
+
+    The file is written whole or not at all (:mod:`gtrac_id.outputs`); ``out`` must not
+    be the log itself (UsageError).
 
     Returns
     -------
@@ -380,11 +386,12 @@ def decode_to_file(
         per channel; ``nodes``; ``messages`` (bus health per PGN and source address);
         ``transport`` (sessions completed, aborted, incomplete); ``time_span_s``.
     """
+    from gtrac_id.outputs import AtomicOutput
     from gtrac_id.process_writer import ProcessTableWriter, SharedChunkBuffers, process_writer_available
 
     if writer not in ("auto", "process", "thread"):
         raise ValueError(f"writer must be 'auto', 'process' or 'thread', not {writer!r}")
-    out, kind, tmp = table_output(out)
+    out, kind = table_output(out, kind)
     options = options or DecodeOptions()
     in_process = rate_hz is None and (writer == "process" or (writer == "auto" and process_writer_available()))
     # Thread: two matrix buffers, one being filled while the other is queued or written
@@ -392,17 +399,20 @@ def decode_to_file(
     pool = MatrixPool(slots=2)
     stream = ChannelStream(path, options, database, pool=pool if rate_hz is None else None)
     epoch = False if stream.format in RELATIVE_CLOCK_FORMATS else None
+    # a temporary file beside ``out``, made exclusively, renamed onto it once complete
+    target = AtomicOutput(out, inputs=(path,))
     sink = None
-    if in_process:  # forked once the log is open and the DBC loaded
-        try:
-            sink = ProcessTableWriter(tmp, kind, SharedChunkBuffers(options.chunk_frames), compression=compression,
-                                      epoch=epoch)
-        except OSError:  # no fork here and now (process limit, memory): the thread
-            if writer == "process":
-                raise
-    if sink is None:
-        sink = TableWriter(tmp, kind, pool, compression=compression, epoch=epoch, native=rate_hz is None)
     try:
+        if in_process:  # forked once the log is open and the DBC loaded
+            try:
+                sink = ProcessTableWriter(target.native_path, kind, SharedChunkBuffers(options.chunk_frames),
+                                          compression=compression, epoch=epoch, name=out)
+            except OSError:  # no fork here and now (process limit, memory): the thread
+                if writer == "process":
+                    raise
+        if sink is None:
+            sink = TableWriter(target.native_path, kind, pool, compression=compression, epoch=epoch,
+                               native=rate_hz is None)
         if rate_hz is None:
             for parts in stream.iter_parts():
                 sink.put(parts)  # assembled and written by the writer process or thread
@@ -410,9 +420,10 @@ def decode_to_file(
             with _naming(stream.path):
                 sink.put(resampled_table(stream, rate_hz))
         sink.close()
-    except BaseException:
-        sink.abort()
-        tmp.unlink(missing_ok=True)
-        raise
-    publish(tmp, out)
+    except BaseException as exc:
+        if sink is not None:
+            sink.abort()
+        target.abort()
+        raise target.named(exc)
+    target.commit()
     return stream.summary

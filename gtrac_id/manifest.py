@@ -182,8 +182,21 @@ def find_manifest(paths: Iterable[str | Path]) -> Path | None:
 
     A folder's own ``manifest.yaml`` applies to it; for a file, the nearest manifest in
     its folder or a parent folder that lists the file.
+
+    The rule is the one of ``--manifest``: a manifest found beside the logs (in the
+    folder given, or in a log's own folder) that does not load (YAML or JSON it cannot
+    parse, a ``!!python`` tag, a bad entry) is an error with one line, never passed over.
+    Further up, a file of that name that is plainly someone else's (it parses, but holds
+    no ``logs`` list and no gtrac-id schema, as a web app's ``manifest.json``) is passed
+    over; one that claims to be a manifest and does not load is an error too.
+
+    Raises
+    ------
+    UsageError
+        A manifest met on the way does not load (one line naming it).
     """
     for p in (Path(p) for p in paths):
+        own = p.resolve() if p.is_dir() else p.resolve().parent
         folders = [p] if p.is_dir() else []
         folders += list(p.resolve().parents)
         for folder in folders:
@@ -191,10 +204,33 @@ def find_manifest(paths: Iterable[str | Path]) -> Path | None:
                 candidate = folder / name
                 if candidate.is_file():
                     if p.is_dir() and folder == p:
+                        load_manifest(candidate)  # a broken one is an error here, as later
                         return candidate
                     try:
-                        if load_manifest(candidate).entry_for(p) is not None:
-                            return candidate
+                        manifest = load_manifest(candidate)
                     except UsageError:
-                        continue
+                        if Path(folder).resolve() != own and _someone_elses(candidate):
+                            continue
+                        raise
+                    if manifest.entry_for(p) is not None:
+                        return candidate
     return None
+
+
+def _someone_elses(path: Path) -> bool:
+    """Whether a file named like a manifest parses as a document that is no gtrac-id
+    manifest at all (no ``logs`` list, no gtrac-id schema)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+        if path.suffix.lower() == ".json":
+            doc = json.loads(text)
+        else:
+            import yaml
+
+            doc = yaml.safe_load(text)
+    except Exception:  # noqa: BLE001 - it does not parse: it claims nothing, it is broken
+        return False
+    if not isinstance(doc, dict):
+        return True
+    schema = doc.get("schema")
+    return "logs" not in doc and not (isinstance(schema, str) and schema.startswith("gtrac-id/"))

@@ -48,7 +48,6 @@ import numpy as np
 
 from gtrac_id.channels import MESSAGE_CHANNELS
 from gtrac_id.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
-from gtrac_id.table_writer import publish
 
 __all__ = ["GROUP_TOPICS", "LOCATION_TOPIC", "RAW_TOPIC", "LOCATION_FIX_SCHEMA", "group_schema", "cdr_frames",
            "decode_to_mcap"]
@@ -310,7 +309,8 @@ def decode_to_mcap(path: str | Path, out: str | Path, *, options: Any = None, da
     path : str or Path
         The log.
     out : str or Path
-        The ``.mcap`` file (written under a temporary name, then renamed).
+        The ``.mcap`` file (written under a temporary name, then renamed: whole or not at
+        all, see :mod:`gtrac_id.outputs`); never the log itself.
     options : DecodeOptions, optional
     database : Database, optional
 
@@ -321,15 +321,14 @@ def decode_to_mcap(path: str | Path, out: str | Path, *, options: Any = None, da
         messages per topic and ``fd_frames_left_out``.
     """
     from gtrac_id.decoding import ChannelStream
+    from gtrac_id.outputs import AtomicOutput
 
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
     stream = ChannelStream(path, options, database)
     track = _Track()
     left_out = 0
-    try:
-        with open(tmp, "wb") as f:
+    with AtomicOutput(out, inputs=(path,)) as target:  # renamed onto ``out`` once complete
+        with target.open("wb") as f:
             w = _McapOut(f)
             for chunk, messages, parts in stream.iter_chunks():
                 payloads, index = cdr_frames(chunk)
@@ -355,9 +354,6 @@ def decode_to_mcap(path: str | Path, out: str | Path, *, options: Any = None, da
                 for ns, data in _location_messages(fixes):
                     w.add(LOCATION_TOPIC, ns, data)
             w.finish()
-        publish(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
     summary = stream.summary
     summary["mcap"] = {"messages": dict(w.counts), "fd_frames_left_out": int(left_out)}
     return summary

@@ -93,12 +93,13 @@ class LogFailure:
     ----------
     path : str
         The log, as given.
-    error : GtracError
-        Why (one line: ``str(error)``).
+    error : GtracError or OSError
+        Why (one line: ``str(error)``; for an OSError
+        :func:`gtrac_id.outputs.os_error_line`).
     """
 
     path: str
-    error: GtracError
+    error: GtracError | OSError
 
 
 class _RemoteTraceback(Exception):
@@ -121,6 +122,8 @@ class _Failed:
     message: str
     path: str | None
     traceback: str
+    #: An OSError (a full disk, a folder that cannot be made): (errno, strerror, filename).
+    os_error: tuple | None = None
 
 
 def _errors_class_name(exc: GtracError) -> str:
@@ -140,14 +143,27 @@ def _call(func: Callable[[Any], Any], path: Any) -> Any:
         import traceback  # here: 3 ms of every command's start otherwise
 
         return _Failed(_errors_class_name(exc), exc.message, exc.path, traceback.format_exc())
+    except OSError as exc:  # not a bug: one line naming the file, exit status 1
+        import traceback
+
+        from gtrac_id.outputs import os_error_line
+
+        return _Failed("", os_error_line(exc), None, traceback.format_exc(),
+                       (exc.errno, exc.strerror or os_error_line(exc).rpartition(": ")[2],
+                        None if exc.filename is None else os.fsdecode(exc.filename)))
     except Exception as exc:  # noqa: BLE001 - any bug of one log is reported with its name
         import traceback
 
         return _Failed("", f"{type(exc).__name__}: {exc}", None, traceback.format_exc())
 
 
-def _rebuild(failed: _Failed, item: Any) -> GtracError:
+def _rebuild(failed: _Failed, item: Any) -> GtracError | OSError:
     path = _log_of(item)
+    if failed.os_error is not None:
+        errno, strerror, filename = failed.os_error
+        err: GtracError | OSError = OSError(errno, strerror, filename if filename is not None else str(path))
+        err.__cause__ = _RemoteTraceback(failed.traceback)
+        return err
     if failed.error_class:
         cls = getattr(errors, failed.error_class)
         err = cls(failed.message, failed.path if failed.path is not None else str(path))
@@ -451,6 +467,12 @@ def _in_process(func: Callable, paths: list, sizes: list[int], bar: _Progress, k
             if exc.path is None:
                 exc.path = str(_log_of(p))
             results.append(LogFailure(str(_log_of(p)), exc))
+        except OSError as exc:
+            if not keep_going or isinstance(exc, BrokenPipeError):
+                raise
+            if exc.filename is None:
+                exc.filename = str(_log_of(p))
+            results.append(LogFailure(str(_log_of(p)), exc))
         bar.advance(size)
     return results
 
@@ -492,13 +514,9 @@ class Runner:
 
 
 def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, not {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, not {value}")
-    return value
+    from gtrac_id.commands._types import integer
+
+    return integer(1, 4096)(text)
 
 
 def add_runner_arguments(parser: argparse.ArgumentParser, *, cache: bool = True, keep_going: bool = False) -> None:

@@ -192,23 +192,26 @@ def _describe(exc: BaseException) -> bytes:
     from gtrac_id.parallel import _errors_class_name
 
     gtrac = _errors_class_name(exc) if isinstance(exc, GtracError) else ""
-    errno = exc.errno if isinstance(exc, OSError) else None
-    strerror = exc.strerror if isinstance(exc, OSError) else None
-    filename = exc.filename if isinstance(exc, OSError) else None
+    is_os = isinstance(exc, OSError)  # pyarrow's I/O errors are OSErrors without an errno
+    errno = exc.errno if is_os else None
+    strerror = exc.strerror if is_os else None
+    filename = exc.filename if is_os else None
     message = exc.message if isinstance(exc, GtracError) else str(exc)
     path = exc.path if isinstance(exc, GtracError) else None
     return pickle.dumps((type(exc).__name__, gtrac, message, path, errno, strerror, filename,
-                         traceback.format_exc()))
+                         traceback.format_exc(), is_os))
 
 
 def _rebuild(payload: bytes) -> BaseException:
     from gtrac_id.parallel import _RemoteTraceback
 
-    name, gtrac, message, path, errno, strerror, filename, tb = pickle.loads(payload)
+    name, gtrac, message, path, errno, strerror, filename, tb, is_os = pickle.loads(payload)
     if gtrac:
         exc: BaseException = getattr(errors, gtrac)(message, path)
     elif errno is not None:
         exc = OSError(errno, strerror, filename)
+    elif is_os:
+        exc = OSError(message)
     else:
         exc = RuntimeError(f"{name} in the writer process: {message}")
     exc.__cause__ = _RemoteTraceback(tb)  # the child's traceback, shown by --debug
@@ -237,6 +240,8 @@ def _child(buffers: SharedChunkBuffers, sink: TableSink, commands: int, replies:
     status = 1
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent ends this process
+        if hasattr(signal, "SIGTERM"):
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # as Ctrl-C (a group's SIGTERM); EOF if the parent dies
         try:
             # pyarrow pickles with cloudpickle when it is installed (dask brings it),
             # 3 ms of this process's start for nothing: it pickles nothing here
@@ -276,8 +281,9 @@ class ProcessTableWriter:
 
     Parameters
     ----------
-    path : Path
-        The file to write (the caller renames it when complete).
+    path : Path or str
+        The file to write (the caller renames it when complete): a path the child can
+        open, such as :attr:`gtrac_id.outputs.AtomicOutput.native_path`.
     kind : {'.parquet', '.csv'}
     buffers : SharedChunkBuffers
         The shared buffers the chunks are packed into (made before this writer).
@@ -285,14 +291,16 @@ class ProcessTableWriter:
         Parquet codec.
     epoch : bool, optional
         As for :class:`~gtrac_id.table_writer.TableSink`.
+    name : Path, optional
+        The output the errors name (default ``path``).
     """
 
-    def __init__(self, path: Path, kind: str, buffers: SharedChunkBuffers, compression: str = "lz4",
-                 epoch: bool | None = None) -> None:
+    def __init__(self, path: Path | str, kind: str, buffers: SharedChunkBuffers, compression: str = "lz4",
+                 epoch: bool | None = None, name: Path | str | None = None) -> None:
         _reap_exited()
         self.buffers = buffers
         buffers.writer = self
-        self.path = path
+        self.path = Path(name if name is not None else path)
         sink = TableSink(path, kind, compression, epoch)
         commands_r, commands_w = os.pipe()
         replies_r, replies_w = os.pipe()

@@ -81,7 +81,9 @@ def write_suite(folder: str | Path, *, model: str = "dynamic-linear", seed: int 
         "logs": entries,
     }
     path = folder / "manifest.yaml"
-    path.write_text(yaml.safe_dump(manifest, sort_keys=False), encoding="utf-8")
+    from gtrac_id.outputs import replace_atomically
+
+    replace_atomically(path, yaml.safe_dump(manifest, sort_keys=False))
     return path
 
 

@@ -290,8 +290,7 @@ def write_scenario_log(
         phases=phases,
     )
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    n = write_log(out, [frames])
+    n = write_log(out, [frames])  # whole or not at all (gtrac_id.outputs)
     return {"log": str(out), "frames": int(n), "duration_s": float(run["time_s"][-1]), "model": model, "scenario": scenario.name}
 
 
@@ -646,6 +645,9 @@ def write_replay_log(
     from gtrac_id.model import Params, initial_state, simulate
     from gtrac_id.model.simulate import limit_acceleration
 
+    from gtrac_id.outputs import check_not_input
+
+    check_not_input(out, (log,))  # never over the log replayed: one line, before the work
     params = params or Params()
     cmd, start, phases, speed_frames = _replay_inputs(Path(log))
     yaw_deg = 90.0 - start["heading_deg"]
@@ -676,6 +678,5 @@ def write_replay_log(
         phases=phases,
     )
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    n = write_log(out, [frames])
+    n = write_log(out, [frames])  # whole or not at all (gtrac_id.outputs)
     return {"log": str(out), "frames": int(n), "duration_s": float(t[-1]), "model": model, "scenario": f"replay of {Path(log).name}"}

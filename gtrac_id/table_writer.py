@@ -10,7 +10,6 @@ assembled in, reusing a few buffers so the memory stays flat.
 
 from __future__ import annotations
 
-import os
 import queue
 import threading
 from pathlib import Path
@@ -28,25 +27,7 @@ from gtrac_id.rows import (
     parquet_writer_options,
 )
 
-__all__ = ["MatrixPool", "TableSink", "TableWriter", "parquet_file_writer", "publish"]
-
-
-def publish(tmp: str | Path, out: str | Path) -> None:
-    """Give a complete output, written under the temporary name ``tmp``, its name ``out``,
-    replacing the file a previous run left there.
-
-    The old file is unlinked first instead of renamed over: on ext4 (``auto_da_alloc``,
-    the default) a rename over an existing file makes the kernel allocate and start
-    writing back the new file's blocks before the rename returns, 10-14 ms of a 14 MB
-    decode output that the page cache would otherwise write in the background.  A
-    half-written file is still never found at ``out``; for the microseconds between the
-    unlink and the rename no file is.
-    """
-    try:
-        os.unlink(out)
-    except OSError:  # none there; or a folder, a file Windows keeps open: os.replace says what is wrong
-        pass
-    os.replace(tmp, out)
+__all__ = ["MatrixPool", "TableSink", "TableWriter", "parquet_file_writer"]
 
 
 class _Slot:
@@ -148,8 +129,9 @@ class TableSink:
 
     Parameters
     ----------
-    path : Path
-        The file (written in place: callers write to a temporary name and rename).
+    path : Path or str
+        The file, written in place: callers give the temporary file of a
+        :class:`gtrac_id.outputs.AtomicOutput` (its ``native_path``) and commit it.
     kind : {'.parquet', '.csv'}
     compression : str
         Parquet codec.

@@ -71,7 +71,10 @@ def dataset(fleet, tmp_path_factory) -> Path:
 
 
 def test_each_log_is_one_file_in_its_partition(fleet, dataset):
+    from gtrac_id.dataset import INDEX_NAME
+
     files = sorted(p.relative_to(dataset).as_posix() for p in dataset.rglob("*") if p.is_file())
+    assert files.pop(0) == INDEX_NAME  # the dataset's index of its own files, a dot-name readers skip
     assert len(files) == len(EXPECTED) and not any(Path(f).name.startswith(".") for f in files)
     from urllib.parse import quote
 

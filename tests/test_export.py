@@ -179,7 +179,7 @@ def test_the_command_is_a_thin_layer(tmp_path, capsys):
     with pytest.raises(SystemExit):
         parser.parse_args([str(src), "--to", "stl", "-o", "x"])
     assert main(["export", str(src), "--to", "urdf", "-o", str(tmp_path / "t.urdf"), "--track-m", "-1"]) == 2
-    assert "track_m" in capsys.readouterr().err
+    assert "--track-m" in capsys.readouterr().err
     missing = tmp_path / "nope.json"
     assert main(["export", str(missing), "--to", "json", "-o", str(tmp_path / "x.json")]) == 2
     err = capsys.readouterr().err

@@ -158,7 +158,7 @@ def test_compare_folders_pair_logs_by_test(sim_dir, tmp_path):
 @pytest.mark.parametrize("argv_tail, message", [
     (["missing.log"], "missing.log: no such file or folder"),
     (["GARBAGE"], "no readable CAN frame"),
-    (["TURN", "--track-m", "abc", "--params", "P"], "--track-m 'abc'"),
+    (["TURN", "--track-m", "abc", "--params", "P"], "--track-m: 'abc'"),
     (["TURN", "--track-m", "1.9"], "--track-m needs --params"),
     (["TURN", "--manifest", "BADMAN"], "not a manifest"),
     (["TURN", "--params", "BADPARAMS"], "BADPARAMS"),

@@ -61,7 +61,7 @@ def test_process_and_thread_writers_write_the_same_file(log, tmp_path, chunk_fra
     s_proc = decode_to_file(log, tmp_path / "process.parquet", options=opts, writer="process")
     assert_same_file(tmp_path / "thread.parquet", tmp_path / "process.parquet")
     assert json.dumps(s_thread, sort_keys=True, default=str) == json.dumps(s_proc, sort_keys=True, default=str)
-    assert not (tmp_path / "process.parquet.partial").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["process.parquet", "thread.parquet"]  # no temporary
     if chunk_frames == 211:  # many chunks: every buffer went round many times
         assert pq.ParquetFile(tmp_path / "process.parquet").metadata.num_row_groups > 10
 
@@ -307,19 +307,20 @@ def test_the_decode_does_not_wait_for_the_writer_to_exit(log, tmp_path):
         os.waitpid(first, os.WNOHANG)  # reaped, by close() or by a later writer
 
 
-def test_publish_replaces_the_old_output(tmp_path):
-    from gtrac_id.table_writer import publish
+def test_an_output_replaces_the_old_one_whole_and_never_a_folder(tmp_path):
+    from gtrac_id.outputs import TEMP_SUFFIX, AtomicOutput
 
-    out, tmp = tmp_path / "o.parquet", tmp_path / "o.parquet.partial"
+    out = tmp_path / "o.parquet"
     out.write_bytes(b"old")
-    tmp.write_bytes(b"new")
-    publish(tmp, out)
-    assert out.read_bytes() == b"new" and not tmp.exists()
-    tmp.write_bytes(b"newer")
-    publish(tmp, tmp_path / "fresh.parquet")  # nothing there before
+    with AtomicOutput(out) as target:
+        target.open().write(b"new")
+        assert out.read_bytes() == b"old"  # the old file until the rename
+    assert out.read_bytes() == b"new"
+    with AtomicOutput(tmp_path / "fresh.parquet") as target:  # nothing there before
+        target.open().write(b"newer")
     assert (tmp_path / "fresh.parquet").read_bytes() == b"newer"
     (tmp_path / "folder").mkdir()
-    tmp.write_bytes(b"x")
-    with pytest.raises(OSError):  # a folder is not replaced: os.replace's own error
-        publish(tmp, tmp_path / "folder")
-    assert (tmp_path / "folder").is_dir() and tmp.exists()
+    with pytest.raises(IsADirectoryError):  # a folder is not replaced: before anything is written
+        AtomicOutput(tmp_path / "folder")
+    assert (tmp_path / "folder").is_dir()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(TEMP_SUFFIX)]

@@ -494,10 +494,9 @@ def load_database(extra_dbc_paths: Iterable[str | os.PathLike] = (), *, use_cach
 
     if use_cache:
         try:
-            cache_file.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache_file.with_name(f"{cache_file.name}.{os.getpid()}.tmp")
-            tmp.write_text(db.to_json(), encoding="utf-8")
-            os.replace(tmp, cache_file)
+            from gtrac_id.outputs import replace_atomically
+
+            replace_atomically(cache_file, db.to_json())
         except OSError:
             pass
     return db

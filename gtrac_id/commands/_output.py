@@ -18,7 +18,7 @@ def write_json_document(doc: dict, dest: str, summary: str) -> None:
     if dest == "-":
         sys.stdout.write(text)
         return
-    out = Path(dest)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding="utf-8")
+    from gtrac_id.outputs import replace_atomically
+
+    out = replace_atomically(Path(dest), text)  # whole or not at all (gtrac_id.outputs)
     print(f"{out}: {summary}", file=sys.stderr)

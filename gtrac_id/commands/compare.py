@@ -16,6 +16,13 @@ from gtrac_id.commands._output import write_json_document
 __all__ = ["build_parser", "run", "format_comparison", "format_alignment"]
 
 
+def _track(text: str) -> str:
+    from gtrac_id.analysis.metrics import parse_track
+    from gtrac_id.commands._types import checked_by
+
+    return checked_by(parse_track, "--track-m")(text)
+
+
 def build_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=prog,
@@ -31,7 +38,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--manifest", type=Path, metavar="M.yaml", help="a gtrac-id/manifest/1 file (default: beside the logs)")
     p.add_argument("--no-manifest", action="store_true", help="do not look for a manifest beside the logs")
     p.add_argument("--params", type=Path, metavar="P.json", help="lever arm and wheelbase (rear-axle radius, ISO 789-3)")
-    p.add_argument("--track-m", metavar="T[,REAR]", help="track width for the ISO 789-3 turning diameter, m")
+    p.add_argument("--track-m", metavar="T[,REAR]", type=_track, help="track width for the ISO 789-3 turning diameter, m")
     return p
 
 
@@ -83,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
     if folders[0] != folders[1]:
         raise UsageError("give two log files or two folders, not one of each")
     reals, twins = expand_log_args([args.real]), expand_log_args([args.twin])
+    if args.json not in (None, "-"):
+        from gtrac_id.outputs import check_not_input
+
+        check_not_input(args.json, [*reals, *twins, args.params, args.manifest])  # before the work
     manifest = args.manifest
     if manifest is None and not args.no_manifest:
         manifest = find_manifest(reals + twins)
@@ -92,7 +103,10 @@ def run(args: argparse.Namespace) -> int:
         c = compare_logs(args.real, args.twin, manifest=manifest, params=args.params, track_m=track)
         doc = {"schema": COMPARE_SCHEMA, "comparisons": [c], "unmatched": {"real": [], "twin": []}}
     if args.json is not None:
-        write_json_document(doc, args.json, f"{len(doc['comparisons'])} comparisons")
+        from gtrac_id.outputs import protect_inputs
+
+        with protect_inputs([*reals, *twins, args.params, manifest if isinstance(manifest, (str, Path)) else None]):
+            write_json_document(doc, args.json, f"{len(doc['comparisons'])} comparisons")
         return 0
     blocks = [format_comparison(c) for c in doc["comparisons"]]
     for side in ("real", "twin"):

@@ -30,7 +30,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
                    help="OUT.parquet, OUT.csv or OUT.mcap (Foxglove); with several logs, or with --dataset, a folder")
     p.add_argument(
         "--rate",
-        default="native",
+        default=None,
+        type=_rate,
         help="'native' (one row per decoded message sample, default) or a grid rate in Hz",
     )
     p.add_argument("--summary-json", type=Path, metavar="S.json", help="write the summary (frame accounting, nodes, bus health) here")
@@ -57,24 +58,29 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def _rate(text: str) -> float | None:
+    """The argparse type of --rate: None for 'native', else a positive finite rate in Hz."""
     if text.lower() == "native":
         return None
     try:
         rate = float(text)
     except ValueError:
-        raise UsageError(f"--rate {text!r}: expected 'native' or a rate in Hz") from None
+        raise argparse.ArgumentTypeError(f"expected 'native' or a rate in Hz, not {text!r}") from None
     if not math.isfinite(rate) or rate <= 0:
-        raise UsageError(f"--rate {text!r}: the rate must be a positive number of Hz")
+        raise argparse.ArgumentTypeError(f"the rate must be a positive number of Hz, not {text!r}")
     return rate
 
 
 def _output_paths(logs: list[Path], output: Path | None, fmt: str) -> list[Path | None]:
     if output is None:
         return [None] * len(logs)
-    folder = len(logs) > 1 or output.is_dir() or str(output).endswith(("/", "\\")) or output.suffix == ""
+    # a file that exists and is no folder (a device such as /dev/null, a name without a
+    # suffix) is the output of a single log, in --output-format
+    existing_file = output.exists() and not output.is_dir()
+    folder = len(logs) > 1 or output.is_dir() or str(output).endswith(("/", "\\")) or (
+        output.suffix == "" and not existing_file)
     if not folder:
         return [output]
-    if output.exists() and not output.is_dir():
+    if existing_file:
         raise UsageError("with several logs, -o must name a folder", output)
     stems = [_stem(log) for log in logs]
     if len(set(stems)) == len(stems):
@@ -118,7 +124,9 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.can.discover import find_logs
     from gtrac_id.decoding import DecodeOptions, parse_source_option
 
-    rate = _rate(args.rate)
+    from gtrac_id.outputs import check_not_input, protect_inputs, replace_atomically
+
+    rate = args.rate
     logs = find_logs(args.logs)
     sources = dict(parse_source_option(s) for s in args.source)
     options = DecodeOptions(dbc=tuple(args.dbc), channel=args.channel, sources=sources)
@@ -128,26 +136,34 @@ def run(args: argparse.Namespace) -> int:
         from gtrac_id.dataset import decode_to_dataset
 
         root = _dataset_root(args, rate)
-        task = partial(decode_to_dataset, root=root, options=options, manifest=_manifest(args),
+        manifest = _manifest(args)
+        task = partial(decode_to_dataset, root=root, options=options, manifest=manifest,
                        cache=cache, compression=args.compression, base=os.getcwd())
         items = list(zip(logs, log_labels(logs)))
+        outputs = []
     else:
         outputs = _output_paths(logs, args.output, args.output_format)
         if any(o is not None and o.suffix.lower() == ".mcap" for o in outputs) and rate is not None:
             raise UsageError("MCAP holds the native-rate samples: --rate HZ is for parquet and CSV")
         task = partial(decode_log, rate_hz=rate, options=options, compression=args.compression, cache=cache,
-                       base=os.getcwd())
+                       base=os.getcwd(), kind=f".{args.output_format}")
         items = list(zip(logs, outputs))
+    inputs = [*logs, *args.dbc, args.manifest]
+    # no output may be an input (the same file, also through links): one line, before any work
+    for out in [*outputs, args.summary_json]:
+        if out is not None:
+            check_not_input(out, inputs)
     results = runner.map(task, items, desc="decode")
     summaries = [r for r in results if not isinstance(r, LogFailure)]
     if args.dataset:
-        from gtrac_id.dataset import prune_moved
+        from gtrac_id.dataset import update_index
 
-        prune_moved(root, [s["dataset"]["file"] for s in summaries])
+        update_index(root, {label: r["dataset"]["file"] for (_, label), r in zip(items, results)
+                            if not isinstance(r, LogFailure)})
     failures = [r for r in results if isinstance(r, LogFailure)]
     for log, summary in zip(logs, results):
         if isinstance(summary, LogFailure):
-            print(f"error: {summary.error}", file=sys.stderr)
+            print(f"error: {_failure_text(summary.error)}", file=sys.stderr)
             continue
         if summary.get("stopped"):
             print(f"warning: {log}: {summary['stopped']}; decoded what it holds", file=sys.stderr)
@@ -159,10 +175,16 @@ def run(args: argparse.Namespace) -> int:
             "logs": summaries,
         }
         if failures:
-            doc["failed"] = [{"log": f.path, "error": str(f.error)} for f in failures]
-        args.summary_json.parent.mkdir(parents=True, exist_ok=True)
-        args.summary_json.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+            doc["failed"] = [{"log": f.path, "error": _failure_text(f.error)} for f in failures]
+        with protect_inputs(inputs):
+            replace_atomically(args.summary_json, json.dumps(doc, indent=2, allow_nan=False) + "\n")
     return 2 if failures else 0
+
+
+def _failure_text(error: BaseException) -> str:
+    from gtrac_id.outputs import os_error_line
+
+    return os_error_line(error) if isinstance(error, OSError) else str(error)
 
 
 def _dataset_root(args: argparse.Namespace, rate: float | None) -> Path:

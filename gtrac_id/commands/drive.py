@@ -46,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
     check_duration(args.duration)
     if args.params is not None and not args.with_twin:
         raise UsageError("--params is the twin's: give it with --with-twin")
+    if args.record is not None:
+        from gtrac_id.outputs import check_not_input
+
+        check_not_input(args.record, [args.params, args.scenario])  # never over an input: one line
     scenario = resolve_scenario(args.scenario)
     buses, workers = [], []
     try:

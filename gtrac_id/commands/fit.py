@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from gtrac_id.commands._types import integer
 from gtrac_id.errors import UsageError
 from gtrac_id.parallel import add_runner_arguments, runner_from_args
 
@@ -31,7 +32,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, metavar="P.json", help="start values from a parameters file")
     p.add_argument("--validate", action="extend", nargs="+", default=[], metavar="PATH",
                    help="held-out logs: simulate them with the fitted parameters and report their RMSE")
-    p.add_argument("--threads", type=int, default=None, metavar="N",
+    p.add_argument("--threads", type=integer(1), default=None, metavar="N",
                    help="threads for the model evaluations (default: the cores; the result is the same)")
     p.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "newton", "exact", "limited-memory"),
                    help="IPOPT's Hessian: structured Gauss-Newton (default; dynamic-lugre's vehicle stages add "
@@ -41,7 +42,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
                         "residuals are correlated (default), or the Gauss-Newton s^2 (J'WJ)^-1")
     p.add_argument("--stages", default="steering,joint", metavar="LIST",
                    help="stages, comma-separated, of steering,longitudinal,lateral,joint (default steering,joint)")
-    p.add_argument("--max-iter", type=int, default=100, metavar="N", help="IPOPT iterations per solve (default 100)")
+    p.add_argument("--max-iter", type=integer(1, 100_000), default=100, metavar="N",
+                   help="IPOPT iterations per solve (default 100)")
     p.add_argument("--verbose", action="store_true", help="show IPOPT's output")
     p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
     add_runner_arguments(p, cache=False)  # --jobs, --scheduler, --dask: the reading of the logs
@@ -72,10 +74,10 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.ident import FitOptions, fit
     from gtrac_id.model.params import PARAM_INFO, load_params, parse_fix, parse_prior
 
+    from gtrac_id.outputs import check_not_input, protect_inputs
+
     if args.threads is None:
         args.threads = os.cpu_count() or 1
-    if args.threads < 1:
-        raise UsageError("--threads must be at least 1")
     runner = runner_from_args(args, progress=False if args.quiet else None)
     suffix = args.output.suffix.lower()
     if suffix not in (".json", ".yaml", ".yml"):
@@ -94,18 +96,27 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--stages: unknown stage '{s}' (expected steering, longitudinal, lateral, joint)")
     initial = load_params(args.params).params if args.params is not None else None
     logs, manifest = _select_logs(args.paths)
-    options = FitOptions(model=args.model, initial=initial, fixed=fixed, priors=priors,
-                         free=tuple(args.free) or None, stages=stages, hessian=args.hessian, max_iter=args.max_iter,
-                         covariance=args.covariance,
-                         jobs=runner.jobs, runner=runner, threads=args.threads, verbose=args.verbose)
     validate = []
     if args.validate:
         from gtrac_id.can.discover import find_logs
 
         validate = find_logs(args.validate)
+    inputs = [*logs, *validate, args.params, manifest["path"] if manifest is not None else None]
+    side = unconverged_path(args.output)
+    for out in (args.output, side):  # never over a log or a start file: one line, before the fit
+        check_not_input(out, inputs)
+    options = FitOptions(model=args.model, initial=initial, fixed=fixed, priors=priors,
+                         free=tuple(args.free) or None, stages=stages, hessian=args.hessian, max_iter=args.max_iter,
+                         covariance=args.covariance,
+                         jobs=runner.jobs, runner=runner, threads=args.threads, verbose=args.verbose)
     result = fit(logs, options, validate_on=validate)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    result.save(args.output)
+    # The rule: only a result whose every value comes from a converged solve is written
+    # under the requested name; otherwise it goes to params.unconverged.json beside it
+    # (each parameter's status says which values are start values), the requested file
+    # is left as it was, and the exit status is 1.
+    dest = args.output if result.converged else side
+    with protect_inputs(inputs):
+        result.save(dest)
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if not args.quiet:
@@ -122,8 +133,20 @@ def run(args: argparse.Namespace) -> int:
             for log, v in result.validation.items():
                 print(f"  {log}: " + ", ".join(f"{k} {x:.3g}" for k, x in v["rmse"].items()))
     sv = result.solver
-    state = "" if result.converged else "; a solve did not converge: its values are not in the file as fitted (see " \
-        "each parameter's status and the warnings)"
+    if not result.converged:
+        names = result.unconverged
+        print(f"error: {args.output}: the fit did not converge ({len(names)} parameter"
+              f"{'s' if len(names) != 1 else ''} not converged: {', '.join(names)}); {args.output} is left as it "
+              f"was, the unconverged result is in {side}", file=sys.stderr)
+        return 1
+    state = "" if sv.get("converged", True) else "; a refinement did not converge and was discarded: every value " \
+        "comes from a converged stage (see the warnings)"
     print(f"{args.output}: {len(result.logs)} logs, {sv['iterations']} iterations, {sv['seconds']:.1f} s{state}",
           file=sys.stderr)
     return 0
+
+
+def unconverged_path(output: Path) -> Path:
+    """Where a fit that did not converge is written instead of ``output``:
+    ``params.json`` -> ``params.unconverged.json``."""
+    return output.with_name(f"{output.stem}.unconverged{output.suffix}")

@@ -16,6 +16,13 @@ from gtrac_id.parallel import add_runner_arguments, runner_from_args
 __all__ = ["build_parser", "run", "format_table"]
 
 
+def _track(text: str) -> str:
+    from gtrac_id.analysis.metrics import parse_track
+    from gtrac_id.commands._types import checked_by
+
+    return checked_by(parse_track, "--track-m")(text)
+
+
 def build_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=prog,
@@ -32,7 +39,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--params", type=Path, metavar="P.json",
                    help="a gtrac-id/params/1 file: its antenna lever arm and wheelbase give the rear-axle radius "
                    "and, with --track-m, the ISO 789-3 turning diameter")
-    p.add_argument("--track-m", metavar="T[,REAR]",
+    p.add_argument("--track-m", metavar="T[,REAR]", type=_track,
                    help="track width, m (tyre contact centre lines; front,rear if they differ) for the ISO 789-3 "
                    "turning diameter (needs --params)")
     add_runner_arguments(p, cache=True)
@@ -71,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
     if track is not None and args.params is None:
         raise UsageError("--track-m needs --params (the lever arm and wheelbase place the wheels)")
     logs = expand_log_args(args.logs)
+    if args.json not in (None, "-"):
+        from gtrac_id.outputs import check_not_input
+
+        check_not_input(args.json, [*logs, args.params, args.manifest])  # before the work
     manifest = args.manifest
     if manifest is None and not args.no_manifest:
         manifest = find_manifest(logs)
@@ -82,7 +93,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json is None:
         print(format_table(doc))
         return 0
-    write_json_document(doc, args.json, f"{len(doc['tests'])} logs")
+    from gtrac_id.outputs import protect_inputs
+
+    with protect_inputs([*logs, args.params, manifest if isinstance(manifest, (str, Path)) else None]):
+        write_json_document(doc, args.json, f"{len(doc['tests'])} logs")
     return 0
 
 

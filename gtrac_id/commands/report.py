@@ -16,9 +16,10 @@ __all__ = ["build_parser", "run"]
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
-    from gtrac_id.report.tolerances import DEFAULT_TOLERANCES, TOLERANCE_HELP
+    from gtrac_id.report.tolerances import DEFAULT_TOLERANCES, TOLERANCE_HELP, tolerance_option
 
-    tol = "; ".join(f"{k}={v:g} ({TOLERANCE_HELP[k]})" for k, v in DEFAULT_TOLERANCES.items())
+    # argparse %-formats every help string: a '%' of the text must be '%%'
+    tol = "; ".join(f"{k}={v:g} ({TOLERANCE_HELP[k]})" for k, v in DEFAULT_TOLERANCES.items()).replace("%", "%%")
     p = argparse.ArgumentParser(
         prog=prog,
         description="Write one self-contained HTML validation report of real against twin logs (figures embedded, "
@@ -36,7 +37,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
                    "parameters of twins simulated for real logs without one")
     p.add_argument("--manifest", type=Path, metavar="M.yaml",
                    help="a gtrac-id/manifest/1 file (default: the one beside the logs, if any)")
-    p.add_argument("--tolerance", action="append", default=[], metavar="NAME=VALUE",
+    p.add_argument("--tolerance", action="append", default=[], metavar="NAME=VALUE", type=tolerance_option,
                    help=f"a pass/fail tolerance (repeatable). Defaults: {tol}")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars and no closing line")
     add_runner_arguments(p, cache=True)

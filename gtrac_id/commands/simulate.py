@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from gtrac_id.commands._types import integer, number
 from gtrac_id.errors import UsageError
 
 
@@ -26,9 +27,10 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--transmission", choices=("cvt", "stepped"), default=None,
                    help="the power-split CVT or the stepped powershift box (default: the params file's, else cvt)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="override a parameter (repeatable)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the noise and of dropped frames")
+    p.add_argument("--seed", type=integer(0, 2**32 - 1), default=None, help="seed of the noise and of dropped frames")
     p.add_argument("--noise", action="store_true", help="add sensor noise (typical of the G-trac's sensors) before quantisation")
-    p.add_argument("--drop-fraction", type=float, default=0.0, metavar="F", help="drop this fraction of messages at random")
+    p.add_argument("--drop-fraction", type=number(0.0, below=1.0), default=0.0, metavar="F",
+                   help="drop this fraction of messages at random (0 <= F < 1)")
     return p
 
 
@@ -46,7 +48,11 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.drop_fraction < 1.0:
         raise UsageError(f"--drop-fraction {args.drop_fraction}: must be in [0, 1)")
     from gtrac_id.model import Params, load_params, parse_fix
+    from gtrac_id.outputs import check_not_input
     from gtrac_id.simulation import with_fixes, write_replay_log, write_scenario_log
+
+    # never over an input (the replayed log, the parameters, a scenario file): one line, first
+    check_not_input(args.output, [args.replay, args.params, args.scenario])
 
     model, transmission, engine = args.model, args.transmission, None
     if args.params is not None:

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from gtrac_id.commands._types import integer, number
+
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     from gtrac_id.twin.bus import add_bus_options
@@ -20,21 +22,22 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     add_bus_options(p)
     p.add_argument("--params", type=Path, metavar="P.json", help="a gtrac-id/params/1 file (default: the model's defaults)")
-    p.add_argument("--rate-hz", type=float, default=1000.0, metavar="HZ", help="model steps per second (default 1000)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the sensor noise")
+    p.add_argument("--rate-hz", type=number(1.0, 100_000.0), default=1000.0, metavar="HZ",
+                   help="model steps per second, 1..100000 (default 1000)")
+    p.add_argument("--seed", type=integer(0, 2**32 - 1), default=None, help="seed of the sensor noise")
     p.add_argument("--noise", action="store_true", help="add the G-trac's typical sensor noise before quantisation")
     p.add_argument("--model", default=None, choices=("kinematic", "dynamic-linear", "dynamic-lugre"),
                    help="model level (default: the params file's, else dynamic-linear)")
     p.add_argument("--transmission", default=None, choices=("cvt", "stepped"),
                    help="the power-split CVT or the stepped box (default: the params file's, else cvt)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="override a parameter (repeatable)")
-    p.add_argument("--stop-decel", type=float, default=1.5, metavar="M/S2",
+    p.add_argument("--stop-decel", type=number(above=0.0), default=1.5, metavar="M/S2",
                    help="deceleration of the controlled stop after the command watchdog (default 1.5 m/s^2)")
-    p.add_argument("--lead-ms", type=float, default=2.0, metavar="MS",
+    p.add_argument("--lead-ms", type=number(0.0, 2.0), default=2.0, metavar="MS",
                    help="build each message this long before it is due, at most 2 ms (default 2)")
-    p.add_argument("--spin-ms", type=float, default=0.2, metavar="MS",
+    p.add_argument("--spin-ms", type=number(0.0), default=0.2, metavar="MS",
                    help="poll the clock for this last stretch before a deadline (default 0.2)")
-    p.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+    p.add_argument("--realtime-priority", type=integer(1, 99), default=None, metavar="N",
                    help="run the twin's thread under SCHED_FIFO at priority N (needs the permission)")
     p.add_argument("--stats-json", type=Path, metavar="S.json", help="write the twin's counts and timing here at the end")
     return p
@@ -63,6 +66,10 @@ def run(args: argparse.Namespace) -> int:
     from gtrac_id.twin.twin import Twin, resolve_params
 
     check_duration(args.duration)
+    if args.stats_json is not None:
+        from gtrac_id.outputs import check_not_input
+
+        check_not_input(args.stats_json, [args.params])
     pf = load_params(args.params) if args.params is not None else None
     params, model, transmission = resolve_params(pf, args.model, args.transmission)
     params = with_fixes(params, dict(parse_fix(f) for f in args.fix))
@@ -85,8 +92,9 @@ def run(args: argparse.Namespace) -> int:
         print(summary_line(stats, {"duration": "stopped", "interrupted": "stopped by Ctrl-C"}.get(why, "ended")),
               file=sys.stderr)
         if args.stats_json is not None:
-            args.stats_json.parent.mkdir(parents=True, exist_ok=True)
-            args.stats_json.write_text(json.dumps(stats, indent=1, default=str) + "\n")
+            from gtrac_id.outputs import replace_atomically
+
+            replace_atomically(args.stats_json, json.dumps(stats, indent=1, default=str) + "\n")
     finally:
         bus.shutdown()
     return 0

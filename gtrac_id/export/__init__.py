@@ -70,11 +70,18 @@ def export_params(
         Unreadable or invalid file, unknown parameter names (all named), missing
         parameters the target needs (all named).
     UsageError
-        Unknown target, or an output name the target cannot be read back from.
+        Unknown target, an output name the target cannot be read back from, or ``out``
+        is the parameters file itself.
+
+    The output is written whole or not at all (:mod:`gtrac_id.outputs`).
     """
     if to not in TARGETS:
         raise UsageError(f"unknown export target {to!r} (expected {', '.join(TARGETS)})")
+    from gtrac_id.outputs import check_not_input
+
     out = Path(out)
+    if isinstance(params_path_or_file, (str, Path)):
+        check_not_input(out, (params_path_or_file,))  # never over the file exported: one line
     pf, source = load_source(params_path_or_file)
     check_required(pf, required_parameters(to, pf), to, source, allow_defaults)
     if to in ("json", "yaml", "twin"):

@@ -122,7 +122,7 @@ def write_document(doc: dict[str, Any], out: Path, fmt: str) -> Path:
         text = yaml.safe_dump(doc, sort_keys=False, allow_unicode=False)
     else:
         text = json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding="utf-8")
-    return out
+    from gtrac_id.outputs import replace_atomically
+
+    return replace_atomically(out, text)  # whole or not at all; never over the source (gtrac_id.outputs)
 

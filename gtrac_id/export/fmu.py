@@ -27,6 +27,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+from typing import Any
 
 from gtrac_id.errors import GtracError, UsageError
 from gtrac_id.export.document import twin_document
@@ -105,15 +106,18 @@ def _complete_description(xml_bytes: bytes, note: str, starts: dict[str, float])
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8", xml_declaration=False)
 
 
-def _rewrite_description(fmu: Path, note: str, starts: dict[str, float]) -> None:
-    tmp = fmu.with_name(fmu.name + ".tmp")
-    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
-        for item in src.infolist():
-            data = src.read(item.filename)
-            if item.filename == "modelDescription.xml":
-                data = _complete_description(data, note, starts)
-            dst.writestr(item.filename, data)
-    tmp.replace(fmu)
+def _rewrite_description(fmu: Path, out: Path, note: str, starts: dict[str, float], inputs: Any = ()) -> None:
+    """Copy the built ``fmu`` to ``out`` with its modelDescription.xml completed, whole or
+    not at all (:mod:`gtrac_id.outputs`)."""
+    from gtrac_id.outputs import AtomicOutput
+
+    with AtomicOutput(out, inputs=inputs) as target:
+        with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target.open("wb"), "w", zipfile.ZIP_DEFLATED) as dst:
+            for item in src.infolist():
+                data = src.read(item.filename)
+                if item.filename == "modelDescription.xml":
+                    data = _complete_description(data, note, starts)
+                dst.writestr(item.filename, data)
 
 
 def write_fmu(pf: ParamsFile, out: Path, source: Path | None = None) -> Path:
@@ -137,9 +141,11 @@ def write_fmu(pf: ParamsFile, out: Path, source: Path | None = None) -> Path:
         raise GtracError("--to fmu needs pythonfmu (pip install pythonfmu)") from None
     if not FmuBuilder.has_binary():
         raise GtracError("pythonfmu has no FMU binary for this platform (it ships linux64 and win64)")
+    from gtrac_id import __version__
     from gtrac_id.export import fmu_slave
+    from gtrac_id.outputs import check_not_input
 
-    out.parent.mkdir(parents=True, exist_ok=True)
+    check_not_input(out, (source,) if source is not None else ())
     saved_path = list(sys.path)
     with tempfile.TemporaryDirectory(prefix="gtrac_fmu_") as tmp_name:
         tmp = Path(tmp_name)
@@ -152,17 +158,15 @@ def write_fmu(pf: ParamsFile, out: Path, source: Path | None = None) -> Path:
         config.write_text(json.dumps(twin_document(pf), indent=2) + "\n", encoding="utf-8")
         _model_sources(files)
         try:
-            built = FmuBuilder.build_FMU(script, dest=out, project_files=[config, files / "gtrac_id"])
+            # built in the scratch folder, then copied to ``out`` with its description completed
+            built = FmuBuilder.build_FMU(script, dest=tmp / "build" / out.name,
+                                         project_files=[config, files / "gtrac_id"])
         finally:
             # pythonfmu puts the script's folder on sys.path and imports the slave by name
             sys.path[:] = saved_path
             sys.modules.pop(_SLAVE_MODULE, None)
-    built = Path(built)
-    if built.resolve() != out.resolve():
-        built.replace(out)
-    from gtrac_id import __version__
-
-    what = f"{pf.model or 'dynamic-linear'}, {pf.transmission}"
-    _rewrite_description(out, f"({what}; exported by gtrac-id {__version__} from {source or 'a parameters object'})",
-                         pf.params.as_dict())
+        what = f"{pf.model or 'dynamic-linear'}, {pf.transmission}"
+        _rewrite_description(Path(built), out,
+                             f"({what}; exported by gtrac-id {__version__} from {source or 'a parameters object'})",
+                             pf.params.as_dict(), inputs=(source,) if source is not None else ())
     return out

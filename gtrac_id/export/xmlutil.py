@@ -62,6 +62,6 @@ def write_xml(root: ET.Element, out: Path, header: list[str]) -> Path:
     ET.indent(root, space="  ")
     body = ET.tostring(root, encoding="unicode")
     text = "\n".join("  " + line.replace("--", "- -") for line in header)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(f'<?xml version="1.0" encoding="utf-8"?>\n<!--\n{text}\n-->\n{body}\n', encoding="utf-8")
-    return out
+    from gtrac_id.outputs import replace_atomically
+
+    return replace_atomically(out, f'<?xml version="1.0" encoding="utf-8"?>\n<!--\n{text}\n-->\n{body}\n')

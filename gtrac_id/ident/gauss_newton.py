@@ -423,6 +423,9 @@ class _Fn(ca.Callback):
     def __init__(self, name: str, n_in: list[tuple[str, ca.Sparsity]], n_out: list[tuple[str, ca.Sparsity]], fn) -> None:
         ca.Callback.__init__(self)
         self._in, self._out, self._fn = n_in, n_out, fn
+        #: The first exception the function raised (CasADi catches it and IPOPT ends the
+        #: solve with NonIpopt_Exception_Thrown): the solver raises it after the solve.
+        self.failure: BaseException | None = None
         self.construct(name, {})
 
     def get_n_in(self) -> int:
@@ -444,7 +447,12 @@ class _Fn(ca.Callback):
         return self._out[i][1]
 
     def eval(self, arg: list[Any]) -> list[Any]:
-        return [ca.DM(v) if not isinstance(v, ca.DM) else v for v in self._fn(np.asarray(arg[0]).reshape(-1), arg)]
+        try:
+            return [ca.DM(v) if not isinstance(v, ca.DM) else v for v in self._fn(np.asarray(arg[0]).reshape(-1), arg)]
+        except BaseException as exc:
+            if self.failure is None:
+                self.failure = exc
+            raise
 
 
 def callbacks(sd: StructuredDerivatives) -> dict[str, ca.Callback]:

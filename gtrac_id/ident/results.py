@@ -171,8 +171,19 @@ class FitResult:
 
     @property
     def converged(self) -> bool:
-        """Whether every solve of the fit converged."""
+        """Whether every value the result reports comes from a solve that converged: no
+        parameter's status is ``not converged``.  A refinement that failed and was
+        discarded (its stage's values kept from the converged stages before it) leaves a
+        converged result; ``solver["converged"]`` says whether every solve converged.
+        ``gtrac-id fit`` writes only a converged result under its ``-o`` name."""
+        if self.status:
+            return not self.unconverged
         return bool(self.solver.get("converged", True))
+
+    @property
+    def unconverged(self) -> list[str]:
+        """The parameters whose status is ``not converged`` (their start values)."""
+        return [n for n in PARAM_NAMES if self.status.get(n) == "not converged"]
 
     def document(self) -> dict[str, Any]:
         """The ``gtrac-id/params/1`` document of this result."""

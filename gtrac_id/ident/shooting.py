@@ -81,6 +81,55 @@ def param_scale(name: str) -> float:
     return v if v > 0 else (info.upper - info.lower) / 10.0
 
 
+
+
+class interrupts_seen:
+    """Within the block, note whether SIGINT or SIGTERM arrived (truthy afterwards), the
+    signal still handled as before (Ctrl-C raises KeyboardInterrupt).
+
+    CasADi checks for Ctrl-C while IPOPT runs and ends the solve with an exception of
+    its own (``KeyboardInterruptException``: IPOPT's ``NonIpopt_Exception_Thrown``), and
+    an interrupt inside a Python callback is caught the same way: the solve returns as
+    one that failed.  What was seen here tells the two apart.  Only the main thread can
+    handle signals; elsewhere nothing is noted.
+    """
+
+    def __init__(self) -> None:
+        self.hit = False
+        self._old: dict[int, Any] = {}
+
+    def __bool__(self) -> bool:
+        return self.hit
+
+    def __enter__(self) -> interrupts_seen:
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for name in ("SIGINT", "SIGTERM"):
+            signum = getattr(signal, name, None)
+            if signum is None:
+                continue
+            old = signal.getsignal(signum)
+            if not callable(old):  # ignored, or the default action (SIGTERM kills): left so
+                continue
+
+            def handler(num, frame, _old=old):
+                self.hit = True
+                _old(num, frame)
+
+            self._old[signum] = old
+            signal.signal(signum, handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for signum, old in self._old.items():
+            signal.signal(signum, old)
+        self._old.clear()
+
 @dataclass(frozen=True)
 class ParamSpace:
     """Which parameters are free, their start values, scales and bounds.
@@ -557,10 +606,19 @@ class ShootingProblem:
         lbx, ubx = self.bounds()
         w0 = self.initial_w() if w0 is None else np.asarray(w0, float)
         w0 = np.clip(w0, lbx, ubx)
-        sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
-        del keep  # the callbacks must outlive the solve, no longer
-        seconds = time.perf_counter() - t0
+        with interrupts_seen() as seen:
+            sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         st = solver.stats()
+        failure = next((cb.failure for cb in (keep or {}).values() if cb.failure is not None), None)
+        del keep  # the callbacks must outlive the solve, no longer
+        if seen or isinstance(failure, KeyboardInterrupt):
+            # Ctrl-C (or SIGTERM) during the solve: CasADi turns it into an exception that
+            # IPOPT reports as NonIpopt_Exception_Thrown, an ordinary failed solve; it is the
+            # user's interrupt, and nothing of this fit may be written as a result
+            raise KeyboardInterrupt
+        if failure is not None:  # a bug in the derivatives' callbacks, not a failed solve
+            raise failure
+        seconds = time.perf_counter() - t0
         w = np.asarray(sol["x"]).reshape(-1)
         _, theta, d = self.split(w)
         stats = {

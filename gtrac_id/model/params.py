@@ -498,8 +498,9 @@ def save_params(path: str | Path, params: Params, **kwargs: Any) -> Path:
         text = yaml.safe_dump(doc, sort_keys=False)
     else:
         text = json.dumps(doc, indent=2) + "\n"
-    path.write_text(text, encoding="utf-8")
-    return path
+    from gtrac_id.outputs import replace_atomically
+
+    return replace_atomically(path, text)  # whole or not at all (gtrac_id.outputs)
 
 
 def _split_option(text: str, option: str, form: str) -> tuple[str, str]:

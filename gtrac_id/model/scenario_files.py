@@ -156,4 +156,6 @@ def dump_scenario(scenario: Scenario, path: str | Path) -> None:
         text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
     else:
         raise UsageError(f"a scenario file ends in .yaml, .yml or .json, not {suffix!r}", path)
-    path.write_text(text, encoding="utf-8")
+    from gtrac_id.outputs import replace_atomically
+
+    replace_atomically(path, text)

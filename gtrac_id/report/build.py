@@ -137,18 +137,36 @@ def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: s
     out_html = Path(out_html)
     if out_html.suffix.lower() not in (".html", ".htm"):
         raise UsageError(f"the report must be an .html file, not {out_html.suffix or 'a name without suffix'}", out_html)
+    from gtrac_id.analysis.metrics import expand_log_args
+    from gtrac_id.outputs import AtomicOutput, check_not_input, commit_together
+
     user = resolve_tolerances(tolerances, option=True)
     show = sys.stderr.isatty() if progress is None else progress
     inputs = [display_path(p) for p in paths]
+    # neither the HTML nor the PDF may be one of the report's inputs: one line, before any work
+    read = [*expand_log_args(paths), params, manifest if isinstance(manifest, (str, os.PathLike)) else None]
+    out_pdf = out_html.with_suffix(".pdf")
+    for out in (out_html, out_pdf) if pdf else (out_html,):
+        check_not_input(out, read)
     with tempfile.TemporaryDirectory(prefix="gtrac-id-report-") as work:
         coll = collect(paths, params=params, manifest=manifest, tolerances=user, workdir=Path(work), progress=show,
                        runner=runner)
         doc = build_document(coll, inputs, params, user)
         html = render_html(doc, progress=show)
-        out_html.parent.mkdir(parents=True, exist_ok=True)
-        out_html.write_text(html, encoding="utf-8")
-        if pdf:
-            from gtrac_id.report.pdf import write_pdf
+        # both files whole or not at all, renamed into place together (gtrac_id.outputs):
+        # a failure or Ctrl-C leaves the previous report (HTML and PDF) as it was
+        targets = [AtomicOutput(out_html, inputs=read)]
+        try:
+            with targets[0].open("w", encoding="utf-8") as f:
+                f.write(html)
+            if pdf:
+                from gtrac_id.report.pdf import write_pdf_into
 
-            write_pdf(doc, out_html.with_suffix(".pdf"), progress=show)
+                targets.append(AtomicOutput(out_pdf, inputs=read))
+                write_pdf_into(doc, targets[1], progress=show)
+        except BaseException:
+            for t in targets:
+                t.abort()
+            raise
+        commit_together(*targets)
     return out_html

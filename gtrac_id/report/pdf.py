@@ -18,6 +18,7 @@ from __future__ import annotations
 import re
 import sys
 from pathlib import Path
+from typing import Any
 
 from gtrac_id.report.document import FIGURE_WIDTH_IN, Document, FigureBlock, Heading, Para, Table
 
@@ -230,31 +231,42 @@ class _Pages:
         return size, widths, header, rows
 
 
-def write_pdf(doc: Document, out: str | Path, *, progress: bool = False) -> int:
+def write_pdf(doc: Document, out: str | Path, *, progress: bool = False, inputs: Any = ()) -> int:
     """Write the document as an A4 PDF.
 
     Parameters
     ----------
     doc : Document
     out : str or Path
-        The PDF file.
+        The PDF file (written whole or not at all; never one of ``inputs``).
     progress : bool
         A tqdm bar over the sections.
+    inputs : sequence of paths
+        Files ``out`` must not be (:func:`gtrac_id.outputs.check_not_input`).
 
     Returns
     -------
     int
         Number of pages.
     """
+    from gtrac_id.outputs import AtomicOutput
+
+    # whole or not at all: an interrupted PDF is never left looking complete (gtrac_id.outputs)
+    with AtomicOutput(out, inputs=inputs) as target:
+        return write_pdf_into(doc, target, progress=progress)
+
+
+def write_pdf_into(doc: Document, target: Any, *, progress: bool = False) -> int:
+    """:func:`write_pdf` into an uncommitted :class:`gtrac_id.outputs.AtomicOutput` (the
+    caller commits it, e.g. together with the HTML); the number of pages."""
     import matplotlib
     from matplotlib.backends.backend_pdf import PdfPages
     from tqdm import tqdm
 
     from gtrac_id.report.figures import RC
 
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with matplotlib.rc_context(RC), PdfPages(out, metadata={"Title": doc.title, "Creator": "gtrac-id"}) as pdf:
+    with matplotlib.rc_context(RC), PdfPages(target.open("wb"),
+                                             metadata={"Title": doc.title, "Creator": "gtrac-id"}) as pdf:
         pages = _Pages(pdf, doc.title)
         pages.new_page()
         pages.lines([doc.title], 18, weight="bold", gap=0.04)

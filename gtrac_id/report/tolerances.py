@@ -35,6 +35,7 @@ __all__ = [
     "TOLERANCE_HELP",
     "Check",
     "parse_tolerances",
+    "tolerance_option",
     "resolve_tolerances",
     "comparison_checks",
 ]
@@ -114,6 +115,18 @@ def parse_tolerances(items: Iterable[str] | None) -> dict[str, float]:
             raise UsageError(f"--tolerance {text!r} is not NAME=VALUE")
         out.update(resolve_tolerances({name: value}, option=True))
     return out
+
+
+def tolerance_option(text: str) -> str:
+    """The argparse type of ``--tolerance NAME=VALUE``: checked as :func:`parse_tolerances`
+    checks it (one line, before any work); the text unchanged."""
+    import argparse
+
+    try:
+        parse_tolerances([text])
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(exc.message.removeprefix("--tolerance ")) from None
+    return text
 
 
 def resolve_tolerances(tolerances: Mapping[str, float | str] | None, *, option: bool = False) -> dict[str, float]:

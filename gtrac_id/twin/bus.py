@@ -183,7 +183,9 @@ class BusWorker:
         except BusError as exc:
             self.error = exc
         except (can.CanError, OSError) as exc:
-            self.error = bus_error(exc, self.bus, "running")
+            # an output file's error (it names the file) stays an OSError: one line, exit 1
+            file_error = isinstance(exc, OSError) and exc.filename is not None
+            self.error = exc if file_error else bus_error(exc, self.bus, "running")
         except BaseException as exc:  # a bug: handed to stop()
             self.error = exc
         finally:
@@ -191,7 +193,8 @@ class BusWorker:
                 self._finish()
             except BaseException as exc:  # writers closing a file
                 if self.error is None:
-                    self.error = exc if not isinstance(exc, OSError) else BusError(one_line(exc))
+                    file_error = isinstance(exc, OSError) and exc.filename is not None
+                    self.error = exc if not isinstance(exc, OSError) or file_error else BusError(one_line(exc))
             if self._gc_held:
                 self._gc_held = False
                 _gc_release()
@@ -278,9 +281,12 @@ def add_bus_options(parser, *, interface_required: bool = True) -> None:
                              "(virtual works only inside one process)")
     parser.add_argument("--channel", required=True, metavar="NAME",
                         help="the interface's channel: vcan0, can0, PCAN_USBBUS1, any name for virtual")
-    parser.add_argument("--bitrate", type=int, default=None, metavar="BIT/S",
+    from gtrac_id.commands._types import integer, number
+
+    parser.add_argument("--bitrate", type=integer(1), default=None, metavar="BIT/S",
                         help="bitrate for interfaces that set it (pcan, kvaser, ...; socketcan's is set by the system)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this many seconds")
+    parser.add_argument("--duration", type=number(above=0.0), default=None, metavar="S",
+                        help="stop after this many seconds")
 
 
 def check_duration(duration: float | None) -> None:
@@ -321,4 +327,8 @@ def wait_until(worker: BusWorker, duration_s: float | None, tick_s: float = 0.25
             if on_tick is not None:
                 on_tick()
     except KeyboardInterrupt:
+        # Ctrl-C is these commands' stop: what they record is closed whole, not discarded
+        from gtrac_id.outputs import clear_interrupt
+
+        clear_interrupt()
         return "interrupted"

@@ -82,12 +82,25 @@ class Recorder(BusWorker):
         self.duration_s = duration_s
         self.frames = 0
         self._writer = None
+        self._target = None
         self._failure: BusError | None = None
 
     def _open(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.suffix != ".mcap":
-            self._writer = getattr(can, _WRITERS[self.suffix])(str(self.path))
+            from gtrac_id.outputs import AtomicOutput
+
+            # the recording goes into a temporary file beside the target, renamed onto it
+            # when the recording ends (gtrac_id.outputs): never a part under its name
+            self._target = AtomicOutput(self.path)
+            raw = self._target.open("wb")
+            cls = getattr(can, _WRITERS[self.suffix])
+            if self.suffix == ".blf":
+                self._writer = cls(raw)
+            else:  # as python-can opens a path: text, the locale's encoding
+                import io
+                import locale
+
+                self._writer = cls(io.TextIOWrapper(raw, encoding=locale.getpreferredencoding(False)))
 
     def _messages(self) -> Iterator[can.Message]:
         # a bus error ends the stream (so that the file is closed whole) and is raised after
@@ -115,25 +128,39 @@ class Recorder(BusWorker):
             yield messages_to_chunk(batch)
 
     def _run(self) -> None:
-        self._open()
-        if self.suffix == ".mcap":
-            from gtrac_id.can.io.mcaplog import write_mcap
+        try:
+            self._open()
+            if self.suffix == ".mcap":
+                from gtrac_id.can.io.mcaplog import write_mcap
 
-            write_mcap(self.path, self._chunks())
-        else:
-            numbered = self.suffix in (".asc", ".blf")
-            for msg in self._messages():
-                if numbered and not _small_channel(msg.channel):
-                    # ASC and BLF number their channels (BLF in 16 bits): a bus name whose
-                    # trailing digits are no small number (a virtual bus 'test-5871203')
-                    # is written as the writers' default channel 1
-                    msg.channel = None
-                self._writer.on_message_received(msg)
+                write_mcap(self.path, self._chunks())
+            else:
+                numbered = self.suffix in (".asc", ".blf")
+                for msg in self._messages():
+                    if numbered and not _small_channel(msg.channel):
+                        # ASC and BLF number their channels (BLF in 16 bits): a bus name whose
+                        # trailing digits are no small number (a virtual bus 'test-5871203')
+                        # is written as the writers' default channel 1
+                        msg.channel = None
+                    self._writer.on_message_received(msg)
+        except OSError as exc:  # the file's (the bus's errors come as BusError): name it
+            if exc.filename is None:
+                exc.filename = str(self.path)
+            raise
         if self._failure is not None:
             raise self._failure
 
     def _finish(self) -> None:
+        target, self._target = self._target, None
         if self._writer is not None:
-            self._writer.stop()
-            self._writer = None
+            writer, self._writer = self._writer, None
+            try:
+                writer.stop()
+            except BaseException as exc:
+                if target is None:
+                    raise
+                target.abort()
+                raise target.named(exc)
+        if target is not None:
+            target.commit()  # the frames received until the stop: a complete log
 

@@ -21,14 +21,26 @@ from gtrac_id.errors import UnreadableLogError
 __all__ = [
     "GZIP_MAGIC",
     "HEX_LUT",
+    "INFLATE_RATIO_FLOOR_BYTES",
+    "LONG_LINE",
+    "LONG_LINE_REASON",
     "MAX_EXAMPLES",
+    "MAX_INFLATE_RATIO",
+    "MAX_RECORD_BYTES",
     "TIME_MAX_S",
     "TIME_MIN_S",
     "ChannelTable",
     "ChunkBuilder",
+    "GzipStream",
+    "InflateBudget",
+    "InflateLimit",
+    "TextLines",
     "check_path",
     "open_binary",
+    "open_text",
     "quiet",
+    "stream_problem",
+    "text_lines",
     "time_problem",
     "times_valid",
 ]
@@ -37,6 +49,39 @@ GZIP_MAGIC = b"\x1f\x8b"
 
 #: Keep this many (position, reason) pairs per chunk.
 MAX_EXAMPLES = 5
+
+#: The longest record of a text log (candump, ASC, TRC, CSV), bytes, its line end (LF, or
+#: CR LF) not counted.  The longest line a logger writes is a CAN FD frame of 64 bytes:
+#: about 170 bytes in candump (``(ssssssssss.uuuuuu) IFACE 1FFFFFFF##F`` and 128 hex
+#: digits), 420 in ASC (each byte as ``xx`` and a blank, then the bit-timing fields), 260
+#: in TRC 2.1, 140 in python-can's CSV (base64).  64 KiB leaves 150 times that for
+#: comments, symbolic names and header lines, and is small beside the 1 MiB blocks the
+#: readers read, so no buffer grows for a line.  A longer line is one malformed record
+#: (:data:`LONG_LINE_REASON`) whatever it holds, blanks or a comment too (it is never
+#: looked into), found in one pass over its bytes, of which a reader holds at most a
+#: block plus this many.
+MAX_RECORD_BYTES = 64 << 10
+
+#: The reason given for a line longer than :data:`MAX_RECORD_BYTES`.
+LONG_LINE_REASON = f"line longer than {MAX_RECORD_BYTES} bytes"
+
+#: A compressed stream (a gzip file; a BLF file's containers together) may inflate to at
+#: most this many times the compressed bytes read so far, once it has given
+#: :data:`INFLATE_RATIO_FLOOR_BYTES`.  Logs inflate 5-25 times: the sample logs 8-9x
+#: (candump, ASC) and 4.8x (BLF); a log of one frame at a fixed period, the most regular a
+#: bus gives, 20x (candump) and 25x (ASC), since every line has a time of its own; the
+#: most regular found, ASC lines of zero-padded 64-byte CAN FD frames at exactly 1 ms, 92x.
+#: 250 is more than twice that and a quarter of deflate's limit (1032x, a file of zeros),
+#: so a bomb costs at most 250 times its compressed size in work.  There is no cap on
+#: the size itself: a log of hours of a busy bus is GBs (4,000 frames/s of 50-byte lines
+#: are 0.7 GB an hour) and the readers stream, so size costs time, never memory.  Past
+#: the ratio reading stops with one line (``stopped``; the frames before are kept); an
+#: uncompressed copy (``gunzip``) is read at any size.
+MAX_INFLATE_RATIO = 250
+
+#: Output of a compressed stream below which no ratio is checked, bytes: 64 MiB, a
+#: second or two of a reader's work (a small file of repeated lines may inflate more).
+INFLATE_RATIO_FLOOR_BYTES = 64 << 20
 
 #: The timestamps a record may carry, s: 0001-01-01T00:00:00Z and the end of year 9999
 #: (10000-01-01T00:00:00Z, which is also the float of 9999-12-31 23:59:59.999999) as epoch
@@ -122,12 +167,72 @@ def open_binary(path: str | os.PathLike) -> BinaryIO:
     return f
 
 
+class InflateLimit(OSError):
+    """A compressed stream or container inflated past its cap (:data:`MAX_INFLATE_RATIO`,
+    :data:`gtrac_id.can.io.blf.BLF_MAX_CONTAINER_BYTES`): a decompression bomb, not a log.
+
+    Its text is the one line a reader puts in ``stopped`` (:func:`stream_problem`).
+    """
+
+
+def stream_problem(exc: BaseException) -> str:
+    """The ``stopped`` line of a reader whose (gzip) stream raised ``exc``.
+
+    Parameters
+    ----------
+    exc : BaseException
+        What the stream raised: :class:`InflateLimit` (its own text), else EOFError or
+        OSError of a truncated or corrupt stream.
+
+    Returns
+    -------
+    str
+        One line without a newline.
+    """
+    if isinstance(exc, InflateLimit):
+        return str(exc)
+    return f"compressed stream ends early or is corrupt: {exc}"
+
+
+class InflateBudget:
+    """The whole-file rule of :data:`MAX_INFLATE_RATIO`: inflated bytes against compressed.
+
+    Parameters
+    ----------
+    what : str
+        What inflates, for the message (``'the gzip stream'``).
+    """
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.compressed = 0  # bytes read from the file
+        self.inflated = 0  # bytes they gave
+
+    def problem(self) -> str | None:
+        """Why to stop (one line), or None while the ratio is within its cap.
+
+        Returns
+        -------
+        str or None
+            Set once more than :data:`INFLATE_RATIO_FLOOR_BYTES` have come out and they are
+            more than :data:`MAX_INFLATE_RATIO` times the compressed bytes read.
+        """
+        if self.inflated <= INFLATE_RATIO_FLOOR_BYTES or self.inflated <= MAX_INFLATE_RATIO * self.compressed:
+            return None
+        return (f"stopped after {self.inflated >> 20} MiB inflated from {max(1, self.compressed >> 10)} KiB: "
+                f"{self.what} inflates to over {MAX_INFLATE_RATIO} times its compressed size, "
+                "a decompression bomb rather than a log")
+
+
 class GzipStream(io.RawIOBase):
     """A gzip stream decompressed piece by piece with zlib.
 
     Unlike :class:`gzip.GzipFile` it hands out every byte it could decompress before
     a truncation or corruption, and only then raises EOFError (truncated) or
-    OSError (corrupt).  Concatenated gzip members are read one after another.
+    OSError (corrupt).  Concatenated gzip members are read one after another.  Memory is
+    one piece (1 MiB out, 256 KiB in) whatever the ratio; past :data:`MAX_INFLATE_RATIO`
+    (whole file, once :data:`INFLATE_RATIO_FLOOR_BYTES` are out) it raises
+    :class:`InflateLimit` after the bytes inflated so far.
     """
 
     _IN = 1 << 18
@@ -140,23 +245,29 @@ class GzipStream(io.RawIOBase):
         self._pos = 0
         self._eof = False
         self._error: Exception | None = None
+        self._budget = InflateBudget("the gzip stream")
 
     def readable(self) -> bool:
         return True
 
+    def _read_raw(self) -> bytes:
+        data = self._raw.read(self._IN)
+        self._budget.compressed += len(data)
+        return data
+
     def _fill(self) -> None:
-        while not self._out[self._pos:] and not self._eof and self._error is None:
+        while self._pos >= len(self._out) and not self._eof and self._error is None:
             if self._dec.eof:
                 rest = self._dec.unused_data
                 self._dec = zlib.decompressobj(wbits=31)
                 if not rest:
-                    rest = self._raw.read(self._IN)
+                    rest = self._read_raw()
                     if not rest:
                         self._eof = True
                         return
                 data = rest
             else:
-                data = self._dec.unconsumed_tail or self._raw.read(self._IN)
+                data = self._dec.unconsumed_tail or self._read_raw()
                 if not data:
                     self._error = EOFError("compressed file ended before the end-of-stream marker")
                     return
@@ -166,6 +277,10 @@ class GzipStream(io.RawIOBase):
                 self._error = OSError(f"corrupt gzip data: {exc}")
                 self._out = b""
             self._pos = 0
+            self._budget.inflated += len(self._out)
+            problem = self._budget.problem()
+            if problem is not None:  # the bytes of this piece are still handed out
+                self._error = InflateLimit(problem + " (gunzip it to read it anyway)")
 
     def readinto(self, b) -> int:
         """Fill ``b`` as far as the stream goes (short only at the end or an error)."""
@@ -181,7 +296,7 @@ class GzipStream(io.RawIOBase):
                     raise err
                 break
             n = min(size - got, avail)
-            b[got: got + n] = self._out[self._pos: self._pos + n]
+            b[got: got + n] = memoryview(self._out)[self._pos: self._pos + n]
             self._pos += n
             got += n
         return got
@@ -349,26 +464,102 @@ def ext_flag(is_extended: bool) -> int:
     return FLAG_EXTENDED if is_extended else 0
 
 
-def open_output(path, text: bool = False):
-    """Open an output file; a ``.gz`` name writes gzip.  Text mode uses LF newlines."""
+@contextlib.contextmanager
+def open_output(path, text: bool = False, inputs=()) -> Iterator:
+    """Write an output file whole or not at all: a file object on a temporary file beside
+    ``path``, renamed onto it when the block ends normally and removed when it raises
+    (:mod:`gtrac_id.outputs`).  A ``.gz`` name writes gzip.  Text mode uses LF newlines."""
+    from gtrac_id.outputs import AtomicOutput
+
     p = Path(path)
+    with AtomicOutput(p, inputs=inputs) as target:
+        f = _output_stream(target.open("wb"), p, text)
+        with f:
+            yield f
+
+
+def _output_stream(raw, p: Path, text: bool, encoding: str = "ascii", newline: str | None = "\n"):
+    """The stream a writer writes into ``raw`` (a binary file): gzip for a ``.gz`` name (its
+    header naming ``p``, as ``gzip.open(p)`` writes it), text when ``text``."""
+    f = raw
     if p.name.lower().endswith(".gz"):
-        if text:
-            return gzip.open(p, "wt", encoding="ascii", newline="\n")
-        return gzip.open(p, "wb")
+        f = gzip.GzipFile(filename=str(p), mode="wb", fileobj=raw)
     if text:
-        return open(p, "w", encoding="ascii", newline="\n")  # noqa: SIM115
-    return open(p, "wb")  # noqa: SIM115
+        f = io.TextIOWrapper(f, encoding=encoding, newline=newline)
+    return f
 
 
-def open_text(path):
-    """Open a log for reading as text (latin-1, universal newlines), gzip-aware."""
-    import io
+#: What :class:`TextLines` gives for a line longer than :data:`MAX_RECORD_BYTES` (whose
+#: bytes are not kept): this very object, to be told apart with ``is``.
+LONG_LINE: str = "".join(("<", LONG_LINE_REASON, ">"))
 
-    f = open_binary(path)
-    if isinstance(f, GzipStream):
-        f = io.BufferedReader(f, buffer_size=1 << 16)
-    return io.TextIOWrapper(f, encoding="latin-1", newline="\n")  # LF splits; CR is stripped
+
+class TextLines:
+    """The lines of a text log: str (latin-1), each with its LF (the last one may have none).
+
+    Lines end at LF only; a CR before it stays, as :class:`io.TextIOWrapper` with
+    ``newline='\\n'`` leaves it.  A line longer than :data:`MAX_RECORD_BYTES` (its LF and
+    a CR before it not counted) comes once as :data:`LONG_LINE`: it is passed over in one
+    pass, holding at most a block plus that many of its bytes.  The file is read in blocks
+    of ``block_bytes``; errors of a gzip stream (EOFError, OSError, :class:`InflateLimit`)
+    are raised after the lines before them.
+
+    Parameters
+    ----------
+    f : binary file
+        The open log (:func:`open_binary`: plain or a :class:`GzipStream`).
+    block_bytes : int
+        Bytes read at a time.
+    """
+
+    def __init__(self, f: BinaryIO, block_bytes: int = 1 << 20) -> None:
+        self._f = f
+        self._block = max(16, int(block_bytes))
+
+    def __iter__(self) -> Iterator[str]:
+        read = self._f.read
+        cap = MAX_RECORD_BYTES
+        carry = b""
+        skipping = False  # inside a line already known to be too long
+        while True:
+            block = read(self._block)
+            if not block:
+                break
+            if skipping:
+                j = block.find(b"\n")
+                if j < 0:
+                    continue
+                skipping = False
+                yield LONG_LINE
+                block = block[j + 1:]
+            data = carry + block if carry else block
+            cut = data.rfind(b"\n") + 1
+            if cut == 0:
+                carry = data
+                if len(carry) > cap + 1:  # no LF yet, and longer than a record with a CR
+                    carry, skipping = b"", True
+                continue
+            carry = data[cut:]
+            lines = io.StringIO(data[:cut].decode("latin-1"), newline="\n").readlines()
+            if max(map(len, lines)) <= cap + 1:  # a record and its LF: none is too long
+                yield from lines
+            else:
+                for line in lines:
+                    yield line if len(line) - 1 - line.endswith("\r\n") <= cap else LONG_LINE
+        if skipping:
+            yield LONG_LINE
+        elif carry:
+            yield carry.decode("latin-1") if len(carry) - carry.endswith(b"\r") <= cap else LONG_LINE
+
+    def close(self) -> None:
+        """Close the file."""
+        self._f.close()
+
+
+def open_text(path) -> TextLines:
+    """Open a log for reading as text lines (:class:`TextLines`: latin-1, split at LF, a
+    line longer than :data:`MAX_RECORD_BYTES` given as :data:`LONG_LINE`), gzip-aware."""
+    return TextLines(open_binary(path))
 
 
 def channel_for_python_can(name: str | None, offset: int = 1):
@@ -419,19 +610,26 @@ def chunk_messages(chunks, channel_offset: int = 1):
 
 def write_with_python_can(writer_cls, path, chunks, channel_offset: int = 1,
                           **kwargs) -> int:
-    """Write chunks with one of python-can's writers, its log output silenced."""
-    total = 0
-    with quiet("can"):
-        p = Path(path)
-        if p.name.lower().endswith(".gz"):
-            import io
+    """Write chunks with one of python-can's writers, its log output silenced; the file
+    whole or not at all (a temporary file renamed onto ``path``, :mod:`gtrac_id.outputs`)."""
+    import locale
 
-            raw = gzip.open(p, "wb")
-            # The wrapper's name is the gzip file's, which python-can's writers may read.
-            fh = io.TextIOWrapper(raw, encoding="ascii", newline="\n")
-            w = writer_cls(fh, **kwargs)
+    from can.io.generic import TextIOMessageWriter
+
+    from gtrac_id.outputs import AtomicOutput
+
+    total = 0
+    p = Path(path)
+    with quiet("can"), AtomicOutput(p) as target:
+        raw = target.open("wb")
+        if p.name.lower().endswith(".gz"):
+            fh = _output_stream(raw, p, text=True)
+        elif issubclass(writer_cls, TextIOMessageWriter):
+            # what python-can opens a path with: its text mode, the locale's encoding
+            fh = _output_stream(raw, p, text=True, encoding=locale.getpreferredencoding(False), newline=None)
         else:
-            w = writer_cls(p, **kwargs)
+            fh = raw
+        w = writer_cls(fh, **kwargs)
         try:
             for msg in chunk_messages(chunks, channel_offset):
                 w.on_message_received(msg)
@@ -441,12 +639,13 @@ def write_with_python_can(writer_cls, path, chunks, channel_offset: int = 1,
     return total
 
 
-def text_lines(f, builder: ChunkBuilder):
-    """Lines of a text stream; a truncated or corrupt gzip stream sets ``stopped``."""
+def text_lines(f: TextLines, builder: ChunkBuilder) -> Iterator[str]:
+    """The lines of :func:`open_text`; a gzip stream that is truncated, corrupt or inflates
+    past :data:`MAX_INFLATE_RATIO` ends them and sets ``builder.stopped`` (one line)."""
     try:
         yield from f
     except (EOFError, OSError, ValueError) as exc:
-        builder.stopped = f"compressed stream ends early or is corrupt: {exc}"
+        builder.stopped = stream_problem(exc)
 
 
 def parse_uint(tok: str, base: int = 16) -> int:

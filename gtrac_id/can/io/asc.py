@@ -12,7 +12,8 @@ record: the header (``date``, ``base``, ``internal events logged``, ``//`` comme
 ``Begin Triggerblock`` / ``End TriggerBlock``, ``Start of measurement``, statistics,
 status and J1939 lines.  A record that does not parse (bad hex, fewer data bytes than
 its DLC, a byte over 0xFF, more than 64 bytes CAN FD) is malformed; python-can would
-raise or make a shorter frame.  So is one whose time is not finite (309 digits are
+raise or make a shorter frame.  A line longer than
+:data:`gtrac_id.can.io._common.MAX_RECORD_BYTES` is one malformed record, whatever it holds.  So is one whose time is not finite (309 digits are
 ``inf``) or not within years 1..9999 (:data:`gtrac_id.can.io._common.TIME_MAX_S`, also
 for the sums of ``timestamps relative``).
 
@@ -50,6 +51,8 @@ from gtrac_id.can.frames import (
     FrameChunk,
 )
 from gtrac_id.can.io._common import (
+    LONG_LINE,
+    LONG_LINE_REASON,
     TIME_MAX_S,
     ChunkBuilder,
     open_text,
@@ -168,6 +171,11 @@ def read_asc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
     try:
         for raw in text_lines(f, b):
             line_no += 1
+            if raw is LONG_LINE:
+                b.bad(line_no, LONG_LINE_REASON)
+                if b.records >= chunk_frames:
+                    yield b.flush()
+                continue
             m = fast(raw) if base == 16 and not relative else None
             if m is not None:
                 ts_t, ch, ident, x, dlc_t, data_t = m.groups()

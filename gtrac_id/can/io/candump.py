@@ -23,7 +23,10 @@ with bit 29 (0x20000000, CAN_ERR_FLAG) is an error frame (its ``can_id`` holds t
 error class bits, ``flags`` = FLAG_ERROR).  A last line without a newline is read
 like any other unless its payload is shorter than that of the previous frame with the
 same identifier in the same chunk: then it is a "truncated last line" (malformed),
-not a shorter frame.
+not a shorter frame.  A line longer than
+:data:`gtrac_id.can.io._common.MAX_RECORD_BYTES` (64 KiB; its line end not counted) is one
+malformed record whatever it holds (blanks or a comment too): it is passed over in one
+pass, never held whole, in the compiled and numpy paths alike.
 
 Speed: the file is read in blocks of a few MB into one reused buffer.  The lines of
 the ``candump -l`` layout ``(ssssssssss.uuuuuu) IFACE IIIIIIII#<0..16 hex digits>``
@@ -56,7 +59,15 @@ from gtrac_id.can.io._candump_fast import (
     parse_run,
 )
 from gtrac_id.can.io._candump_line import parse_line
-from gtrac_id.can.io._common import MAX_EXAMPLES, ChannelTable, GzipStream, open_binary
+from gtrac_id.can.io._common import (
+    LONG_LINE_REASON,
+    MAX_EXAMPLES,
+    MAX_RECORD_BYTES,
+    ChannelTable,
+    GzipStream,
+    open_binary,
+    stream_problem,
+)
 from gtrac_id.can.io.candump_write import format_chunk, write_candump
 
 __all__ = ["read_candump", "write_candump", "format_chunk", "parse_line",
@@ -171,8 +182,8 @@ class _Reader:
                 if not k:
                     break
                 got += k
-        except (EOFError, OSError, ValueError) as exc:  # gzip: truncated or corrupt
-            self.stopped = f"compressed stream ends early or is corrupt: {exc}"
+        except (EOFError, OSError, ValueError) as exc:  # gzip: truncated, corrupt or a bomb
+            self.stopped = stream_problem(exc)
         return got
 
     def _map(self):
@@ -208,8 +219,20 @@ class _Reader:
             released = 0
             while p < limit:
                 end = mm.rfind(b"\n", p, min(p + bs, limit)) + 1
-                if end <= p:
-                    break
+                if end <= p:  # a line longer than a block: is it longer than a record?
+                    end = mm.find(b"\n", p, min(p + MAX_RECORD_BYTES + 2, limit)) + 1
+                    if end <= p:
+                        if p + MAX_RECORD_BYTES + 2 >= limit:
+                            break  # what is left is short: the buffer below takes it
+                        # too long for a record: to its end, block by block, pages released
+                        q, nl = p + MAX_RECORD_BYTES + 2, -1
+                        while q < size and nl < 0:
+                            nl = mm.find(b"\n", q, min(size, q + max(bs, 1 << 20)))
+                            q = min(size, q + max(bs, 1 << 20))
+                            released = _release_pages(mm, released, q)
+                        yield from self._long_line()
+                        p = size if nl < 0 else nl + 1
+                        continue
                 yield from self._block(mm, arr, end, False, p)
                 p = end
                 # Hand the pages already parsed back to the kernel, so that the resident
@@ -231,17 +254,23 @@ class _Reader:
                 buf[: carry - end] = buf[end:carry]
                 carry -= end
         while True:
-            if len(buf) < carry + bs + _PAD:  # a very long line: grow the buffer
-                grown = bytearray(carry + bs + _PAD)
+            if len(buf) < carry + bs + _PAD:  # a line longer than a block: grow the buffer
+                # (doubling, to at most a record, a block and the pad: carry <= a record + 1)
+                grown = bytearray(max(carry + bs + _PAD, min(2 * len(buf), MAX_RECORD_BYTES + 2 + bs + _PAD)))
                 grown[:carry] = buf[:carry]
                 buf = grown
             got = self._readinto(memoryview(buf)[carry: carry + bs])
             if got == 0:
                 break
             total = carry + got
-            end = buf.rfind(b"\n", 0, total) + 1
+            end = buf.rfind(b"\n", carry, total) + 1  # (the carried bytes hold no LF)
             if end == 0:
                 carry = total
+                if carry > MAX_RECORD_BYTES + 1:  # too long for a record, even with a CR
+                    carry = yield from self._skip_long(buf, bs)
+                    if carry < 0:  # the file ends inside it
+                        carry = 0
+                        break
                 continue
             buf[total: total + _PAD] = bytes(_PAD)  # the zero pad after the block
             arr = np.frombuffer(buf, np.uint8)
@@ -262,6 +291,36 @@ class _Reader:
                 flags=np.empty(0, np.uint8), dlc=np.empty(0, np.uint8),
                 data=np.empty((0, 8), np.uint8), channel=np.empty(0, np.int16),
                 channels=self.channels.tuple, stopped=self.stopped)
+
+    def _skip_long(self, buf: bytearray, bs: int):
+        """Pass over the rest of a line longer than MAX_RECORD_BYTES (a generator; its
+        value is the number of bytes after the line's LF, now at the start of ``buf``,
+        or -1 when the stream ends inside the line).  One malformed row is added."""
+        view = memoryview(buf)
+        while True:
+            got = self._readinto(view[:bs])
+            nl = buf.find(b"\n", 0, got) if got else -1
+            if got == 0 or nl >= 0:
+                break
+        del view
+        yield from self._long_line()
+        if got == 0:
+            return -1
+        rest = got - nl - 1
+        buf[:rest] = buf[nl + 1: got]
+        return rest
+
+    def _long_line(self) -> Iterator[FrameChunk]:
+        """One malformed row: a line longer than MAX_RECORD_BYTES, passed over unread."""
+        if self.fill >= self.cap:
+            yield self._flush()
+        i = self.fill
+        self.frame[i] = False
+        self.records += 1
+        self.malformed += 1
+        if len(self.examples) < MAX_EXAMPLES:
+            self.examples.append((self.line0 + i + 1, LONG_LINE_REASON))
+        self.fill = i + 1
 
     def _block(self, buf, arr: np.ndarray, end: int, unterminated: bool,
                p: int = 0) -> Iterator[FrameChunk]:
@@ -524,7 +583,8 @@ class _Reader:
         frame[f0:f1] = fast[f0:f1]
         self.records += int(np.count_nonzero(fast[f0:f1]))
         for i in sorted(slow):
-            r = parse_line(slow[i])
+            line = slow[i]
+            r = parse_line(line) if len(line) <= MAX_RECORD_BYTES else LONG_LINE_REASON
             if r is None:
                 continue
             self.records += 1

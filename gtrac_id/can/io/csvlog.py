@@ -22,8 +22,10 @@ malformed when a PDU1 PGN has a non-zero PS byte, a PDU2 row's destination is no
 
 Accounting: the header row and blank lines are not records; every other line is.  A
 row whose time is empty, not finite (``nan``, ``inf``, ``1e400``) or beyond years
-1..9999 in seconds is malformed (:func:`gtrac_id.can.io._common.time_problem`).
-The layout is chosen by the header row (the first non-blank line).
+1..9999 in seconds is malformed (:func:`gtrac_id.can.io._common.time_problem`), and so
+is a line longer than :data:`gtrac_id.can.io._common.MAX_RECORD_BYTES`, whatever it holds.
+The layout is chosen by the header row (the first non-blank line; a line that long is
+no header).
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ from gtrac_id.can.frames import (
     FrameChunk,
 )
 from gtrac_id.can.io._common import (
+    LONG_LINE,
+    LONG_LINE_REASON,
     ChunkBuilder,
     open_text,
     parse_uint,
@@ -130,6 +134,11 @@ def read_csv(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
     try:
         for raw in text_lines(f, b):
             line_no += 1
+            if raw is LONG_LINE and parse is not None:
+                b.bad(line_no, LONG_LINE_REASON)
+                if b.records >= chunk_frames:
+                    yield b.flush()
+                continue
             line = raw.strip()
             if not line:
                 continue

@@ -228,8 +228,10 @@ def write_mcap(path, chunks: Iterable[FrameChunk], *, style: str = "raw",
 def _write_raw(path, chunks, topic: str) -> int:
     from mcap.writer import Writer
 
+    from gtrac_id.outputs import atomic_output
+
     total = 0
-    with open(path, "wb") as f:
+    with atomic_output(path) as f:  # whole or not at all (gtrac_id.outputs)
         w = Writer(f, chunk_size=256 << 10)
         w.start(profile="", library="gtrac-id")
         sid = w.register_schema(name=RAW_SCHEMA, encoding="", data=b"")
@@ -263,8 +265,10 @@ def _write_raw(path, chunks, topic: str) -> int:
 def _write_ros2(path, chunks, topic: str) -> int:
     from mcap_ros2.writer import Writer
 
+    from gtrac_id.outputs import atomic_output
+
     total = 0
-    with open(path, "wb") as f:
+    with atomic_output(path) as f:  # whole or not at all (gtrac_id.outputs)
         w = Writer(f, chunk_size=256 << 10)
         schema = w.register_msgdef("can_msgs/msg/Frame", FRAME_MSGDEF)
         for c in chunks:

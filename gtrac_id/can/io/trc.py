@@ -19,7 +19,9 @@ frame lines (1.x Rx/Tx, 2.x DT/FD/FB/FE/BI/RR) and error frames (1.x ``Error``, 
 ``ER``, flagged FLAG_ERROR); a record that does not parse (bad hex, fewer bytes than
 its length, more than 8 bytes for classic CAN) is malformed, and so is one whose time
 offset is not finite (``nan``, ``inf``, ``1e400``) or beyond years 1..9999 in seconds
-(:func:`gtrac_id.can.io._common.time_problem`).
+(:func:`gtrac_id.can.io._common.time_problem`).  A line longer than
+:data:`gtrac_id.can.io._common.MAX_RECORD_BYTES` is one malformed record, whatever it holds
+(a ``;`` line too).
 
 How a .trc clock is read.  ``timestamp_s`` is the ``Time Offset`` column (ms) / 1000:
 **seconds from the start of the trace, not epoch seconds**.  ``$STARTTIME`` is an OLE
@@ -43,6 +45,8 @@ from gtrac_id.can.frames import (
     FrameChunk,
 )
 from gtrac_id.can.io._common import (
+    LONG_LINE,
+    LONG_LINE_REASON,
     ChunkBuilder,
     open_text,
     parse_uint,
@@ -220,6 +224,11 @@ def read_trc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
     try:
         for raw in text_lines(f, b):
             line_no += 1
+            if raw is LONG_LINE:
+                b.bad(line_no, LONG_LINE_REASON)
+                if b.records >= chunk_frames:
+                    yield b.flush()
+                continue
             line = raw.strip()
             if not line:
                 continue
