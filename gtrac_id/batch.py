@@ -11,6 +11,8 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
+from gtrac_id.errors import GtracError
+
 __all__ = ["decode_log", "metrics_entry", "log_labels", "shared_database"]
 
 _DATABASES: dict[tuple, Any] = {}
@@ -41,6 +43,24 @@ def _at(base: str | None, path: Any) -> Any:
     return Path(base) / path
 
 
+def as_given(exc: BaseException, base: str | None) -> BaseException:
+    """``exc`` naming its file as the user gave it: a path below ``base`` (made absolute
+    by :func:`_at`) relative again (``out/a.txt: Not a directory``, not ``/home/...``)."""
+    if base is None:
+        return exc
+    prefix = os.path.join(os.path.abspath(base), "")
+    for attr in ("filename", "filename2", "path"):
+        name = getattr(exc, attr, None)
+        if isinstance(name, (str, os.PathLike)) and not isinstance(name, bytes):
+            text = os.fspath(name)
+            if text.startswith(prefix):
+                try:
+                    setattr(exc, attr, text[len(prefix):])
+                except (AttributeError, TypeError):
+                    pass
+    return exc
+
+
 def decode_log(item: tuple[str | Path, Path | None], *, rate_hz: float | None = None, options: Any = None,
                compression: str = "lz4", cache: Any = None, base: str | None = None,
                kind: str | None = None) -> dict:
@@ -68,8 +88,11 @@ def decode_log(item: tuple[str | Path, Path | None], *, rate_hz: float | None = 
     dict
         The decode summary; its ``log`` is the log as given.
     """
-    summary = _decode_log(Path(_at(base, item[0])), _at(base, item[1]), rate_hz, options, compression, cache,
-                          kind)
+    try:
+        summary = _decode_log(Path(_at(base, item[0])), _at(base, item[1]), rate_hz, options, compression, cache,
+                              kind)
+    except (OSError, GtracError) as exc:
+        raise as_given(exc, base) from None
     summary["log"] = str(Path(item[0]))
     return summary
 

@@ -1,0 +1,5 @@
+import sys
+
+from gtrac_id.cli import main
+
+sys.exit(main())

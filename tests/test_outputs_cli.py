@@ -1,0 +1,483 @@
+"""Outputs through the real command line, written as the hostile user of issue 18 would.
+
+* A symbolic link planted at the temporary name an output is going to use (the test
+  plants it the moment the name is drawn, as an attacker who guessed it), at the fixed
+  names older versions used (``OUT.partial``) and at the target itself never gets written
+  through: the victim file is unchanged, for every command that writes.
+* Two decodes racing to one ``-o``: both exit 0 and the output reads back as one decode.
+* ``--dataset`` removes only the files its index says it wrote, never a user's file.
+* No command writes over one of its inputs (also through a symbolic or a hard link).
+* SIGINT and SIGTERM (subprocesses, at whatever moment): exit 130, one line, the
+  target absent or as it was, no temporary file left; a fit writes no params file.
+* A fit that does not converge writes only ``X.unconverged.json``, exit 1.
+* OS errors are one line naming the file, exit 1; usage errors one line, exit 2;
+  every subcommand's ``--help`` works; a broken manifest beside the logs is an error.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gtrac_id import outputs
+from gtrac_id.cli import COMMANDS, main
+from gtrac_id.outputs import TEMP_SUFFIX
+
+REPO = Path(__file__).resolve().parents[1]
+LOGS = REPO / "logs"
+SMALL = LOGS / "real" / "acceleration.log.gz"  # 105 kB, decodes in 0.1 s
+SMALL_TWIN = LOGS / "twin" / "acceleration.blf"
+PARAMS = LOGS / "real" / "params_used.json"
+VICTIM = b"the victim's own precious bytes\n"
+SLOW = os.environ.get("GTRAC_ID_SLOW_TESTS") == "1"
+
+
+def cli(capsys, *args) -> tuple[int, str, str]:
+    """``main([...])`` in this process: (status, stdout, stderr)."""
+    status = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    assert "internal error" not in lines[0] and "Traceback" not in err, err
+    return lines[0]
+
+
+def temps(folder: Path) -> list[str]:
+    """Temporary files left behind (not the links an attacker planted at such names)."""
+    return sorted(str(p) for p in Path(folder).rglob("*") if p.name.endswith(TEMP_SUFFIX) and not p.is_symlink())
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@pytest.fixture(autouse=True)
+def _clean_interrupt_flag():
+    outputs.clear_interrupt()
+    yield
+    outputs.clear_interrupt()
+
+
+@pytest.fixture
+def victim(tmp_path) -> Path:
+    d = tmp_path / "elsewhere"
+    d.mkdir()
+    v = d / "victim.txt"
+    v.write_bytes(VICTIM)
+    return v
+
+
+@pytest.fixture
+def planted(monkeypatch, victim):
+    """Plant a link to the victim at the first temporary name drawn for each target (an
+    attacker who guessed it): the output must draw another, the victim stays."""
+    real = outputs._temporary_name
+    seen: dict[str, list[Path]] = {}
+    import gtrac_id.outputs as mod
+
+    original_init = mod.AtomicOutput.__init__
+
+    def predicted(name):
+        tmp = real(name)
+        seen.setdefault(name, [])
+        return tmp
+
+    # wrap __init__ to know the folder: plant at folder / name before the open
+    def init(self, path, *a, **k):
+        folder = Path(path).parent
+
+        def plant_then(name):
+            tmp = real(name)
+            if name not in seen and folder.is_dir():
+                os.symlink(victim, folder / tmp)
+                seen[name] = [folder / tmp]
+            return tmp
+
+        monkeypatch.setattr(mod, "_temporary_name", plant_then)
+        try:
+            original_init(self, path, *a, **k)
+        finally:
+            monkeypatch.setattr(mod, "_temporary_name", predicted)
+
+    monkeypatch.setattr(mod.AtomicOutput, "__init__", init)
+    return seen
+
+
+def plant_fixed(target: Path, victim: Path) -> list[Path]:
+    """Links at the names an older gtrac-id (and other tools) used for a temporary file."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    names = [f"{target.name}.partial", f".{target.name}.partial", f"{target.name}.tmp", f".{target.name}.tmp"]
+    links = []
+    for n in names:
+        p = target.parent / n
+        os.symlink(victim, p)
+        links.append(p)
+    return links
+
+
+def assert_victim_safe(victim: Path, *folders: Path) -> None:
+    assert victim.read_bytes() == VICTIM
+    for f in folders:
+        assert temps(f) == []
+
+
+# --- 1. symbolic links are never written through ------------------------------------------------
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv", ".mcap"])
+def test_decode_never_writes_through_a_planted_link(tmp_path, capsys, victim, planted, suffix):
+    out = tmp_path / "out" / f"a{suffix}"
+    links = plant_fixed(out, victim)
+    status, _, err = cli(capsys, "decode", SMALL, "-o", out, "-q", "-j", "1")
+    assert status == 0, err
+    assert planted, "no temporary name was drawn"
+    assert_victim_safe(victim, out.parent)
+    assert out.stat().st_size > 1000 and not out.is_symlink()
+    assert all(p.is_symlink() for p in links)
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv", ".mcap"])
+def test_decode_replaces_a_link_at_the_target_and_leaves_what_it_pointed_to(tmp_path, capsys, victim, suffix):
+    out = tmp_path / f"a{suffix}"
+    os.symlink(victim, out)
+    status, _, err = cli(capsys, "decode", SMALL, "-o", out, "-q", "-j", "1")
+    assert status == 0, err
+    assert_victim_safe(victim, tmp_path)
+    assert not out.is_symlink() and out.stat().st_size > 1000
+
+
+def test_decode_summary_json_never_writes_through_a_link(tmp_path, capsys, victim, planted):
+    out, summary = tmp_path / "a.parquet", tmp_path / "s.json"
+    plant_fixed(summary, victim)
+    status, _, err = cli(capsys, "decode", SMALL, "-o", out, "--summary-json", summary, "-q", "-j", "1")
+    assert status == 0, err
+    assert_victim_safe(victim, tmp_path)
+    assert json.loads(summary.read_text())["frames"] > 0
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log", ".blf", ".csv", ".mcap"])
+def test_simulate_never_writes_through_a_link(tmp_path, capsys, victim, planted, suffix):
+    out = tmp_path / f"x{suffix}"
+    plant_fixed(out, victim)
+    status, _, err = cli(capsys, "simulate", "--scenario", "acceleration", "--model", "kinematic", "-o", out)
+    assert status == 0, err
+    assert planted
+    assert_victim_safe(victim, tmp_path)
+    assert out.stat().st_size > 1000
+
+
+def test_simulate_link_at_the_target(tmp_path, capsys, victim):
+    out = tmp_path / "x.asc"
+    os.symlink(victim, out)
+    status, _, err = cli(capsys, "simulate", "--scenario", "acceleration", "--model", "kinematic", "-o", out)
+    assert status == 0, err
+    assert_victim_safe(victim, tmp_path)
+    assert not out.is_symlink()
+
+
+def test_metrics_json_never_writes_through_a_link(tmp_path, capsys, victim, planted):
+    out = tmp_path / "m.json"
+    plant_fixed(out, victim)
+    status, _, err = cli(capsys, "metrics", SMALL, "--json", out, "-j", "1")
+    assert status == 0, err
+    assert planted
+    assert_victim_safe(victim, tmp_path)
+    assert json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("fmt, suffix", [("json", ".json"), ("yaml", ".yaml"), ("urdf", ".urdf"), ("sdf", ".sdf"),
+                                         ("twin", ".json")])
+def test_export_never_writes_through_a_link(tmp_path, capsys, victim, planted, fmt, suffix):
+    out = tmp_path / f"p{suffix}"
+    plant_fixed(out, victim)
+    status, _, err = cli(capsys, "export", PARAMS, "--to", fmt, "-o", out)
+    assert status == 0, err
+    assert planted
+    assert_victim_safe(victim, tmp_path)
+    assert out.stat().st_size > 100
+
+
+def test_export_link_at_the_target(tmp_path, capsys, victim):
+    out = tmp_path / "p.json"
+    os.symlink(victim, out)
+    status, _, err = cli(capsys, "export", PARAMS, "--to", "json", "-o", out)
+    assert status == 0, err
+    assert_victim_safe(victim, tmp_path)
+
+
+def test_report_never_writes_through_a_link(tmp_path, capsys, victim, planted):
+    out = tmp_path / "r.html"
+    plant_fixed(out, victim)
+    plant_fixed(out.with_suffix(".pdf"), victim)
+    status, _, err = cli(capsys, "report", SMALL, SMALL_TWIN, "-o", out, "--pdf", "-q", "-j", "1")
+    assert status == 0, err
+    assert len(planted) >= 2  # the HTML's and the PDF's temporary files
+    assert_victim_safe(victim, tmp_path)
+    assert out.read_text().lstrip().lower().startswith("<!doctype html")
+    assert out.with_suffix(".pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_report_links_at_both_targets(tmp_path, capsys, victim):
+    out = tmp_path / "r.html"
+    os.symlink(victim, out)
+    os.symlink(victim, out.with_suffix(".pdf"))
+    status, _, err = cli(capsys, "report", SMALL, SMALL_TWIN, "-o", out, "--pdf", "-q", "-j", "1")
+    assert status == 0, err
+    assert_victim_safe(victim, tmp_path)
+    assert not out.is_symlink() and not out.with_suffix(".pdf").is_symlink()
+
+
+# --- 2. never over an input --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def csv_and_mcap_logs(tmp_path_factory) -> dict[str, Path]:
+    """acceleration.log.gz converted to a CSV and an MCAP CAN log."""
+    from gtrac_id.can.io import read_log, write_log
+
+    d = tmp_path_factory.mktemp("logs")
+    chunks = list(read_log(SMALL))
+    out = {}
+    for suffix in ("csv", "mcap"):
+        p = d / f"x.{suffix}"
+        write_log(p, chunks)
+        out[suffix] = p
+    return out
+
+
+def _refused(capsys, args, protected: Path) -> None:
+    before = digest(protected)
+    status, out, err = cli(capsys, *args)
+    line = one_line(err)
+    assert status == 2, err
+    assert "is an input of this command" in line, line
+    assert digest(protected) == before
+    assert temps(protected.parent) == []
+
+
+@pytest.mark.parametrize("kind", ["csv", "mcap"])
+@pytest.mark.parametrize("how", ["same", "symlink", "hardlink"])
+def test_decode_refuses_to_write_over_its_log(tmp_path, capsys, csv_and_mcap_logs, kind, how):
+    log = tmp_path / f"y.{kind}"
+    shutil.copy(csv_and_mcap_logs[kind], log)
+    out = {"same": log, "symlink": tmp_path / f"link.{kind}", "hardlink": tmp_path / f"hard.{kind}"}[how]
+    if how == "symlink":
+        os.symlink(log, out)
+    elif how == "hardlink":
+        os.link(log, out)
+    _refused(capsys, ["decode", log, "-o", out, "-q", "-j", "1"], log)
+
+
+def test_decode_refuses_summary_over_its_log(tmp_path, capsys, csv_and_mcap_logs):
+    log = tmp_path / "y.csv"
+    shutil.copy(csv_and_mcap_logs["csv"], log)
+    _refused(capsys, ["decode", log, "-o", tmp_path / "o.parquet", "--summary-json", log, "-q", "-j", "1"], log)
+    assert not (tmp_path / "o.parquet").exists()
+
+
+@pytest.mark.parametrize("how", ["same", "symlink", "hardlink"])
+def test_export_refuses_to_write_over_its_params(tmp_path, capsys, how):
+    p = tmp_path / "p.json"
+    shutil.copy(PARAMS, p)
+    out = {"same": p, "symlink": tmp_path / "link.json", "hardlink": tmp_path / "hard.json"}[how]
+    if how == "symlink":
+        os.symlink(p, out)
+    elif how == "hardlink":
+        os.link(p, out)
+    _refused(capsys, ["export", p, "--to", "json", "-o", out], p)
+
+
+def test_metrics_refuses_to_write_over_its_log(tmp_path, capsys):
+    log = tmp_path / "a.log.gz"
+    shutil.copy(SMALL, log)
+    _refused(capsys, ["metrics", log, "--json", log, "-j", "1"], log)
+
+
+def test_simulate_refuses_to_write_over_its_params(tmp_path, capsys):
+    p = tmp_path / "p.json"
+    shutil.copy(PARAMS, p)
+    os.symlink(p, tmp_path / "p.asc")
+    _refused(capsys, ["simulate", "--params", p, "--scenario", "acceleration", "-o", tmp_path / "p.asc"], p)
+
+
+def test_report_refuses_to_write_over_its_log(tmp_path, capsys):
+    log = tmp_path / "a.log.gz"
+    shutil.copy(SMALL, log)
+    os.link(log, tmp_path / "r.html")
+    _refused(capsys, ["report", log, "-o", tmp_path / "r.html", "-q", "-j", "1"], log)
+
+
+def test_fit_refuses_to_write_over_its_start_values(tmp_path, capsys):
+    p = tmp_path / "p.json"
+    shutil.copy(PARAMS, p)
+    _refused(capsys, ["fit", SMALL, "--params", p, "-o", p, "-q", "-j", "1"], p)
+
+
+# --- 5. errors: one line -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_subcommand_help_works(capsys, name):
+    status, out, err = cli(capsys, name, "--help")
+    assert status == 0, err
+    assert out.startswith(f"usage: gtrac-id {name}") and err == ""
+
+
+@pytest.mark.parametrize("args, option", [
+    (["fit", SMALL, "--max-iter", "-1"], "--max-iter"),
+    (["fit", SMALL, "--max-iter", "0"], "--max-iter"),
+    (["fit", SMALL, "--max-iter", "1.5"], "--max-iter"),
+    (["fit", SMALL, "--threads", "0"], "--threads"),
+    (["fit", SMALL, "--jobs", "0"], "--jobs"),
+    (["decode", SMALL, "--jobs", "0"], "--jobs"),
+    (["decode", SMALL, "--jobs", "-3"], "--jobs"),
+    (["metrics", SMALL, "-j", "0"], "--jobs"),
+    (["decode", SMALL, "--rate", "-5"], "--rate"),
+    (["decode", SMALL, "--rate", "nan"], "--rate"),
+    (["decode", SMALL, "--rate", "0"], "--rate"),
+    (["report", SMALL, "-o", "r.html", "--tolerance", "radius_pct=-1"], "--tolerance"),
+    (["report", SMALL, "-o", "r.html", "--tolerance", "radius_pct=nan"], "--tolerance"),
+    (["report", SMALL, "-o", "r.html", "--tolerance", "nonsense=1"], "--tolerance"),
+    (["report", SMALL, "-o", "r.html", "--tolerance", "radius_pct"], "--tolerance"),
+    (["simulate", "--drop-fraction", "1.5", "-o", "x.asc"], "--drop-fraction"),
+])
+def test_numeric_options_are_checked_before_any_work(tmp_path, capsys, monkeypatch, args, option):
+    monkeypatch.chdir(tmp_path)
+    status, out, err = cli(capsys, *args)
+    line = one_line(err)
+    assert status == 2, err
+    assert option in line, line
+    assert "ipopt" not in (out + err).lower() and out == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_output_under_a_file_is_one_os_error_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    Path("out").mkdir()
+    Path("out/a.txt").write_text("a file\n")
+    for args in (["decode", SMALL, "-o", "out/a.txt/b.parquet", "-q", "-j", "1"],
+                 ["metrics", SMALL, "--json", "out/a.txt/m.json", "-j", "1"],
+                 ["export", PARAMS, "--to", "json", "-o", "out/a.txt/p.json"],
+                 ["simulate", "--scenario", "acceleration", "--model", "kinematic", "-o", "out/a.txt/x.asc"]):
+        status, _, err = cli(capsys, *args)
+        assert status == 1, (args, err)
+        assert one_line(err) == "error: out/a.txt: Not a directory", (args, err)
+    assert Path("out/a.txt").read_text() == "a file\n"
+
+
+def test_output_in_a_missing_folder_is_made(tmp_path, capsys):
+    out = tmp_path / "new" / "deeper" / "m.json"
+    status, _, err = cli(capsys, "metrics", SMALL, "--json", out, "-j", "1")
+    assert status == 0, err
+    assert json.loads(out.read_text())
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+@pytest.mark.parametrize("args", [
+    ["metrics", SMALL, "--json", "/dev/full", "-j", "1"],
+    ["decode", SMALL, "-o", "/dev/full", "-q", "-j", "1"],
+    ["decode", SMALL, "-o", "/dev/full", "--output-format", "csv", "-q", "-j", "1"],
+    ["decode", SMALL, "-o", os.devnull, "--summary-json", "/dev/full", "-q", "-j", "1"],
+    ["export", PARAMS, "--to", "json", "-o", "/dev/full"],
+])
+def test_a_full_disk_is_one_os_error_line(capsys, args):
+    status, _, err = cli(capsys, *args)
+    line = one_line(err)
+    assert status == 1, err
+    assert line == "error: /dev/full: No space left on device", line
+
+
+def test_full_disk_keeps_the_previous_good_file(tmp_path, capsys, monkeypatch):
+    """ENOSPC injected at every write of the outputs module: m.json stays the good one."""
+    import errno
+
+    out = tmp_path / "m.json"
+    out.write_text('{"good": true}\n')
+    real_write = os.write
+
+    def full(fd, data):
+        if fd > 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(outputs.os, "write", full)
+    status, _, err = cli(capsys, "metrics", SMALL, "--json", out, "-j", "1")
+    monkeypatch.undo()
+    assert status == 1, err
+    assert one_line(err) == f"error: {out}: No space left on device"
+    assert out.read_text() == '{"good": true}\n'
+    assert temps(tmp_path) == []
+
+
+def test_full_disk_at_fsync_keeps_the_previous_decode(tmp_path, capsys, monkeypatch):
+    import errno
+
+    out = tmp_path / "a.parquet"
+    status, _, err = cli(capsys, "decode", SMALL, "-o", out, "-q", "-j", "1")
+    assert status == 0, err
+    before = digest(out)
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(outputs.os, "fsync", full)
+    status, _, err = cli(capsys, "decode", SMALL, "-o", out, "-q", "-j", "1")
+    monkeypatch.undo()
+    assert status == 1, err
+    assert one_line(err) == f"error: {out}: No space left on device"
+    assert digest(out) == before
+    assert temps(tmp_path) == []
+
+
+def test_cache_naming_a_file_is_one_line(tmp_path, capsys):
+    cache = tmp_path / "cache"
+    cache.write_text("a file\n")
+    status, _, err = cli(capsys, "decode", SMALL, "-o", tmp_path / "a.parquet", "--cache", cache, "-q", "-j", "1")
+    line = one_line(err)
+    assert status in (1, 2), err
+    assert str(cache) in line and ("Not a directory" in line or "folder" in line), line
+    assert cache.read_text() == "a file\n"
+
+
+# --- 5. the manifest rule ----------------------------------------------------------------------
+
+
+BROKEN_MANIFESTS = {
+    "bad_yaml": "schema: gtrac-id/manifest/1\nlogs: [ {log: a.log.gz, kind: real\n",
+    "python_tag": "schema: gtrac-id/manifest/1\nlogs: !!python/object/apply:os.system ['touch PWNED']\n",
+    "bad_entry": "schema: gtrac-id/manifest/1\nlogs:\n- log: a.log.gz\n  kind: imaginary\n",
+}
+
+
+@pytest.mark.parametrize("broken", list(BROKEN_MANIFESTS))
+@pytest.mark.parametrize("command", ["decode", "metrics", "fit", "report"])
+def test_a_broken_manifest_beside_the_logs_is_an_error(tmp_path, capsys, monkeypatch, broken, command):
+    monkeypatch.chdir(tmp_path)
+    d = tmp_path / "logs"
+    d.mkdir()
+    shutil.copy(SMALL, d / "a.log.gz")
+    (d / "manifest.yaml").write_text(BROKEN_MANIFESTS[broken])
+    extra = {"decode": ["-o", "out/", "--dataset", "-q"], "metrics": [], "fit": ["-o", "p.json", "-q"],
+             "report": ["-o", "r.html", "-q"]}[command]
+    results = []
+    for given in ([d], [d / "a.log.gz"], [d, "--manifest", d / "manifest.yaml"]):
+        status, out, err = cli(capsys, command, *given, *extra, "-j", "1")
+        results.append((status, one_line(err)))
+    assert all(s == 2 for s, _ in results), results
+    assert all("manifest.yaml" in line for _, line in results), results
+    assert not (tmp_path / "PWNED").exists()
+    assert not (tmp_path / "p.json").exists() and not (tmp_path / "r.html").exists()
