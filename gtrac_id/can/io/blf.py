@@ -25,6 +25,14 @@ starts are all ``LOBJ`` signatures that chain by object size, and the fields of 
 CAN_MESSAGE / CAN_ERROR_EXT objects are gathered with numpy; only CAN FD objects go
 through a small struct loop.  A damaged file (bad signature, truncated object, zlib error) yields
 the frames before the damage and sets ``stopped`` on the last chunk.
+
+Bounded work: a container inflates in pieces of at most 1 MiB, each parsed as it
+comes, so memory never holds a container whole.  Reading stops (``stopped``, one line;
+the frames before are kept) at an object, top-level or inner, longer than
+:data:`BLF_MAX_CONTAINER_BYTES`, at a container that inflates to more than that, and
+once the containers together inflate to more than
+:data:`gtrac_id.can.io._common.MAX_INFLATE_RATIO` times their compressed bytes (past
+:data:`gtrac_id.can.io._common.INFLATE_RATIO_FLOOR_BYTES`): a decompression bomb.
 """
 
 from __future__ import annotations
@@ -49,12 +57,13 @@ from gtrac_id.can.io._common import (
     MAX_EXAMPLES,
     TIME_MAX_S,
     ChannelTable,
+    InflateBudget,
     open_binary,
     times_valid,
     write_with_python_can,
 )
 
-__all__ = ["read_blf", "write_blf", "blf_start_time"]
+__all__ = ["BLF_MAX_CONTAINER_BYTES", "read_blf", "write_blf", "blf_start_time"]
 
 _FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 _OBJ_BASE = struct.Struct("<4sHHLL")
@@ -78,6 +87,17 @@ _DLC2LEN = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 _CAN_TYPE_ARR = np.array(sorted(_CAN_TYPES), np.uint32)
 _LOBJ = int.from_bytes(b"LOBJ", "little")
 _BATCH = 4 << 20  # decompressed bytes parsed per numpy pass
+
+#: The most bytes a LOG_CONTAINER may inflate to, and the longest object (a top-level
+#: object, its 16-byte base header counted, or an object inside the containers), bytes:
+#: 16 MiB.  Writers fill containers of 128 KiB (python-can's ``max_container_size``,
+#: Vector's 0x20000) and CAN objects are 48-100 bytes, so that is 128 times a real
+#: container; it bounds what one container or one object costs in memory (the parser
+#: holds at most one unfinished object plus a :data:`_BATCH` of inflated bytes).
+BLF_MAX_CONTAINER_BYTES = 16 << 20
+
+_INFLATE_PIECE = 1 << 20  # inflated bytes handed to the parser at a time
+_FEED_BYTES = 1 << 16  # compressed bytes given to zlib at a time
 _DLC_MASK = np.array([(1 << (8 * i)) - 1 for i in range(8)] + [2**64 - 1], np.uint64)
 
 
@@ -118,6 +138,7 @@ class _Reader:
         self.start = 0.0
         self.stopped: str | None = None
         self.file_pos = 0
+        self.budget = InflateBudget("the BLF file's container data")
 
     # -- output -------------------------------------------------------------
     def _emit(self, final: bool = False) -> Iterator[FrameChunk]:
@@ -209,6 +230,10 @@ class _Reader:
             if size < 16:
                 self.stopped = f"stopped at byte {pos}: bad object size {size}"
                 return
+            if size > BLF_MAX_CONTAINER_BYTES:
+                self.stopped = (f"stopped at byte {pos}: an object of {size} bytes, over the "
+                                f"{BLF_MAX_CONTAINER_BYTES >> 20} MiB an object may hold")
+                return
             body = rest + f.read(size - 16 - len(rest))
             truncated = len(body) < size - 16
             pad = size % 4  # python-can's reader skips obj_size % 4 bytes
@@ -220,20 +245,68 @@ class _Reader:
                     self.stopped = f"stopped at byte {pos}: truncated container"
                     return
                 method, _ = _CONTAINER.unpack_from(body)
-                payload = body[_CONTAINER.size:]
+                payload = memoryview(body)[_CONTAINER.size:]
                 if method == 0:
-                    yield payload
+                    for a in range(0, len(payload), _INFLATE_PIECE):
+                        yield bytes(payload[a: a + _INFLATE_PIECE])
                 elif method == 2:
-                    try:
-                        data = zlib.decompressobj().decompress(payload)
-                    except zlib.error as exc:
-                        self.stopped = f"stopped at byte {pos}: zlib error in container ({exc})"
+                    yield from self._inflate(payload, pos)
+                    if self.stopped is not None:
                         return
-                    yield data
                 # unknown compression: skipped, as python-can does
             if truncated:
                 self.stopped = f"stopped at byte {pos}: truncated object (file ends inside it)"
                 return
+
+    def _inflate(self, payload: memoryview, pos: int) -> Iterator[bytes]:
+        """The inflated bytes of the compressed container at file byte ``pos``.
+
+        Parameters
+        ----------
+        payload : memoryview
+            The container's zlib stream, fed to zlib :data:`_FEED_BYTES` at a time (so no
+            copy of it is made).
+        pos : int
+            The container's offset in the file, bytes (for the ``stopped`` line).
+
+        Yields
+        ------
+        bytes
+            Pieces of at most :data:`_INFLATE_PIECE` bytes, in order.  On a zlib error,
+            past :data:`BLF_MAX_CONTAINER_BYTES` or past the whole file's ratio
+            (:class:`~gtrac_id.can.io._common.InflateBudget`) ``stopped`` is set and the
+            pieces end (the ratio's last piece is still given).
+        """
+        dec = zlib.decompressobj()
+        fed = 0
+        data = b""
+        inflated = 0
+        while True:
+            if not data and fed < len(payload):
+                data = payload[fed: fed + _FEED_BYTES]
+                fed += len(data)
+                self.budget.compressed += len(data)
+            try:
+                piece = dec.decompress(data, _INFLATE_PIECE)
+            except zlib.error as exc:
+                self.stopped = f"stopped at byte {pos}: zlib error in container ({exc})"
+                return
+            inflated += len(piece)
+            if inflated > BLF_MAX_CONTAINER_BYTES:
+                self.stopped = (f"stopped at byte {pos}: a container inflating to over "
+                                f"{BLF_MAX_CONTAINER_BYTES >> 20} MiB (writers fill 128 KiB), "
+                                "a decompression bomb rather than a log")
+                return
+            self.budget.inflated += len(piece)
+            if piece:
+                yield piece
+            problem = self.budget.problem()
+            if problem is not None:
+                self.stopped = f"{problem} (the container at byte {pos})"
+                return
+            data = dec.unconsumed_tail
+            if dec.eof or not (data or piece or fed < len(payload)):
+                return  # the end, or a stream cut short: what it gave
 
     # -- inner objects ------------------------------------------------------
     def _parse(self, tail: bytes, pending: list[bytes]) -> bytes:
@@ -250,7 +323,16 @@ class _Reader:
             self.stopped = f"stopped inside the container data: {exc}"
             self._dead = True
             return b""
-        return data[pos:]
+        tail = data[pos:]
+        sig = tail.find(b"LOBJ", 0, 8)  # the unfinished object (after up to 4 padding bytes)
+        if sig >= 0 and len(tail) >= sig + 12:
+            size = _U32.unpack_from(tail, sig + 8)[0]
+            if size > BLF_MAX_CONTAINER_BYTES:
+                self.stopped = (f"stopped inside the container data: an object of {size} bytes, "
+                                f"over the {BLF_MAX_CONTAINER_BYTES >> 20} MiB an object may hold")
+                self._dead = True
+                return b""
+        return tail
 
     def _walk(self, data: bytes) -> int:
         """Decode the complete objects of ``data``; return where the rest begins.
