@@ -344,7 +344,7 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     """
     import pyarrow.parquet as pq
 
-    from gtrac_id.decoding import resampled_table, table_output
+    from gtrac_id.decoding import resampled_tables, table_output
     from gtrac_id.outputs import AtomicOutput
     from gtrac_id.rows import rows_from_arrow
     from gtrac_id.table_writer import TableWriter
@@ -361,7 +361,8 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
             try:
                 if rate_hz is not None:
                     rows = (rows_from_arrow(src.read_row_group(i)) for i in range(src.num_row_groups))
-                    writer.put(resampled_table(rows, rate_hz))
+                    for piece in resampled_tables(rows, rate_hz):
+                        writer.put(piece)
                 else:
                     for i in range(src.num_row_groups):
                         rg = src.read_row_group(i)

@@ -15,7 +15,7 @@ channels it carries, with units in the channel names and the conventions of desi
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -26,6 +26,7 @@ __all__ = [
     "ChannelSpec",
     "channels_of_message",
     "resample",
+    "resample_chunks",
 ]
 
 #: The canonical channels, in the column order of decoded tables.
@@ -57,10 +58,22 @@ CANONICAL_CHANNELS: tuple[str, ...] = (
     "curvature_per_m",
 )
 
-#: The most points a uniform grid (``--rate HZ``) may have: 100 million rows of 26 float64
-#: columns are 21 GB.  A longer grid is refused with one line (a log whose clock jumps by
-#: years would otherwise ask for terabytes).
+#: The most points a uniform grid (``--rate HZ``) may have: 100 million rows, 2.8 hours at
+#: :data:`MAX_GRID_RATE_HZ`.  The grid is made and written :data:`GRID_CHUNK_ROWS` rows at a
+#: time, so this bounds the work and the output (26 float64 columns: 21 GB before
+#: compression), not memory.  A longer grid is refused with one line (a log whose clock
+#: jumps by years would otherwise ask for terabytes).
 MAX_GRID_POINTS = 100_000_000
+
+#: The finest grid ``--rate HZ`` may ask for, Hz: 10 kHz.  A CAN bus at 1 Mbit/s carries
+#: at most about 8,000 frames/s of 8-byte extended frames (J1939's, some 125-130 bits each
+#: with stuffing; 250 and 500 kbit/s buses a quarter and a half of that), so a finer grid
+#: only interpolates between the samples it already has.
+MAX_GRID_RATE_HZ = 10_000.0
+
+#: Rows of a uniform grid made (and written) at a time: a native decode's chunk
+#: (:data:`gtrac_id.can.frames.DEFAULT_CHUNK_FRAMES`), 13.6 MB of 26 float64 columns.
+GRID_CHUNK_ROWS = 65_536
 
 #: Channels that are compass angles (interpolated and compared modulo 360).
 ANGLE_CHANNELS = frozenset({"heading_deg", "course_deg"})
@@ -234,21 +247,34 @@ def _by_spn(pgn: int, signals: Signals, layout) -> Signals:
     return signals if view is None else view
 
 
-def _interp_no_gaps(t: np.ndarray, v: np.ndarray, grid: np.ndarray, angle: bool) -> np.ndarray:
+def _gap_free(t: np.ndarray, v: np.ndarray, angle: bool):
+    """A channel's finite samples ready for :func:`_on_grid`: (times sorted, s; values,
+    unwrapped when ``angle``; the longest interval bridged, s), or None without a sample."""
     ok = np.isfinite(v) & np.isfinite(t)
     t, v = t[ok], v[ok]
-    out = np.full(grid.shape, np.nan)
     if t.size == 0:
-        return out
+        return None
     order = np.argsort(t, kind="stable")
     t, v = t[order], v[order]
     if t.size == 1:
-        out[np.isclose(grid, t[0], rtol=0, atol=1e-9)] = v[0]
-        return out
+        return t, v, 0.0
     dt = np.diff(t)
     pos = dt[dt > 0]
     max_gap = 1.5 * float(np.median(pos)) if pos.size else 0.0
-    vv = np.unwrap(v, period=360.0) if angle else v
+    return t, (np.unwrap(v, period=360.0) if angle else v), max_gap
+
+
+def _on_grid(prepared, grid: np.ndarray, angle: bool) -> np.ndarray:
+    """A channel (:func:`_gap_free`) at the points of ``grid`` (s): NaN outside its span and
+    inside its gaps.  Each point's value depends on that point only, so a grid gives the
+    same values whole or in pieces."""
+    out = np.full(grid.shape, np.nan)
+    if prepared is None:
+        return out
+    t, vv, max_gap = prepared
+    if t.size == 1:
+        out[np.isclose(grid, t[0], rtol=0, atol=1e-9)] = vv[0]
+        return out
     res = np.interp(grid, t, vv)
     # A grid point is valid only inside [t0, t_end] and between samples no further apart
     # than 1.5 median intervals: interpolation never bridges a gap.
@@ -287,12 +313,47 @@ def resample(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float) 
     UsageError
         The grid would have more than :data:`MAX_GRID_POINTS` points.
     """
+    t0, n, prepared = _grid_plan(samples, rate_hz)
+    return _grid_rows(t0, rate_hz, 0, n, prepared)
+
+
+def resample_chunks(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float,
+                    chunk_rows: int = GRID_CHUNK_ROWS) -> Iterator[dict[str, np.ndarray]]:
+    """:func:`resample`'s grid in pieces of at most ``chunk_rows`` rows, made one at a time.
+
+    Parameters
+    ----------
+    samples : dict of str to (time_s, value) pairs of ndarray, each shape (n_c,)
+        Every channel's samples (any order, NaN allowed).
+    rate_hz : float
+        Grid rate, Hz.
+    chunk_rows : int
+        Rows per piece.
+
+    Yields
+    ------
+    dict of str to ndarray, each shape (m_i,)
+        Consecutive rows of :func:`resample`'s result, equal to them value for value; one
+        empty piece for a grid without a point.
+
+    Raises
+    ------
+    UsageError
+        The grid would have more than :data:`MAX_GRID_POINTS` points (at the first piece).
+    """
+    t0, n, prepared = _grid_plan(samples, rate_hz)
+    for a in range(0, max(n, 1), chunk_rows):
+        yield _grid_rows(t0, rate_hz, a, min(n, a + chunk_rows), prepared)
+
+
+def _grid_plan(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float):
+    """(first grid time, s; points; each channel's :func:`_gap_free` samples) of a grid."""
     if rate_hz <= 0:
         raise ValueError("rate must be positive")
     starts = [np.nanmin(t) for t, v in samples.values() if t.size and np.isfinite(v).any()]
     ends = [np.nanmax(t) for t, v in samples.values() if t.size and np.isfinite(v).any()]
     if not starts:
-        return {"time_s": np.empty(0), **{c: np.empty(0) for c in samples}}
+        return 0.0, 0, {c: None for c in samples}
     t0, t1 = min(starts), max(ends)
     points = np.floor((t1 - t0) * rate_hz + 1e-9) + 1
     if not points <= MAX_GRID_POINTS:
@@ -300,9 +361,15 @@ def resample(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float) 
 
         raise UsageError(f"--rate {rate_hz:g} Hz: the samples span {t1 - t0:.6g} s, a grid of {points:.3g} points "
                          f"(at most {MAX_GRID_POINTS:.0e}); a lower rate, or the log's clock jumps")
-    n = int(points)
-    grid = t0 + np.arange(n) / rate_hz
+    prepared = {name: _gap_free(np.asarray(t, np.float64), np.asarray(v, np.float64), name in ANGLE_CHANNELS)
+                for name, (t, v) in samples.items()}
+    return t0, int(points), prepared
+
+
+def _grid_rows(t0: float, rate_hz: float, a: int, b: int, prepared: dict) -> dict[str, np.ndarray]:
+    """Rows [a, b) of the grid from ``t0`` (s) at ``rate_hz`` (Hz): ``time_s`` and each channel."""
+    grid = t0 + np.arange(a, b) / rate_hz
     out = {"time_s": grid}
-    for name, (t, v) in samples.items():
-        out[name] = _interp_no_gaps(np.asarray(t, np.float64), np.asarray(v, np.float64), grid, name in ANGLE_CHANNELS)
+    for name, prep in prepared.items():
+        out[name] = _on_grid(prep, grid, name in ANGLE_CHANNELS)
     return out

@@ -21,7 +21,7 @@ from gtrac_id.can.dbc import Database, load_database
 from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FrameChunk
 from gtrac_id.can.io import detect_format, read_log
 from gtrac_id.can.stream import LogDecoder, MessageSamples
-from gtrac_id.channels import CANONICAL_CHANNELS, channels_of_message, resample
+from gtrac_id.channels import CANONICAL_CHANNELS, channels_of_message, resample, resample_chunks
 from gtrac_id.errors import GtracError, UnreadableLogError
 from gtrac_id.rows import (
     CHANNEL_INDEX,
@@ -46,7 +46,7 @@ __all__ = [
     "decode",
     "decode_to_file",
     "parse_source_option",
-    "resampled_table",
+    "resampled_tables",
     "table_output",
 ]
 
@@ -259,7 +259,7 @@ def decode(path: str | Path, *, rate_hz: float | None = None, options: DecodeOpt
         table = pd.DataFrame({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]})
     else:
         with _naming(stream.path):
-            table = pd.DataFrame(_resampled([_best_fix_samples(c) for c in stream], rate_hz))
+            table = pd.DataFrame(resample(_samples([_best_fix_samples(c) for c in stream]), rate_hz))
     return table, stream.summary
 
 
@@ -293,33 +293,44 @@ def _best_fix_samples(rows: ChannelRows) -> dict[str, tuple[np.ndarray, np.ndarr
     return samples
 
 
-def resampled_table(rows: Iterable[ChannelRows], rate_hz: float):
-    """The channel rows of a log (chunk by chunk) on a uniform grid, as a pyarrow Table.
+def resampled_tables(rows: Iterable[ChannelRows], rate_hz: float) -> Iterator:
+    """The channel rows of a log (chunk by chunk) on a uniform grid, as pyarrow Tables of at
+    most :data:`~gtrac_id.channels.GRID_CHUNK_ROWS` rows each, made one at a time.
 
     Parameters
     ----------
     rows : iterable of ChannelRows
-        A log's rows in bus order (a :class:`ChannelStream`, or row groups read back).
+        A log's rows in bus order (a :class:`ChannelStream`, or row groups read back); all
+        are read before the first table.
     rate_hz : float
         Grid rate, Hz.
 
-    Returns
-    -------
+    Yields
+    ------
     pyarrow.Table
-        ``time_s`` (the grid) and every canonical channel (float64), as ``--rate HZ`` writes.
+        ``time_s`` (the grid) and every canonical channel (float64), as ``--rate HZ`` writes
+        them: consecutive rows of the grid (one empty table for a log without samples).
+
+    Raises
+    ------
+    UsageError
+        The grid would have more than :data:`~gtrac_id.channels.MAX_GRID_POINTS` points.
     """
-    return _columns_to_arrow(_resampled([_best_fix_samples(c) for c in rows], rate_hz))
+    samples = _samples([_best_fix_samples(c) for c in rows])
+    for columns in resample_chunks(samples, rate_hz):
+        yield _columns_to_arrow(columns)
 
 
-def _resampled(chunks: list[dict], rate_hz: float) -> dict[str, np.ndarray]:
-    """Resample the per-chunk channel samples (from :meth:`ChannelRows.samples`) onto a grid."""
+def _samples(chunks: list[dict]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every canonical channel's samples (time_s, value), from the per-chunk samples of
+    :meth:`ChannelRows.samples`."""
     samples = {}
     for name in CANONICAL_CHANNELS:
         parts = [c[name] for c in chunks if name in c]
         t = np.concatenate([p[0] for p in parts]) if parts else np.empty(0)
         v = np.concatenate([p[1] for p in parts]) if parts else np.empty(0)
         samples[name] = (t, v)
-    return resample(samples, rate_hz)
+    return samples
 
 
 def table_output(out: str | Path, kind: str | None = None) -> tuple[Path, str]:
@@ -418,7 +429,8 @@ def decode_to_file(
                 sink.put(parts)  # assembled and written by the writer process or thread
         else:
             with _naming(stream.path):
-                sink.put(resampled_table(stream, rate_hz))
+                for table in resampled_tables(stream, rate_hz):
+                    sink.put(table)  # a piece of the grid: memory holds a few, never the whole
         sink.close()
     except BaseException as exc:
         if sink is not None:

@@ -265,3 +265,61 @@ def test_blf_stored_and_compressed_containers_read_in_pieces(tmp_path):
 
     t = np.concatenate([c.timestamp_s for c in chunks])
     assert np.array_equal(np.diff(t) > 0, np.ones(n - 1, bool))
+
+
+# -- --rate: at most MAX_GRID_RATE_HZ, the grid made and written in pieces -----------------
+
+def test_rate_above_10_khz_is_one_usage_line(tmp_path, capsys):
+    log = hl.good_log(tmp_path / "good.log", 10)
+    for rate in ("1e6", "10000.5", "1e9"):
+        assert main(["decode", str(log), "-q", "--rate", rate, "-o", str(tmp_path / "o.parquet")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("error: ") and "at most 10000 Hz" in err, err
+        assert not (tmp_path / "o.parquet").exists()
+    assert main(["decode", str(log), "-q", "--rate", "10000", "-o", str(tmp_path / "o.parquet")]) == 0
+
+
+def test_grid_pieces_are_the_whole_grid():
+    """resample_chunks gives resample's values, NaN for NaN, whatever the piece size."""
+    import numpy as np
+
+    from gtrac_id.channels import resample, resample_chunks
+
+    rng = np.random.default_rng(7)
+    t = np.sort(rng.uniform(0, 20, 500))
+    t = t[(t < 8) | (t > 11)]  # a gap
+    samples = {"heading_deg": (t, rng.uniform(0, 360, t.size)),
+               "speed_mps": (t[::3], np.where(rng.random(t[::3].size) < 0.1, np.nan, 1.0 + t[::3])),
+               "yaw_rate_dps": (np.array([5.0]), np.array([2.0])),
+               "ax_mps2": (np.empty(0), np.empty(0))}
+    whole = resample(samples, 37.0)
+    for rows in (1, 7, 100, 10_000):
+        pieces = list(resample_chunks(samples, 37.0, chunk_rows=rows))
+        assert all(len(p["time_s"]) <= rows for p in pieces)
+        for name, column in whole.items():
+            assert np.array_equal(np.concatenate([p[name] for p in pieces]), column, equal_nan=True), name
+    empty = list(resample_chunks({"ax_mps2": (np.empty(0), np.empty(0))}, 10.0))
+    assert len(empty) == 1 and empty[0]["time_s"].shape == (0,)
+
+
+def test_a_long_grid_is_written_in_pieces(tmp_path):
+    """Three frames 400 s apart at 10 kHz: 4 million rows (832 MB of columns if made whole)
+    in the peak memory of a grid of 10,000 rows, plus the margin."""
+    import pyarrow.parquet as pq
+
+    from gtrac_id.channels import GRID_CHUNK_ROWS
+
+    def log(name, span_s):
+        lines = [hl.CANDUMP_LINE % (1700000000, 0), hl.CANDUMP_LINE % (1700000000, 10000),
+                 hl.CANDUMP_LINE % (1700000000 + span_s, 0)]
+        (tmp_path / name).write_bytes(b"".join(lines))
+        return tmp_path / name
+
+    small, long_ = log("short.log", 1), log("long.log", 400)
+    base, _ = _decode(small, tmp_path, "--rate", "10000")
+    m, s = _decode(long_, tmp_path, "--rate", "10000")
+    assert base.status == m.status == 0 and m.stderr == ""
+    meta = pq.ParquetFile(tmp_path / "out.parquet").metadata
+    assert meta.num_rows == 400 * 10_000 + 1
+    assert max(meta.row_group(i).num_rows for i in range(meta.num_row_groups)) == GRID_CHUNK_ROWS
+    _within(m, base.peak_mib)

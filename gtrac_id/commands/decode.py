@@ -32,7 +32,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "--rate",
         default=None,
         type=_rate,
-        help="'native' (one row per decoded message sample, default) or a grid rate in Hz",
+        help="'native' (one row per decoded message sample, default) or a grid rate in Hz, at most 10000 "
+        "(a 1 Mbit/s CAN bus carries at most about 8000 frames/s: a finer grid only interpolates)",
     )
     p.add_argument("--summary-json", type=Path, metavar="S.json", help="write the summary (frame accounting, nodes, bus health) here")
     p.add_argument("--dbc", type=Path, action="append", default=[], metavar="FILE", help="extra DBC adding or overriding messages (repeatable)")
@@ -58,7 +59,10 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def _rate(text: str) -> float | None:
-    """The argparse type of --rate: None for 'native', else a positive finite rate in Hz."""
+    """The argparse type of --rate: None for 'native', else a rate in Hz in (0,
+    :data:`~gtrac_id.channels.MAX_GRID_RATE_HZ`] (10 kHz, above any CAN bus's frame rate)."""
+    from gtrac_id.channels import MAX_GRID_RATE_HZ
+
     if text.lower() == "native":
         return None
     try:
@@ -67,6 +71,9 @@ def _rate(text: str) -> float | None:
         raise argparse.ArgumentTypeError(f"expected 'native' or a rate in Hz, not {text!r}") from None
     if not math.isfinite(rate) or rate <= 0:
         raise argparse.ArgumentTypeError(f"the rate must be a positive number of Hz, not {text!r}")
+    if rate > MAX_GRID_RATE_HZ:
+        raise argparse.ArgumentTypeError(f"at most {MAX_GRID_RATE_HZ:g} Hz (a CAN bus carries at most about "
+                                         f"8000 frames/s), not {text!r}")
     return rate
 
 
