@@ -481,3 +481,151 @@ def test_a_broken_manifest_beside_the_logs_is_an_error(tmp_path, capsys, monkeyp
     assert all("manifest.yaml" in line for _, line in results), results
     assert not (tmp_path / "PWNED").exists()
     assert not (tmp_path / "p.json").exists() and not (tmp_path / "r.html").exists()
+
+
+# --- 3. interrupts: exit 130, one line, nothing committed ------------------------------------------
+
+
+def _program(*args) -> list[str]:
+    return [sys.executable, "-m", "gtrac_id", *[str(a) for a in args]]
+
+
+def _default_signals() -> None:
+    """In the child: SIGINT and SIGTERM as a terminal gives them (a shell's background job,
+    as CI may run the tests in, starts with SIGINT ignored, and Python keeps it so)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def interrupted_run(args, cwd: Path, sig: int, *, watch: Path | None = None, delay: float | None = None,
+                    stdout_has: str | None = None, attempts: int = 4) -> tuple[int, str, str, float]:
+    """Run the program and send ``sig`` once it works: when a temporary file appears under
+    ``watch``, when its stdout shows ``stdout_has``, or ``delay`` seconds after the start.
+    A run that ended before the moment came (it was quicker than this machine usually
+    is) is tried again with half the delay.  Returns (status, stdout, stderr, seconds
+    from the signal to the end)."""
+    import threading
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for _ in range(attempts):
+        proc = subprocess.Popen(_program(*args), cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env=env, preexec_fn=_default_signals)
+        streams: dict[str, list[str]] = {"out": [], "err": []}
+        readers = [threading.Thread(target=lambda f=f, k=k: streams[k].extend(iter(f.readline, "")), daemon=True)
+                   for f, k in ((proc.stdout, "out"), (proc.stderr, "err"))]
+        for r in readers:
+            r.start()
+        start = time.monotonic()
+        sent = None
+        while proc.poll() is None and time.monotonic() - start < 120:
+            if (watch is not None and watch.exists() and temps(watch)) or (
+                    delay is not None and time.monotonic() - start >= delay) or (
+                    stdout_has is not None and any(stdout_has in line for line in list(streams["out"]))):
+                proc.send_signal(sig)
+                sent = time.monotonic()
+                break
+            time.sleep(0.001)
+        proc.wait(timeout=120)
+        for r in readers:
+            r.join(30)
+        proc.stdout.close()
+        proc.stderr.close()
+        out, err = "".join(streams["out"]), "".join(streams["err"])
+        if sent is not None and proc.returncode != 0:
+            return proc.returncode, out, err, time.monotonic() - sent
+        if delay is not None:
+            delay /= 2  # done before the signal (or the signal fell after the work): earlier
+    pytest.skip("the command ended before every signal on this machine")
+
+
+def assert_interrupted(status: int, err: str, folder: Path, previous: dict[Path, bytes | None]) -> None:
+    assert status == 130, err
+    assert err.strip().splitlines() == ["error: interrupted"], err
+    for path, before in previous.items():
+        if before is None:
+            assert not path.exists(), path
+        else:
+            assert path.read_bytes() == before, path
+    assert temps(folder) == []
+
+
+SIGNALS = [pytest.param(signal.SIGINT, id="SIGINT"), pytest.param(signal.SIGTERM, id="SIGTERM")]
+
+
+@pytest.mark.parametrize("sig", SIGNALS)
+@pytest.mark.parametrize("moment", ["writing", "simulating"])
+def test_interrupted_simulate_leaves_the_previous_log(tmp_path, sig, moment):
+    out = tmp_path / "x.asc"
+    out.write_bytes(b"previous log\n")
+    watch, delay = (tmp_path, None) if moment == "writing" else (None, 1.2)
+    status, _, err, after = interrupted_run(["simulate", "--scenario", "identification", "-o", out], tmp_path,
+                                            sig, watch=watch, delay=delay)
+    assert_interrupted(status, err, tmp_path, {out: b"previous log\n"})
+    assert after < 10
+
+
+@pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "1"), (signal.SIGTERM, "2"), (signal.SIGINT, "2")])
+def test_interrupted_decode_commits_only_whole_files(tmp_path, sig, jobs):
+    """Seventeen logs into a folder: every output is a complete one, or as it was."""
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "out"
+    (out / "real").mkdir(parents=True)
+    sentinel = out / "real" / "identification.parquet"
+    sentinel.write_bytes(b"previous\n")
+    status, _, err, after = interrupted_run(["decode", LOGS / "real", LOGS / "twin", "-o", out, "-q", "-j", jobs],
+                                            tmp_path, sig, watch=out)
+    assert status == 130, err
+    assert err.strip().splitlines() == ["error: interrupted"], err
+    assert temps(tmp_path) == []
+    for f in out.rglob("*"):
+        if f.is_file() and f != sentinel:
+            assert pq.ParquetFile(f).metadata.num_rows > 0, f  # whole, or not there
+    assert sentinel.read_bytes() == b"previous\n" or pq.ParquetFile(sentinel).metadata.num_rows > 0
+    assert after < 10
+
+
+@pytest.mark.parametrize("sig", SIGNALS)
+def test_interrupted_single_decode(tmp_path, sig):
+    out = tmp_path / "id.csv"
+    status, _, err, _ = interrupted_run(["decode", LOGS / "real" / "identification.asc.gz", "-o", out, "-q"],
+                                        tmp_path, sig, watch=tmp_path)
+    assert_interrupted(status, err, tmp_path, {out: None})
+
+
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGINT, id="SIGINT"),
+                                 pytest.param(signal.SIGTERM, id="SIGTERM",
+                                              marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1"))])
+def test_interrupted_report_leaves_no_pdf(tmp_path, sig):
+    out = tmp_path / "r.html"
+    out.write_bytes(b"previous html\n")
+    status, _, err, after = interrupted_run(["report", LOGS / "real" / "turn_35_-12.asc.gz",
+                                             LOGS / "twin" / "turn_35_-12.blf", SMALL, SMALL_TWIN, "-o", out,
+                                             "--pdf", "-q", "-j", "1"], tmp_path, sig, delay=2.0)
+    assert_interrupted(status, err, tmp_path, {out: b"previous html\n", out.with_suffix(".pdf"): None})
+    assert after < 10
+
+
+@pytest.mark.parametrize("sig, moment", [
+    pytest.param(signal.SIGINT, "reading", id="SIGINT-reading"),
+    pytest.param(signal.SIGINT, "ipopt", id="SIGINT-ipopt"),
+    pytest.param(signal.SIGTERM, "ipopt", id="SIGTERM-ipopt"),
+    pytest.param(signal.SIGTERM, "reading", id="SIGTERM-reading",
+                 marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1")),
+    pytest.param(signal.SIGINT, "later", id="SIGINT-later",
+                 marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1")),
+])
+def test_interrupted_fit_writes_no_params(tmp_path, sig, moment):
+    """Ctrl-C while the logs are read, while IPOPT runs (CasADi catches it: IPOPT ends
+    with NonIpopt_Exception_Thrown, CasADi warns) or between stages: exit 130 with the one
+    line, no params.json, no params.unconverged.json, and the fit stops at once."""
+    out = tmp_path / "params.json"
+    out.write_bytes(b"previous params\n")
+    when = {"reading": {"delay": 2.0}, "ipopt": {"stdout_has": "iter    objective"},
+            "later": {"delay": 12.0}}[moment]
+    # the whole sample suite, or one log where IPOPT's first solve starts within 2 s
+    logs = [LOGS] if moment != "ipopt" else [LOGS / "real" / "turn_35_-12.asc.gz"]
+    status, stdout, err, after = interrupted_run(["fit", *logs, "-o", out, "--verbose"], tmp_path, sig, **when)
+    assert_interrupted(status, err, tmp_path, {out: b"previous params\n", tmp_path / "params.unconverged.json": None})
+    assert "fitted" not in stdout
+    assert after < 10, f"the fit took {after:.1f} s to stop"

@@ -30,7 +30,13 @@ from gtrac_id.errors import UsageError
 from gtrac_id.ident.engine import EngineIdentification, identify_engine
 from gtrac_id.ident.experiments import Experiment, load_experiment
 from gtrac_id.ident.results import STEPS_PER_PERIOD, FitOptions, FitResult, check_model, vehicle_hessian
-from gtrac_id.ident.shooting import CHANNEL_OUTPUT, STEERING_STATES, ShootingProblem, submodel_function
+from gtrac_id.ident.shooting import (
+    CHANNEL_OUTPUT,
+    STEERING_STATES,
+    ShootingProblem,
+    stop_if_interrupted,
+    submodel_function,
+)
 from gtrac_id.ident.stages import (
     STAGE_CHANNELS,
     STAGE_PARAMS,
@@ -372,6 +378,7 @@ def _fit_vehicle(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, m
         # say nothing about (a rate limit above every rate reached)
         stages.insert(stages.index("joint"), "vehicle")
     for stage in stages:
+        stop_if_interrupted()  # between stages: an interrupted fit writes nothing
         names = tuple(n for n in free if n in STAGE_PARAMS["joint" if stage == "vehicle" else stage]
                       and n not in out.held and (stage == "joint" or n not in STEERING_PARAMS))
         if not names:
@@ -413,6 +420,7 @@ def _solve(pb: ShootingProblem, w0: np.ndarray, solve: dict[str, Any]):
     sol = pb.solve(w0, **solve)
     if sol.stats.get("success") or solve["hessian"] != "gauss-newton":
         return sol
+    stop_if_interrupted()
 
     more = pb.solve(sol.w, **{**solve, "hessian": "newton", "max_iter": NEWTON_CONTINUATION_ITER})
     for key in ("iterations", "seconds"):
@@ -538,11 +546,15 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     show = options.progress and sys.stderr.isatty()
     bar = tqdm(total=3, unit="stage", desc="fit", disable=not show, file=sys.stderr)
     bar.set_postfix_str("steering")
+    stop_if_interrupted()  # each stage starts only if no Ctrl-C or SIGTERM came (gtrac_id.outputs)
     steering = _fit_steering(exps, plan)
+    stop_if_interrupted()
     bar.update(1)
     bar.set_postfix_str("engine and vehicle")
     engine, params = _engine_stage(exps, plan, steering.params)
+    stop_if_interrupted()
     fits, used_here, model = _vehicle_fits(exps, plan, steering, engine, params)
+    stop_if_interrupted()
     bar.update(1)
     bar.set_postfix_str("uncertainty")
     rmse, per_log = {}, {}
@@ -555,12 +567,14 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
             per_log.setdefault(k, {"rmse": {}})["rmse"].update(d["rmse"])
     bar.update(1)
     bar.close()
+    stop_if_interrupted()
     out = _combined(fits, params, steering)
     result = _result(exps, plan, steering, engine, out, model, rmse, per_log, used_here, time.perf_counter() - t_start)
     if validate_on:
         vexps = [e for e in _experiments(list(validate_on), options) if isinstance(e, Experiment)]
         result.validation = validate(vexps, result.params, level=plan.level, delay_s=out.delay_s,
                                      options=ModelOptions(engine=engine.engine))
+    stop_if_interrupted()
     return result
 
 

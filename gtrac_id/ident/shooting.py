@@ -28,6 +28,7 @@ Formulation (one NLP for many experiments; parameters shared, states per experim
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -83,6 +84,54 @@ def param_scale(name: str) -> float:
 
 
 
+def _interrupted() -> bool:
+    from gtrac_id.outputs import interrupted
+
+    return interrupted()
+
+
+def stop_if_interrupted() -> None:
+    """Raise KeyboardInterrupt if the command line noted a Ctrl-C or SIGTERM
+    (:func:`gtrac_id.outputs.interrupted`): the fit's stages check it between solves, so
+    that an interrupt a library swallowed (CasADi's callbacks, IPOPT's own handler, a
+    ``except Exception`` around a numpy call) still stops the fit at once."""
+    from gtrac_id.outputs import interrupted
+
+    if interrupted():
+        raise KeyboardInterrupt
+
+
+class _WithoutInterruptWarning:
+    """sys.stderr less CasADi's warning about the interrupt it caught
+    (``CasADi - ... WARNING("KeyboardInterruptException") [...ipopt_nlp.cpp:95]``): the
+    command line says ``error: interrupted``, one line.  Other text passes line by line."""
+
+    MARK = "KeyboardInterruptException"
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self._pending = ""
+
+    def write(self, text: str) -> int:
+        self._pending += text
+        *lines, self._pending = self._pending.split("\n")
+        for line in lines:
+            if self.MARK not in line:
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def close_out(self) -> None:
+        if self._pending and self.MARK not in self._pending:
+            self._stream.write(self._pending)
+        self._pending = ""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 class interrupts_seen:
     """Within the block, note whether SIGINT or SIGTERM arrived (truthy afterwards), the
     signal still handled as before (Ctrl-C raises KeyboardInterrupt).
@@ -107,6 +156,8 @@ class interrupts_seen:
 
         if threading.current_thread() is not threading.main_thread():
             return self
+        self._stderr = sys.stderr
+        sys.stderr = _WithoutInterruptWarning(sys.stderr)
         for name in ("SIGINT", "SIGTERM"):
             signum = getattr(signal, name, None)
             if signum is None:
@@ -129,6 +180,12 @@ class interrupts_seen:
         for signum, old in self._old.items():
             signal.signal(signum, old)
         self._old.clear()
+        stderr = getattr(self, "_stderr", None)
+        if stderr is not None:
+            if isinstance(sys.stderr, _WithoutInterruptWarning):
+                sys.stderr.close_out()
+            sys.stderr = stderr
+            self._stderr = None
 
 @dataclass(frozen=True)
 class ParamSpace:
@@ -600,6 +657,7 @@ class ShootingProblem:
             raise UsageError(f"unknown hessian '{hessian}' (expected gauss-newton, newton, exact or limited-memory)")
         for k, v in dict(ipopt or {}).items():
             opts[k if k.startswith("ipopt.") else f"ipopt.{k}"] = v
+        stop_if_interrupted()
         nlp = {"x": self.w_sym, "f": self.f_sym, "g": self.g_sym}
         t0 = time.perf_counter()
         solver = ca.nlpsol("fit", "ipopt", nlp, opts)
@@ -611,7 +669,7 @@ class ShootingProblem:
         st = solver.stats()
         failure = next((cb.failure for cb in (keep or {}).values() if cb.failure is not None), None)
         del keep  # the callbacks must outlive the solve, no longer
-        if seen or isinstance(failure, KeyboardInterrupt):
+        if seen or isinstance(failure, KeyboardInterrupt) or _interrupted():
             # Ctrl-C (or SIGTERM) during the solve: CasADi turns it into an exception that
             # IPOPT reports as NonIpopt_Exception_Thrown, an ordinary failed solve; it is the
             # user's interrupt, and nothing of this fit may be written as a result

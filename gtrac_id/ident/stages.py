@@ -29,7 +29,15 @@ import casadi as ca
 import numpy as np
 
 from gtrac_id.ident.experiments import Experiment
-from gtrac_id.ident.shooting import STEERING_STATES, ParamSpace, Segment, ShootingProblem, SolveResult, submodel_function
+from gtrac_id.ident.shooting import (
+    STEERING_STATES,
+    ParamSpace,
+    Segment,
+    ShootingProblem,
+    SolveResult,
+    stop_if_interrupted,
+    submodel_function,
+)
 from gtrac_id.model.params import PARAM_NAMES, Params
 from gtrac_id.model.powertrain import DEFAULT_ENGINE, EngineMap
 from gtrac_id.model.vehicle import DEFAULT_OPTIONS, ModelOptions, level_of
@@ -120,6 +128,7 @@ def steering_stage(
     result = problem = None
     rounds = 0
     for rounds in range(1, max_rounds + 1):
+        stop_if_interrupted()  # a Ctrl-C between rounds ends the fit, never a result
         problem = ShootingProblem(
             experiments, segs, level, ParamSpace(names, base), STAGE_CHANNELS["steering"], M=M, n_sub=n_sub,
             delay_s=d0, free_delay=delay_s is None, huber_k=huber_k, priors=priors, states=STEERING_STATES,
