@@ -34,5 +34,6 @@ nav:
   - "The fit: method and figures": fit.md
   - The twin on a live bus: twin.md
   - Many logs: parallel.md
+  - Outputs, errors, hostile input: outputs.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
