@@ -304,7 +304,8 @@ def test_grid_pieces_are_the_whole_grid():
 
 def test_a_long_grid_is_written_in_pieces(tmp_path):
     """Three frames 400 s apart at 10 kHz: 4 million rows (832 MB of columns if made whole)
-    in the peak memory of a grid of 10,000 rows, plus the margin."""
+    in the peak memory of a grid of two pieces (140,000 rows), plus the margin: the memory
+    of the pieces is in both, so only a grid growing with the log could tell them apart."""
     import pyarrow.parquet as pq
 
     from gtrac_id.channels import GRID_CHUNK_ROWS
@@ -315,7 +316,7 @@ def test_a_long_grid_is_written_in_pieces(tmp_path):
         (tmp_path / name).write_bytes(b"".join(lines))
         return tmp_path / name
 
-    small, long_ = log("short.log", 1), log("long.log", 400)
+    small, long_ = log("short.log", 14), log("long.log", 400)
     base, _ = _decode(small, tmp_path, "--rate", "10000")
     m, s = _decode(long_, tmp_path, "--rate", "10000")
     assert base.status == m.status == 0 and m.stderr == ""
