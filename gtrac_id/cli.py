@@ -135,6 +135,17 @@ def _interrupts_noted():
         outputs.clear_interrupt()
 
 
+def _hold_signals() -> None:
+    """Block SIGINT and SIGTERM for the rest of the process (POSIX, main thread): the
+    program is ending with its status; a signal now is discarded when it exits."""
+    import signal
+    import threading
+
+    mask = getattr(signal, "pthread_sigmask", None)
+    if mask is not None and threading.current_thread() is threading.main_thread():
+        mask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line and return the process exit status."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -155,25 +166,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         # decode and writer threads (6 % of a million-frame decode's CPU); a user's
         # own setting wins
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    module = None
     try:
-        module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
-    except ModuleNotFoundError as exc:
-        if debug or not (exc.name or "").startswith("gtrac_id.commands"):
-            raise
-        print(f"error: the {name!r} command is not installed in this build", file=sys.stderr)
-        return 2
-    parser = module.build_parser(f"gtrac-id {name}")
-    _one_line_usage_errors(parser, name)
-    try:
-        ns = parser.parse_args(rest)
-    except SystemExit as stop:  # --help (0) or a usage error (2): a status, as every other end
-        return int(stop.code or 0)
-    ns.debug = debug
-    try:
+        # Ctrl-C and SIGTERM are noted from here on, while the subcommand is imported too
+        # (casadi, pyarrow: a second or more), so that any moment gives one line and 130
         with _interrupts_noted():
+            try:
+                module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
+            except ModuleNotFoundError as exc:
+                if debug or not (exc.name or "").startswith("gtrac_id.commands"):
+                    raise
+                print(f"error: the {name!r} command is not installed in this build", file=sys.stderr)
+                return 2
+            parser = module.build_parser(f"gtrac-id {name}")
+            _one_line_usage_errors(parser, name)
+            try:
+                ns = parser.parse_args(rest)
+            except SystemExit as stop:  # --help (0) or a usage error (2): a status, as every other end
+                return int(stop.code or 0)
+            ns.debug = debug
             status = int(module.run(ns) or 0)
             if _interrupt_seen():  # a KeyboardInterrupt that Python swallowed (in a finalizer)
                 raise KeyboardInterrupt
+            if argv is None:
+                # the work is done and every output committed: a signal from now on is held
+                # until the process ends (its status stays the command's), never a traceback
+                # from the interpreter's teardown
+                _hold_signals()
         if argv is None and getattr(module, "EXIT_WITHOUT_TEARDOWN", False):
             _exit_now(status)
         return status
@@ -185,6 +204,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
+        if argv is None:
+            _hold_signals()  # a second Ctrl-C while the program ends: no traceback
         print("error: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:

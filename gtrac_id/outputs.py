@@ -226,18 +226,26 @@ class AtomicOutput:
             return
         if make_parents:
             make_folder(folder)
+        created = False
         try:
-            while True:
-                tmp = folder / _temporary_name(self.path.name)
-                try:
-                    self.fd = os.open(tmp, _FLAGS, 0o666)
-                    break
-                except FileExistsError:  # a name taken (or planted): draw another
-                    continue
-        except OSError as exc:
-            raise _named(exc, self.path) from None
-        self.tmp = tmp
-        self.done = False
+            # the file and this object's knowledge of it come together: a Ctrl-C right
+            # after the creation is delivered once the object can remove it again
+            with _signals_held():
+                while True:
+                    tmp = folder / _temporary_name(self.path.name)
+                    try:
+                        fd = os.open(tmp, _FLAGS, 0o666)
+                        break
+                    except FileExistsError:  # a name taken (or planted): draw another
+                        continue
+                self.fd, self.tmp, self.done = fd, tmp, False
+                created = True
+        except BaseException as exc:
+            if created:
+                self.abort()
+            if isinstance(exc, OSError):
+                raise _named(exc, self.path) from None
+            raise
 
     @property
     def native_path(self) -> str:

@@ -393,3 +393,28 @@ def test_two_processes_on_one_target_end_with_one_complete_file(tmp_path):
     assert len(data) == 64 * 4096
     assert data in (b"a" * len(data), b"b" * len(data))
     assert temps(tmp_path) == []
+
+
+# --- interrupts at the worst moment ----------------------------------------------------------------
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX")
+def test_ctrl_c_right_after_the_temporary_is_created_leaves_nothing(tmp_path, monkeypatch):
+    """SIGINT delivered the instant the temporary file exists (where a test polling for
+    it sends it): the file is removed, never left beside the target."""
+    import signal
+
+    real_open = os.open
+
+    def open_then_interrupt(path, flags, mode=0o777, **kw):
+        fd = real_open(path, flags, mode, **kw)
+        if str(path).endswith(TEMP_SUFFIX):
+            signal.raise_signal(signal.SIGINT)
+        return fd
+
+    monkeypatch.setattr(outputs.os, "open", open_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        AtomicOutput(tmp_path / "a.csv")
+    monkeypatch.undo()
+    assert temps(tmp_path) == []
+    assert list(tmp_path.iterdir()) == []

@@ -553,7 +553,7 @@ SIGNALS = [pytest.param(signal.SIGINT, id="SIGINT"), pytest.param(signal.SIGTERM
 
 
 @pytest.mark.parametrize("sig", SIGNALS)
-@pytest.mark.parametrize("moment", ["writing", "simulating"])
+@pytest.mark.parametrize("moment", ["writing", pytest.param("simulating", marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1"))])
 def test_interrupted_simulate_leaves_the_previous_log(tmp_path, sig, moment):
     out = tmp_path / "x.asc"
     out.write_bytes(b"previous log\n")
@@ -564,7 +564,8 @@ def test_interrupted_simulate_leaves_the_previous_log(tmp_path, sig, moment):
     assert after < 10
 
 
-@pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "1"), (signal.SIGTERM, "2"), (signal.SIGINT, "2")])
+@pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "1"), (signal.SIGTERM, "2"),
+                                       pytest.param(signal.SIGINT, "2", marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1"))])
 def test_interrupted_decode_commits_only_whole_files(tmp_path, sig, jobs):
     """Seventeen logs into a folder: every output is a complete one, or as it was."""
     import pyarrow.parquet as pq
@@ -609,7 +610,7 @@ def test_interrupted_report_leaves_no_pdf(tmp_path, sig):
 @pytest.mark.parametrize("sig, moment", [
     pytest.param(signal.SIGINT, "reading", id="SIGINT-reading"),
     pytest.param(signal.SIGINT, "ipopt", id="SIGINT-ipopt"),
-    pytest.param(signal.SIGTERM, "ipopt", id="SIGTERM-ipopt"),
+    pytest.param(signal.SIGTERM, "ipopt", id="SIGTERM-ipopt", marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1")),
     pytest.param(signal.SIGTERM, "reading", id="SIGTERM-reading",
                  marks=pytest.mark.skipif(not SLOW, reason="GTRAC_ID_SLOW_TESTS=1")),
     pytest.param(signal.SIGINT, "later", id="SIGINT-later",
