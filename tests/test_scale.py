@@ -170,8 +170,9 @@ def test_option_errors_are_one_line(folder, capsys):
     assert main(["metrics", str(folder), "--scheduler", "http://h:1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("error: --") for line in err)
-    with pytest.raises(SystemExit):
-        main(["decode", str(folder), "--jobs", "0"])
+    assert main(["decode", str(folder), "--jobs", "0"]) == 2  # argparse's usage error: a status, one line
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "--jobs" in err[0]
 
 
 def test_map_logs_takes_partials_and_tuples(logs):
