@@ -309,7 +309,7 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
     failures: dict[int, GtracError] = {}
     ex = ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context(), initializer=_worker_ignores_interrupts)
     try:
-        pending = {ex.submit(call, paths[i]): i for i in order}
+        pending = {ex.submit(_interruptible, call, paths[i]): i for i in order}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -326,35 +326,31 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
                 progress.advance(sizes[i])
             if failures and not keep_going:
                 break
-    except BaseException:  # Ctrl-C, SIGTERM: the workers stop now, not after their logs
-        _stop_workers(ex)
-        raise
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
     return _finish(results, failures, paths, keep_going)
 
 
 def _worker_ignores_interrupts() -> None:
-    """A pool worker leaves Ctrl-C to the command (the terminal sends SIGINT to the whole
-    process group): the command stops the workers itself, and no worker prints a
-    traceback of its own."""
+    """A pool worker between tasks ignores Ctrl-C (the terminal sends SIGINT to the whole
+    process group): an idle worker has nothing to clean up, and would only print a
+    traceback of its own.  A SIGTERM to the command alone lets the running tasks finish
+    their logs (each output whole) before it exits."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _stop_workers(ex) -> None:
-    """Terminate a process pool's workers (the stdlib's terminate_workers from Python 3.14;
-    before it, the executor's table of processes)."""
-    terminate = getattr(ex, "terminate_workers", None)
-    if terminate is not None:
-        terminate()
-        return
-    for process in list((getattr(ex, "_processes", None) or {}).values()):
-        try:
-            process.terminate()
-        except (OSError, AttributeError, ValueError):  # already gone
-            pass
+def _interruptible(call: Callable[[Any], Any], item: Any) -> Any:
+    """``call(item)`` in a pool worker with Ctrl-C raising KeyboardInterrupt, so that an
+    output it is writing removes its temporary file (:mod:`gtrac_id.outputs`)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return call(item)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _batches(order: list[int], sizes: list[int], workers: int, task_bytes: int) -> list[list[int]]:
