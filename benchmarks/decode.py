@@ -89,7 +89,7 @@ def make_logs(workdir: Path, frames: int) -> tuple[Path, Path]:
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.frames import FrameChunk
     from gtrac_id.can.io import write_log
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     log = workdir / f"bus_{frames}.log"
     blf = workdir / f"bus_{frames}.blf"

@@ -45,7 +45,7 @@ from gtrac_id.ident.shooting import ParamSpace, Segment, ShootingProblem
 from gtrac_id.ident.stages import STAGE_CHANNELS
 from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, Params
 from gtrac_id.model.scenarios import Scenario, Setpoints, chirp, hold, ramp
-from gtrac_id.simulation import write_scenario_log
+from gtrac_id.sim.logs import write_scenario_log
 
 F, R, S, A, C = ("front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg", "speed_cmd_mps", "max_accel_mps2",
                  "command_status")
@@ -62,7 +62,7 @@ SMALL = ("mass_kg", "yaw_inertia_kgm2", "cornering_stiffness_front_n_per_rad", "
 
 
 #: The simulated tractor acts on each command from the 1 ms step after its message
-#: (gtrac_id.simulation.applied_commands): both methods are given that delay.
+#: (gtrac_id.sim.logs.applied_commands): both methods are given that delay.
 COMMAND_DELAY_S = 0.0009
 
 

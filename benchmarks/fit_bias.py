@@ -4,10 +4,10 @@ The run of ``tests/test_fit.py`` (about 100 s of steer steps, chirps, turns and 
 acceleration, simulated with known parameters) reaches the fit in two ways:
 
 - **direct**: the model's outputs sampled at the times the log carries each channel,
-  white sensor noise (:class:`gtrac_id.can.encode_channels.ChannelNoise`), the commands
+  white sensor noise (:class:`gtrac_id.bus.encode_channels.ChannelNoise`), the commands
   exactly as the simulated tractor acted on them; no CAN in between;
 - **log**: the same run written as a candump log by
-  :func:`gtrac_id.simulation.write_scenario_log` (noise, quantisation, timing, message
+  :func:`gtrac_id.sim.logs.write_scenario_log` (noise, quantisation, timing, message
   drops, GNSS through 129025/129029/65267 and the lever arm) and read back by
   :func:`gtrac_id.ident.load_experiment`.
 
@@ -25,7 +25,7 @@ What it found (seed 3 and seeds 0-4, before the fixes; a loaded 2-core machine):
 
 - the noise-free DriveSpeedRatio rounded to 1e-5 moved mass and rolling resistance by
   about -1.7 std (paired: the log against the encoder's own noisy signals before
-  quantisation, :func:`gtrac_id.can.encode_channels.run_signals`); every other channel's
+  quantisation, :func:`gtrac_id.bus.encode_channels.run_signals`); every other channel's
   quantisation is dithered by its noise (engine torque's whole percent moves mass by
   +5.5 std only without noise);
 - the command delay, estimated in the steering stage and then held, moved the CVT's
@@ -55,11 +55,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from test_fit import FIXES, TRUE, scenario  # noqa: E402  (the test's run, parameters and fixes)
 
-from gtrac_id.can.encode_channels import DEFAULT_START_S, ChannelNoise  # noqa: E402
+from gtrac_id.bus.encode_channels import DEFAULT_START_S, ChannelNoise  # noqa: E402
 from gtrac_id.ident import FitOptions, fit  # noqa: E402
 from gtrac_id.ident.experiments import Channel, Experiment, experiment_from_run, load_experiment  # noqa: E402
 from gtrac_id.model.scenarios import commands  # noqa: E402
-from gtrac_id.simulation import DEFAULT_ORIGIN, bus_quantised_commands, simulate_scenario, write_scenario_log  # noqa: E402
+from gtrac_id.sim.logs import DEFAULT_ORIGIN, bus_quantised_commands, simulate_scenario, write_scenario_log  # noqa: E402
 
 #: Parameters shown in the tables (every fitted one counts in max |z|).
 KEY = ("mass_kg", "rolling_resistance_coeff", "steer_time_constant_front_s", "steer_time_constant_rear_s",
@@ -127,7 +127,7 @@ class Bench:
 
     def exact_inputs(self, like: Experiment) -> np.ndarray:
         """The commands as the simulated tractor acted on them, on ``like``'s command grid."""
-        from gtrac_id.can.encode_channels import sample_times
+        from gtrac_id.bus.encode_channels import sample_times
 
         cmd = commands(self.sc)
         q = bus_quantised_commands(cmd)
@@ -177,7 +177,7 @@ class Bench:
             if "x_m" in quantised:
                 lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(e, n, 0.0)
                 lat, lon = np.round(lat * 1e7) / 1e7, np.round(lon * 1e7) / 1e7
-                from gtrac_id.analysis.geo import geodetic_to_enu
+                from gtrac_id.geo import geodetic_to_enu
 
                 e, n, _ = geodetic_to_enu(lat, lon, DEFAULT_ORIGIN, 0.0)
             for name, tt, val in (("x_m", tx, e), ("y_m", ty, n)):

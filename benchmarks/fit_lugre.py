@@ -49,7 +49,7 @@ import fit as bench  # noqa: E402  (benchmarks/fit.py: the scenario, the truth, 
 
 from gtrac_id.ident import FitOptions, fit, load_experiment  # noqa: E402
 from gtrac_id.model import Params  # noqa: E402
-from gtrac_id.simulation import write_scenario_log  # noqa: E402
+from gtrac_id.sim.logs import write_scenario_log  # noqa: E402
 
 
 def _report(label: str, r, cpu: float) -> None:

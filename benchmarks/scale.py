@@ -20,7 +20,7 @@ with psutil) and of its largest single process:
    figure); peak RSS of this process and all its children; the metrics on Dask must
    equal the local ones;
 6. the cost of the parquet ``time`` column: the long log decoded by the CLI as it is, and
-   with ``gtrac_id.rows.parquet_table`` replaced by a pass-through (no ``time``, no
+   with ``gtrac_id.decoding.rows.parquet_table`` replaced by a pass-through (no ``time``, no
    metadata), best of three alternating runs.
 
 Throughput is the logs' bytes (candump text) and frames per wall second.  On a 2-core
@@ -101,7 +101,7 @@ def make_fleet(folder: Path, n_logs: int, duration_s: float) -> list[Path]:
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.frames import FrameChunk
     from gtrac_id.can.io import write_log
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     folder.mkdir(parents=True, exist_ok=True)
     logs = [folder / f"run_{i:03d}.log" for i in range(n_logs)]
@@ -119,7 +119,7 @@ def make_fleet(folder: Path, n_logs: int, duration_s: float) -> list[Path]:
 def make_long(folder: Path, frames: int) -> Path:
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.io import write_log
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     folder.mkdir(parents=True, exist_ok=True)
     log = folder / f"long_{frames}.log"
@@ -191,7 +191,7 @@ def bench_long(work: Path, frames: int) -> list[dict]:
     return rows
 
 
-_NO_TIME = ("import sys, gtrac_id.rows as r; "
+_NO_TIME = ("import sys, gtrac_id.decoding.rows as r; "
             "r.parquet_table = lambda table, epoch: table; "  # decode's parquet before the time column
             "from gtrac_id.cli import main; sys.exit(main(sys.argv[1:]))")
 
@@ -263,8 +263,8 @@ def bench_dask(work: Path, folder: Path) -> list[dict]:
 
     import distributed
 
-    from gtrac_id.batch import decode_log, metrics_entry
-    from gtrac_id.parallel import map_logs
+    from gtrac_id.fleet.tasks import decode_log, metrics_entry
+    from gtrac_id.fleet.runner import map_logs
 
     logs = sorted(folder.glob("*.log"))
     nbytes = sum(p.stat().st_size for p in logs)
@@ -325,7 +325,7 @@ def main() -> None:
     ap.add_argument("--workdir", type=Path, default=HERE / "out" / "scale")
     ap.add_argument("--jobs", type=int, default=None, help="the parallel runs' --jobs (default: the cores)")
     args = ap.parse_args()
-    from gtrac_id.parallel import default_jobs
+    from gtrac_id.fleet.runner import default_jobs
 
     cores = args.jobs or default_jobs()
     counts, duration, long_frames = ([1, 4], 30.0, 300_000) if args.quick else ([1, 10, 100], 180.0, 5_000_000)

@@ -3,7 +3,7 @@
     python benchmarks/simulate.py [--repeats 5] [--duration 60]
 
 Times, in this process after a warm-up (the CasADi JIT compiles once per level and
-step), the model alone (RK4 at 1 ms, ``gtrac_id.model.simulate``), and the model plus
+step), the model alone (RK4 at 1 ms, ``gtrac_id.model.integrate``), and the model plus
 the encoder of the whole bus (``encode_run``: every message at its period), for each
 model level; prints the best time and the real-time factor.  The baseline is real time
 itself: the issue's goal is at least 100x, aiming at 1000x.
@@ -17,10 +17,10 @@ import time
 import numpy as np
 
 from gtrac_id.can.dbc import load_database
-from gtrac_id.can.encode_channels import encode_run
+from gtrac_id.bus.encode_channels import encode_run
 from gtrac_id.model import Params, simulate
 from gtrac_id.model.scenarios import Scenario, Setpoints, chirp, commands, hold
-from gtrac_id.simulation import DEFAULT_ORIGIN, scenario_run
+from gtrac_id.sim.logs import DEFAULT_ORIGIN, scenario_run
 
 
 def profile(duration_s: float) -> Scenario:

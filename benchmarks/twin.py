@@ -28,7 +28,7 @@ its own ``VirtualBus`` of one channel.
    commands, simulated seconds per wall second; and the RK4 step of the model alone.
    Beside it the cost of encoding one sample of a single-frame message: the array path
    (:func:`gtrac_id.can.encode.encode_samples` of one row) and the one-row path the twin
-   uses (:meth:`gtrac_id.can.encode_channels.MessageEncoder.frames`), both from the same
+   uses (:meth:`gtrac_id.bus.encode_channels.MessageEncoder.frames`), both from the same
    signals, and the node's whole build of one message (model steps included).
 4. ``--full-turn NAME``: the whole turn test live (twin, driver, recorder), its log's
    metrics against ``gtrac-id simulate``'s log of the same scenario (``metrics``'s
@@ -169,7 +169,7 @@ def encode_cost(n: int = 2000) -> dict:
     """Microseconds per single-frame sample: encode_samples (one row) vs MessageEncoder.frames."""
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.encode import encode_samples
-    from gtrac_id.can.encode_channels import MessageEncoder
+    from gtrac_id.bus.encode_channels import MessageEncoder
 
     db = load_database()
     out = {}
@@ -224,7 +224,7 @@ def realtime_factor(seconds: float = 20.0) -> dict:
 
 def full_turn(name: str, workdir: Path) -> dict:
     from gtrac_id.model.scenarios import get_scenario
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     scenario = get_scenario(name)
     ch = f"bench-{uuid.uuid4().hex[:8]}"

@@ -48,9 +48,9 @@ __all__ = [
 ]
 
 _LAZY = {
-    "decode": "gtrac_id.decoding",
-    "decode_to_file": "gtrac_id.decoding",
-    "DecodeOptions": "gtrac_id.decoding",
+    "decode": "gtrac_id.decoding.pipeline",
+    "decode_to_file": "gtrac_id.decoding.pipeline",
+    "DecodeOptions": "gtrac_id.decoding.pipeline",
     "read_log": "gtrac_id.can.io",
     "load_database": "gtrac_id.can.dbc",
     "load_manifest": "gtrac_id.manifest",
@@ -58,8 +58,8 @@ _LAZY = {
     "log_metrics": "gtrac_id.analysis.metrics",
     "metrics_document": "gtrac_id.analysis.metrics",
     "compare_logs": "gtrac_id.analysis.comparison",
-    "simulate_scenario": "gtrac_id.simulation",
-    "write_replay_log": "gtrac_id.simulation",
+    "simulate_scenario": "gtrac_id.sim.logs",
+    "write_replay_log": "gtrac_id.sim.logs",
     "build_report": "gtrac_id.report",
     "export_params": "gtrac_id.export",
     "Twin": "gtrac_id.twin",

@@ -17,8 +17,8 @@ Kernels (see the C source for their contracts):
 - ``decode_signals``: all plain signals of one message for all its frames in one pass
   (:func:`gtrac_id.can.decode_rows.decode_message_at`);
 - ``assemble_rows``: a chunk's channel rows from its decoded samples
-  (:meth:`gtrac_id.rows.RowParts.build`, in the writer process or thread);
-- ``epoch_ns``: the parquet ``time`` column from ``time_s`` (:func:`gtrac_id.rows.epoch_ns`).
+  (:meth:`gtrac_id.decoding.rows.RowParts.build`, in the writer process or thread);
+- ``epoch_ns``: the parquet ``time`` column from ``time_s`` (:func:`gtrac_id.decoding.rows.epoch_ns`).
 
 All release the GIL while they run, so the decode and the writer thread overlap.
 """

@@ -2,7 +2,7 @@ schema: gtrac-id/manifest/1
 note: 'Synthetic stand-ins until real G-trac logs are published: the ''real'' logs
   are the built-in model with the parameters of real/params_used.json, sensor noise
   and 0.2 % dropped messages; the ''twin'' logs are the model with its default parameters.
-  Regenerate: python -m gtrac_id.samples logs/'
+  Regenerate: python -m gtrac_id.sim.samples logs/'
 model: dynamic-linear
 true_parameters:
   mass_kg: 5300.0

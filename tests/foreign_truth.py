@@ -16,11 +16,11 @@ import numpy as np
 from retiming import Retiming, retime
 
 from gtrac_id.can.dbc import load_database
-from gtrac_id.can.encode_channels import ChannelNoise, encode_run
+from gtrac_id.bus.encode_channels import ChannelNoise, encode_run
 from gtrac_id.can.io import write_log
 from gtrac_id.model import Params
 from gtrac_id.model.powertrain import EngineMap
-from gtrac_id.simulation import DEFAULT_ORIGIN, simulate_scenario
+from gtrac_id.sim.logs import DEFAULT_ORIGIN, simulate_scenario
 
 #: An engine unlike the built-in one: a 6-cylinder's flatter curve with its peak lower in
 #: the speed range, rated at 2100 rpm, a tighter droop, a lower idle, more friction.

@@ -61,7 +61,7 @@ def turn_scenario(name: str, front: float, rear: float, speed: float, hold_s: fl
 def real_params():
     """The synthetic 'real' tractor of the sample suite (slower actuators, wider deadband...)."""
     from gtrac_id.model import Params
-    from gtrac_id.samples import REAL_PARAMS
+    from gtrac_id.sim.samples import REAL_PARAMS
 
     return dataclasses.replace(Params(), **REAL_PARAMS)
 
@@ -100,12 +100,12 @@ def sim_log(folder: Path, scenario: str, *, params: str = "default", seed: int =
         return _CACHE[key]
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.encode import BUS_SCHEDULE
-    from gtrac_id.can.encode_channels import ChannelNoise, encode_run
+    from gtrac_id.bus.encode_channels import ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
     from gtrac_id.model import ModelOptions, Params, simulate
     from gtrac_id.model.scenarios import commands as scenario_commands
-    from gtrac_id.model.simulate import limit_acceleration
-    from gtrac_id.simulation import DEFAULT_ORIGIN, scenario_run
+    from gtrac_id.model.integrate import limit_acceleration
+    from gtrac_id.sim.logs import DEFAULT_ORIGIN, scenario_run
 
     sc = SCENARIOS[scenario]()
     p = real_params() if params == "real" else Params()

@@ -5,11 +5,11 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from gtrac_id.analysis.geo import LocalFrame
+from gtrac_id.geo import LocalFrame
 from gtrac_id.can.dbc import load_database
-from gtrac_id.can.encode_channels import default_node_names, encode_run
+from gtrac_id.bus.encode_channels import default_node_names, encode_run
 from gtrac_id.can.io import write_log
-from gtrac_id.synthetic import EPOCH_START_S, SyntheticDrive, synthetic_run
+from gtrac_id.sim.synthetic import EPOCH_START_S, SyntheticDrive, synthetic_run
 
 DRIVE = SyntheticDrive(duration_s=20.0, setpoint_period_s=5.0)
 TECU = 0xF0

@@ -13,11 +13,11 @@ import pandas as pd
 import pytest
 
 import gtrac_id
-import gtrac_id.decoding
+import gtrac_id.decoding.pipeline
 from gtrac_id.analysis.logdata import read_log_data
-from gtrac_id.cache import DecodeCache, code_fingerprint, content_hash
+from gtrac_id.fleet.cache import DecodeCache, code_fingerprint, content_hash
 from gtrac_id.cli import main
-from gtrac_id.decoding import ChannelStream, DecodeOptions, decode_to_file
+from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file
 from gtrac_id.report.collect import decode_summary
 from scale_helpers import write_synthetic
 
@@ -55,8 +55,8 @@ def _no_decoding(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("decoded although the cache holds the log")
 
-    monkeypatch.setattr(gtrac_id.decoding, "ChannelStream", refuse)
-    monkeypatch.setattr(gtrac_id.decoding, "decode_to_file", refuse)
+    monkeypatch.setattr(gtrac_id.decoding.pipeline, "ChannelStream", refuse)
+    monkeypatch.setattr(gtrac_id.decoding.pipeline, "decode_to_file", refuse)
     import gtrac_id.analysis.logdata as logdata
 
     monkeypatch.setattr(logdata, "read_log_data", refuse)

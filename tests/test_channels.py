@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gtrac_id.channels import CANONICAL_CHANNELS, channels_of_message, resample
+from gtrac_id.bus.channels import CANONICAL_CHANNELS, channels_of_message, resample
 
 
 def test_guidance_curvature_is_negated_and_per_metre():

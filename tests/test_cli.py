@@ -79,7 +79,7 @@ def _write(path: Path, data: bytes) -> Path:
 def test_truncated_binary_logs_decode_what_they_hold(tmp_path):
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.io import write_log
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     frames, _ = synthetic_bus(load_database(), SyntheticDrive(duration_s=10.0))
     for suffix in (".blf", ".mcap"):
@@ -180,7 +180,7 @@ def test_decode_program_prints_its_whole_summary_before_it_exits(tmp_path, capsy
     it printed to a pipe must still be complete, the file whole, the status kept."""
     from gtrac_id.can.dbc import load_database
     from gtrac_id.can.io import write_log
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     frames, _ = synthetic_bus(load_database(), SyntheticDrive(duration_s=20.0))
     log = tmp_path / "drive.log"

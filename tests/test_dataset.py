@@ -18,8 +18,8 @@ import yaml
 from gtrac_id.can.frames import concat_chunks
 from gtrac_id.can.io import read_log, write_log
 from gtrac_id.cli import main
-from gtrac_id.decoding import decode_to_file
-from gtrac_id.rows import COLUMN_UNITS
+from gtrac_id.decoding.pipeline import decode_to_file
+from gtrac_id.decoding.rows import COLUMN_UNITS
 from scale_helpers import tecu_name_hex, write_synthetic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -71,7 +71,7 @@ def dataset(fleet, tmp_path_factory) -> Path:
 
 
 def test_each_log_is_one_file_in_its_partition(fleet, dataset):
-    from gtrac_id.dataset import INDEX_NAME
+    from gtrac_id.fleet.dataset import INDEX_NAME
 
     files = sorted(p.relative_to(dataset).as_posix() for p in dataset.rglob("*") if p.is_file())
     assert files.pop(0) == INDEX_NAME  # the dataset's index of its own files, a dot-name readers skip
@@ -206,7 +206,7 @@ def test_the_decode_path_still_imports_no_pandas(fleet, tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys; from gtrac_id.decoding import decode_to_file; "
+    code = ("import sys; from gtrac_id.decoding.pipeline import decode_to_file; "
             f"decode_to_file({str(fleet / 'tractor_a' / 'day1' / 'run.log')!r}, {str(tmp_path / 'o.parquet')!r}); "
             "print('pandas' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

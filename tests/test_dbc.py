@@ -246,7 +246,7 @@ def test_a_signal_with_the_default_spn_0_has_none(cache, tmp_path):
 
 
 def test_project_dbc_spns_are_the_channels_table():
-    from gtrac_id.channels import MESSAGE_CHANNELS, SIGNAL_SPNS
+    from gtrac_id.bus.channels import MESSAGE_CHANNELS, SIGNAL_SPNS
 
     db = load_database(use_cache=False)
     for pgn, names in SIGNAL_SPNS.items():

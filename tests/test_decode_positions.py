@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import gtrac_id
-from gtrac_id.analysis.geo import LocalFrame
+from gtrac_id.geo import LocalFrame
 from gtrac_id.can.dbc import load_database
-from gtrac_id.can.encode_channels import encode_run
+from gtrac_id.bus.encode_channels import encode_run
 from gtrac_id.can.io import write_log
 
 

@@ -13,9 +13,9 @@ import pytest
 
 from gtrac_id.can.dbc import load_database
 from gtrac_id.can.io import write_log
-from gtrac_id.channels import CANONICAL_CHANNELS
-from gtrac_id.decoding import DecodeOptions, decode, decode_to_file
-from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+from gtrac_id.bus.channels import CANONICAL_CHANNELS
+from gtrac_id.decoding.pipeline import DecodeOptions, decode, decode_to_file
+from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
 DRIVE = SyntheticDrive(duration_s=20.0, setpoint_period_s=5.0)
 

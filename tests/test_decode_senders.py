@@ -93,7 +93,7 @@ def test_source_option_names_the_sender(tmp_path):
 
 
 def test_decode_channels_follow_the_senders(tmp_path):
-    from gtrac_id.decoding import DecodeOptions, decode
+    from gtrac_id.decoding.pipeline import DecodeOptions, decode
 
     path = _log(tmp_path)
     table, summary = decode(path)
@@ -119,7 +119,7 @@ def test_every_path_that_decodes_a_log_applies_the_rule(tmp_path):
     """metrics / analysis (read_log_data) and the replay (simulation._log_samples) decode
     through the LogDecoder: no other sender's 0xFF10..0xFF13 reaches them."""
     from gtrac_id.analysis.logdata import read_log_data
-    from gtrac_id.simulation import _log_samples
+    from gtrac_id.sim.logs import _log_samples
 
     path = _log(tmp_path)
     data = read_log_data(path, signals=None)

@@ -413,7 +413,7 @@ def test_a_vendor_j1939_dbc_fills_the_channels_by_spn(tmp_path):
     the channels still fill, by SPN, with the source address kept."""
     from vendor_dbc import write_vendor_dbc
 
-    from gtrac_id.decoding import DecodeOptions, decode
+    from gtrac_id.decoding.pipeline import DecodeOptions, decode
 
     log = tmp_path / "v.log"
     log.write_bytes(VENDOR_LOG)
@@ -456,7 +456,7 @@ def _sig(name: str, spn: int | None, start: int = 24) -> SignalLayout:
 
 
 def test_a_channel_takes_its_signal_by_spn_first_and_by_name_second():
-    from gtrac_id.channels import channels_of_message
+    from gtrac_id.bus.channels import channels_of_message
 
     a, b = np.array([1000.0]), np.array([2000.0])
     # SPN 190 under another name wins over the project's name

@@ -6,12 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gtrac_id.analysis.geo import LocalFrame
+from gtrac_id.geo import LocalFrame
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import load_database
 from gtrac_id.can.decode import decode_message
 from gtrac_id.can.encode import BUS_SCHEDULE
-from gtrac_id.can.encode_channels import (
+from gtrac_id.bus.encode_channels import (
     DEFAULT_START_S,
     ChannelNoise,
     default_node_names,
@@ -19,7 +19,7 @@ from gtrac_id.can.encode_channels import (
     sample_times,
 )
 from gtrac_id.can.io import write_log
-from gtrac_id.decoding import DecodeOptions, decode
+from gtrac_id.decoding.pipeline import DecodeOptions, decode
 
 START = DEFAULT_START_S
 DT = 0.001
@@ -108,7 +108,7 @@ def clean(db, tmp_path_factory):
 
 
 def _truth(run, channel, t_rel):
-    from gtrac_id.can.encode_signals import HELD_CHANNELS
+    from gtrac_id.bus.encode_signals import HELD_CHANNELS
 
     v = run[channel]
     if channel in HELD_CHANNELS:  # a command holds until the next: its last value at or before t
@@ -401,8 +401,8 @@ def test_status_fields_and_missing_values(db, tmp_path):
 
 
 def test_inputs_are_the_inverse_of_channels_py():
-    from gtrac_id.can.encode_channels import MESSAGE_CHANNEL_INPUTS
-    from gtrac_id.channels import MESSAGE_CHANNELS
+    from gtrac_id.bus.encode_channels import MESSAGE_CHANNEL_INPUTS
+    from gtrac_id.bus.channels import MESSAGE_CHANNELS
 
     assert set(MESSAGE_CHANNEL_INPUTS) == set(MESSAGE_CHANNELS) == set(BUS_SCHEDULE)
     for pgn, specs in MESSAGE_CHANNELS.items():
@@ -464,7 +464,7 @@ def test_encode_run_sends_phase_locked_messages_at_their_anchors(db, tmp_path):
 
 def _one_by_one(db, run, pgns, **kw):
     """The frames MessageEncoder makes for every sample of every message, as (time, id, data)."""
-    from gtrac_id.can.encode_channels import ChannelRun, MessageEncoder
+    from gtrac_id.bus.encode_channels import ChannelRun, MessageEncoder
 
     r = ChannelRun(run)
     out = {}
@@ -480,7 +480,7 @@ def _one_by_one(db, run, pgns, **kw):
 def test_message_encoder_gives_encode_runs_frames_sample_by_sample(db):
     """Every message (single frames, the EC1 BAM, the 129029 fast packet, counters and
     checksums), sample by sample: the same identifiers, bytes and times as encode_run."""
-    from gtrac_id.can.encode_channels import MESSAGE_CHANNEL_INPUTS
+    from gtrac_id.bus.encode_channels import MESSAGE_CHANNEL_INPUTS
 
     run = smooth_run(12.0)
     run["steer_mode"] = np.where(run["time_s"] < 6.0, 3.0, 1.0)
@@ -512,7 +512,7 @@ def test_message_encoder_noise_and_run_distances(db):
     """Noise as asked (VDC2 yaw rate, 0.05 deg/s, 500 samples: the sample std within 10 %,
     the mean within 4 standard errors); a short run carrying distances integrated since an
     earlier start sends those distances, not its own integral."""
-    from gtrac_id.can.encode_channels import ChannelNoise, ChannelRun, MessageEncoder
+    from gtrac_id.bus.encode_channels import ChannelNoise, ChannelRun, MessageEncoder
 
     run = smooth_run(10.0)
     r = ChannelRun(run)
@@ -572,8 +572,8 @@ def test_encode_message_row_equals_the_array_path(db):
 
 def test_the_old_private_names_still_import():
     # the twin and others imported these before encode_signals was split off
-    from gtrac_id.can import encode_channels as ec
-    from gtrac_id.can import encode_signals as es
+    from gtrac_id.bus import encode_channels as ec
+    from gtrac_id.bus import encode_signals as es
 
     assert ec._Run is es.ChannelRun and ec._Sampler is es._Sampler and ec._message_signals is es._message_signals
     assert ec._transport_span is ec.transport_span and ec.ChannelNoise is es.ChannelNoise

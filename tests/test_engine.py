@@ -15,7 +15,7 @@ from gtrac_id.ident.experiments import load_experiment
 from gtrac_id.model import Params, load_params, save_params
 from gtrac_id.model.powertrain import DEFAULT_ENGINE, EngineMap, full_load_torque_nm
 from gtrac_id.model.scenarios import get_scenario
-from gtrac_id.simulation import write_scenario_log
+from gtrac_id.sim.logs import write_scenario_log
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +111,7 @@ def test_the_params_file_carries_the_engine_and_every_simulator_uses_it(tmp_path
 
 
 def _top_engine_rpm(path) -> float:
-    from gtrac_id.decoding import decode
+    from gtrac_id.decoding.pipeline import decode
 
     table, _ = decode(path)
     rpm = table["engine_speed_rpm"].dropna().to_numpy()

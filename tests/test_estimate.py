@@ -1,6 +1,6 @@
 """Kalman/RTS smoothing of position, heading, yaw rate, speed and sideslip against simulated truth.
 
-Every log here is simulated by the built-in model (gtrac_id.simulation) with the
+Every log here is simulated by the built-in model (gtrac_id.sim.logs) with the
 simulator's sensor noise (ChannelNoise: 1 cm GNSS, 0.05 deg heading, 0.2 deg course,
 0.01 m/s SOG, 0.05 deg/s yaw rate) and decoded like a user's log; the truth is the
 model's own trajectory at 1 ms.  The bounds are a fraction of the raw sensor error,
@@ -45,11 +45,11 @@ def _scenario(name, front, rear, speed, duration, accel=0.5, t_steer=5.0):
 def _simulate(path, scenario, seed, params=None):
     """(truth run at 1 ms, decoded native-rate table) of a noisy simulated log."""
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.encode_channels import ChannelNoise, encode_run
+    from gtrac_id.bus.encode_channels import ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
-    from gtrac_id.decoding import DecodeOptions, decode
+    from gtrac_id.decoding.pipeline import DecodeOptions, decode
     from gtrac_id.model import Params
-    from gtrac_id.simulation import DEFAULT_ORIGIN, simulate_scenario
+    from gtrac_id.sim.logs import DEFAULT_ORIGIN, simulate_scenario
 
     params = params or Params(antenna_x_m=1.6, antenna_y_m=0.3)
     run = simulate_scenario(scenario, params)

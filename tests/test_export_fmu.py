@@ -2,7 +2,7 @@
 
 fmpy runs in a fresh Python process (as a simulation tool would), so the FMU imports its
 slave and the model from its own resources.  Its outputs are compared with
-:func:`gtrac_id.model.simulate` for the same inputs, parameters and start state.
+:func:`gtrac_id.model.integrate` for the same inputs, parameters and start state.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from gtrac_id.export import export_params
 from gtrac_id.export.fmu_slave import INPUTS, output_names
 from gtrac_id.model import OUTPUT_NAMES, Params, initial_state, save_params, simulate
 from gtrac_id.model.params import PARAM_NAMES
-from gtrac_id.model.simulate import limit_acceleration
+from gtrac_id.model.integrate import limit_acceleration
 
 fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")

@@ -89,9 +89,9 @@ PERIODS = {"ground_speed_mps": 0.1, "wheel_speed_mps": 0.1, "x_m": 0.1, "y_m": 0
 def direct_experiment(params: Params, seed: int):
     """The scenario simulated with ``params``, its outputs sampled at the message rates
     with the encoder's sensor noise, commands exact: an experiment without CAN."""
-    from gtrac_id.can.encode_channels import ChannelNoise
+    from gtrac_id.bus.encode_channels import ChannelNoise
     from gtrac_id.ident.experiments import FIT_CHANNELS, experiment_from_run
-    from gtrac_id.simulation import bus_quantised_commands, simulate_scenario
+    from gtrac_id.sim.logs import bus_quantised_commands, simulate_scenario
 
     sc = scenario()
     run = simulate_scenario(sc, params)
@@ -110,7 +110,7 @@ def direct_experiment(params: Params, seed: int):
     # the commands as the bus carries them: each SteerCommand the command in force when
     # it is sent, each cycle's SpeedCommand 1 ms after it (the tractor acts on each from
     # its message: simulation.applied_commands); times from the first SteerCommand
-    from gtrac_id.can.encode_channels import sample_times
+    from gtrac_id.bus.encode_channels import sample_times
 
     quantised = bus_quantised_commands(cmd)
     t_steer = sample_times(65297, 0.0, float(t[-1]))
@@ -217,7 +217,7 @@ def test_identifiability_names_a_null_direction():
 
 @pytest.fixture(scope="module")
 def log_fit(tmp_path_factory):
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     d = tmp_path_factory.mktemp("fitlogs")
     write_scenario_log(d / "logs" / "run.log.gz", scenario(), TRUE, noise=True, seed=3, drop_fraction=0.002)
@@ -269,7 +269,7 @@ def test_log_fit_truth_lies_within_about_three_std(log_fit):
 
 
 def test_log_fit_residuals_are_at_the_noise_level(log_fit):
-    from gtrac_id.can.encode_channels import ChannelNoise
+    from gtrac_id.bus.encode_channels import ChannelNoise
 
     noise = ChannelNoise()
     rmse = log_fit["fit"]["rmse"]
@@ -296,7 +296,7 @@ LOGGER = dict(jitter_s=0.002, burst_max=8, drift_ppm=200.0, drop_fraction=0.02, 
 def retimed_fit(tmp_path_factory):
     from retiming import Retiming, retime
 
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     d = tmp_path_factory.mktemp("retimed")
     clean = d / "clean.log"
@@ -324,7 +324,7 @@ def test_a_fit_of_a_real_logger_s_log_meets_the_accuracy_goals(retimed_fit):
 
 
 def test_a_real_logger_s_log_is_counted_to_the_frame(retimed_fit):
-    from gtrac_id.decoding import decode
+    from gtrac_id.decoding.pipeline import decode
 
     _, summary = decode(retimed_fit["log"])
     assert summary["frames"] == retimed_fit["stats"].frames_written and summary["malformed_records"] == 0
@@ -362,7 +362,7 @@ def test_a_log_too_short_or_standing_still_is_one_line_naming_it(tmp_path, capsy
     """Checked before fitting: a log of a second of commands is too short (the line says
     how long is needed); a tractor that never moves cannot give the vehicle."""
     from gtrac_id.model.scenarios import Scenario, Setpoints, hold
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     short = tmp_path / "short.log"
     write_scenario_log(short, Scenario("s", "", "other", Setpoints(), 1.0, (hold(S, 0, 1, 1.0),)), TRUE)
@@ -424,7 +424,7 @@ def test_manifest_without_real_logs_is_one_line(tmp_path, capsys):
 def test_validation_simulates_held_out_logs(direct_fit):
     """Cross-validation: a fresh run (another noise draw) simulated open loop with the
     fitted parameters matches its measurements at the noise level; the defaults do not."""
-    from gtrac_id.can.encode_channels import ChannelNoise
+    from gtrac_id.bus.encode_channels import ChannelNoise
     from gtrac_id.ident import validate
 
     held_out = direct_experiment(TRUE, seed=23)
@@ -439,7 +439,7 @@ def test_validation_simulates_held_out_logs(direct_fit):
 def test_kinematic_model_fit_recovers_its_parameters():
     """``--model kinematic``: a run simulated with the kinematic model (no tyres, no yaw
     inertia) gives back its steering and powertrain parameters, the truth within 3 std."""
-    import gtrac_id.simulation as simulation
+    import gtrac_id.sim.logs as simulation
     from gtrac_id.ident import FitOptions, fit
 
     def kinematic_run(sc, params, **kw):

@@ -28,7 +28,7 @@ from gtrac_id.ident.stages import STAGE_CHANNELS  # noqa: E402
 from gtrac_id.model import Params  # noqa: E402
 from gtrac_id.model.params import PARAM_NAMES  # noqa: E402
 from gtrac_id.model.vehicle import model_function, state_names  # noqa: E402
-from gtrac_id.simulation import write_scenario_log  # noqa: E402
+from gtrac_id.sim.logs import write_scenario_log  # noqa: E402
 
 NAMES = tuple(n for n in PARAM_NAMES if n in bench.SMALL)
 CHANNELS = STAGE_CHANNELS["joint"] + STAGE_CHANNELS["steering"]

@@ -94,7 +94,7 @@ def test_logs_of_different_command_rates_fit_together(tmp_path):
     from test_fit import _check_goals, scenario
 
     from gtrac_id.cli import main
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     logs = tmp_path / "logs"
     for i, period in enumerate((0.01, 0.05, 0.1)):

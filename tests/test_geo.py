@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pyproj import Geod
 
-from gtrac_id.analysis.geo import LocalFrame, geodetic_to_enu
+from gtrac_id.geo import LocalFrame, geodetic_to_enu
 
 
 def test_enu_distance_and_azimuth_match_the_geodesic():
@@ -40,7 +40,7 @@ def test_roundtrip_and_reference_is_first_valid_fix():
 def test_closed_form_ecef_equals_pyproj():
     from pyproj import Transformer
 
-    from gtrac_id.analysis.geo import _ecef
+    from gtrac_id.geo import _ecef
 
     rng = np.random.default_rng(1)
     lat = rng.uniform(-89.9, 89.9, 2000)
@@ -109,7 +109,7 @@ def test_height_is_taken_into_account():
 
 
 def test_a_reference_point_the_user_gives():
-    from gtrac_id.analysis.geo import parse_origin
+    from gtrac_id.geo import parse_origin
     from gtrac_id.errors import UsageError
 
     assert parse_origin("47.47, 11.99") == LocalFrame(47.47, 11.99, 0.0)
@@ -123,7 +123,7 @@ def test_a_reference_point_the_user_gives():
 
 
 def test_preferred_fixes_keep_the_best_message_of_each_epoch():
-    from gtrac_id.analysis.geo import preferred_fixes
+    from gtrac_id.geo import preferred_fixes
 
     # one second of a receiver: 129025 at 10 Hz, 129029 and 65267 once, 9 and 4 ms later
     t = np.concatenate([0.0131 + 0.1 * np.arange(10), [0.0221], [0.0171]])
@@ -159,7 +159,7 @@ def test_preferred_fixes_keep_the_best_message_of_each_epoch():
     ],
 )
 def test_lever_arm_by_hand_in_every_quadrant(heading, expected):
-    from gtrac_id.analysis.geo import antenna_to_rear_axle
+    from gtrac_id.geo import antenna_to_rear_axle
 
     x, y = antenna_to_rear_axle(np.array([10.0]), np.array([20.0]), np.array([heading]), 1.5, 0.5)
     assert (x[0], y[0]) == pytest.approx(expected, abs=1e-12)
@@ -176,15 +176,15 @@ def _kasa_radius(x, y):
 
 def test_rear_axle_path_of_a_simulated_turn_has_the_model_radius(tmp_path):
     from gtrac_id.analysis.estimate import unwrap_heading
-    from gtrac_id.analysis.geo import POSITION_PGNS, antenna_to_rear_axle, preferred_fixes
+    from gtrac_id.geo import POSITION_PGNS, antenna_to_rear_axle, preferred_fixes
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.encode_channels import ChannelNoise, encode_run
+    from gtrac_id.bus.encode_channels import ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
-    from gtrac_id.decoding import decode
+    from gtrac_id.decoding.pipeline import decode
     from gtrac_id.model import Params, simulate
     from gtrac_id.model.scenarios import Scenario, Setpoints, commands, hold, ramp
-    from gtrac_id.model.simulate import limit_acceleration
-    from gtrac_id.simulation import DEFAULT_ORIGIN, scenario_run
+    from gtrac_id.model.integrate import limit_acceleration
+    from gtrac_id.sim.logs import DEFAULT_ORIGIN, scenario_run
 
     params = Params(antenna_x_m=1.8, antenna_y_m=0.4)
     sc = Scenario("t", "test", "turn", Setpoints(20.0, -6.0, 1.5), 40.0, (

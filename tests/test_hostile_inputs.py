@@ -283,7 +283,7 @@ def test_grid_pieces_are_the_whole_grid():
     """resample_chunks gives resample's values, NaN for NaN, whatever the piece size."""
     import numpy as np
 
-    from gtrac_id.channels import resample, resample_chunks
+    from gtrac_id.bus.channels import resample, resample_chunks
 
     rng = np.random.default_rng(7)
     t = np.sort(rng.uniform(0, 20, 500))
@@ -308,7 +308,7 @@ def test_a_long_grid_is_written_in_pieces(tmp_path):
     of the pieces is in both, so only a grid growing with the log could tell them apart."""
     import pyarrow.parquet as pq
 
-    from gtrac_id.channels import GRID_CHUNK_ROWS
+    from gtrac_id.bus.channels import GRID_CHUNK_ROWS
 
     def log(name, span_s):
         lines = [hl.CANDUMP_LINE % (1700000000, 0), hl.CANDUMP_LINE % (1700000000, 10000),

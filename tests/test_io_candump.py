@@ -177,7 +177,7 @@ def test_bad_times_in_a_log_are_counted_and_never_frames(tmp_path):
 
 
 def test_decode_of_bad_times_is_one_clean_summary(tmp_path):
-    from gtrac_id.decoding import decode_to_file
+    from gtrac_id.decoding.pipeline import decode_to_file
 
     p = tmp_path / "t.log"
     p.write_bytes(b"(inf) can0 0CF00400#FFFFFF6019FFFFFF\n(1e400) can0 0CF00400#FFFFFF6019FFFFFF\n"

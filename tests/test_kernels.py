@@ -75,7 +75,7 @@ def test_environment_switch():
 def damaged_log(tmp_path_factory):
     """A 25 s candump log of the whole bus (BAMs, fast packets, address claims) with
     damaged and odd lines in the middle of chunks and no final newline."""
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     db = load_database()
     frames, _ = synthetic_bus(db, SyntheticDrive(duration_s=25.0))
@@ -160,7 +160,7 @@ def test_decoded_table_and_summary_equal(damaged_log):
     with transport sessions split across chunks."""
     import pandas as pd
 
-    from gtrac_id.decoding import DecodeOptions, decode
+    from gtrac_id.decoding.pipeline import DecodeOptions, decode
 
     path, frames, (records, malformed) = damaged_log
     # BAM sessions (TP.CM 0xEC00 with control byte 0x20) end in another chunk than they start
@@ -192,8 +192,8 @@ def test_parquet_equal_and_pool_reuse(damaged_log, tmp_path):
     wrote): its file equals the in-memory decode, on both paths, and keeps the schema."""
     import pyarrow.parquet as pq
 
-    from gtrac_id.decoding import DecodeOptions, decode, decode_to_file
-    from gtrac_id.rows import parquet_schema
+    from gtrac_id.decoding.pipeline import DecodeOptions, decode, decode_to_file
+    from gtrac_id.decoding.rows import parquet_schema
 
     path = damaged_log[0]
     options = DecodeOptions(chunk_frames=1000)
@@ -363,7 +363,7 @@ def test_health_median_equals_numpy_median():
 @needs_ext
 def test_epoch_ns_kernel_equals_numpy():
     """The parquet ``time`` column: same nanoseconds, ties at half a microsecond included."""
-    from gtrac_id.rows import epoch_ns
+    from gtrac_id.decoding.rows import epoch_ns
 
     rng = np.random.default_rng(1)
     t = 1.78e9 + np.cumsum(rng.integers(0, 5000, 100_000)) * 1e-6
@@ -384,7 +384,7 @@ def test_epoch_ns_kernel_equals_numpy():
 def _random_parts(rng, frames: int) -> list:
     """RowParts.parts of one chunk: disjoint frame sets per message (some unsorted, one
     empty), a few random channels each, NaN among the values."""
-    from gtrac_id.channels import CANONICAL_CHANNELS
+    from gtrac_id.bus.channels import CANONICAL_CHANNELS
 
     carried = rng.permutation(frames)[: int(rng.integers(frames // 2, frames))]
     parts = []
@@ -403,8 +403,8 @@ def _random_parts(rng, frames: int) -> list:
 def test_row_assembly_kernel_equals_numpy(seed):
     """RowParts.build: the compiled assembly writes every cell (a reused buffer full of
     another chunk's values included) and gives the numpy assembly's rows bit for bit."""
-    from gtrac_id.rows import RowParts
-    from gtrac_id.table_writer import MatrixPool
+    from gtrac_id.decoding.rows import RowParts
+    from gtrac_id.decoding.table_writer import MatrixPool
 
     rng = np.random.default_rng(seed)
     frames = int(rng.integers(1, 700))

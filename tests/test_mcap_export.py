@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from gtrac_id import decode
-from gtrac_id.analysis.geo import preferred_fixes
+from gtrac_id.geo import preferred_fixes
 from gtrac_id.can.frames import FLAG_EXTENDED, FLAG_FD, FrameChunk, concat_chunks
 from gtrac_id.can.io import read_log
 from gtrac_id.cli import main
-from gtrac_id.decoding import DecodeOptions
-from gtrac_id.mcap_export import GROUP_TOPICS, LOCATION_FIX_SCHEMA, LOCATION_TOPIC, RAW_TOPIC, cdr_frames, decode_to_mcap
+from gtrac_id.decoding.pipeline import DecodeOptions
+from gtrac_id.decoding.mcap import GROUP_TOPICS, LOCATION_FIX_SCHEMA, LOCATION_TOPIC, RAW_TOPIC, cdr_frames, decode_to_mcap
 from gtrac_id.analysis.logdata import read_log_data
 from scale_helpers import DRIVE, write_synthetic
 

@@ -15,7 +15,7 @@ import pytest
 
 from gtrac_id.errors import UsageError
 from gtrac_id.model.params import Params
-from gtrac_id.model.simulate import initial_state, simulate
+from gtrac_id.model.integrate import initial_state, simulate
 from gtrac_id.model.vehicle import (
     AXLE_FORCE_NAMES,
     DEFAULT_OPTIONS,

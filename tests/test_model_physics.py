@@ -10,7 +10,7 @@ import pytest
 
 from gtrac_id.model import powertrain as pt
 from gtrac_id.model.params import PARAM_NAMES, Params
-from gtrac_id.model.simulate import initial_state, simulate
+from gtrac_id.model.integrate import initial_state, simulate
 from gtrac_id.model.vehicle import (
     INPUT_NAMES,
     OUTPUT_NAMES,

@@ -134,7 +134,7 @@ def test_reverse_driving():
 
 
 def test_limit_acceleration():
-    from gtrac_id.model.simulate import limit_acceleration
+    from gtrac_id.model.integrate import limit_acceleration
 
     t = np.arange(0.0, 5.0 + 1e-9, 0.02)
     v = limit_acceleration(t, np.full(t.size, 3.0), 1.0)

@@ -25,7 +25,7 @@ import pytest
 from scipy.optimize import brentq
 
 from gtrac_id.model.params import Params
-from gtrac_id.model.simulate import initial_state, simulate
+from gtrac_id.model.integrate import initial_state, simulate
 from gtrac_id.model.steering import DEADBAND_WIDTH_RAD, STOP_TIME_CONSTANT_S, STOP_WIDTH_RAD, steer_rate
 
 DEG = math.pi / 180

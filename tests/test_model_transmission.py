@@ -12,7 +12,7 @@ import pytest
 from gtrac_id.errors import UsageError
 from gtrac_id.model import powertrain as pt
 from gtrac_id.model.params import PARAM_NAMES, Params
-from gtrac_id.model.simulate import simulate
+from gtrac_id.model.integrate import simulate
 from gtrac_id.model.vehicle import (
     DEFAULT_OPTIONS,
     INPUT_NAMES,

@@ -6,9 +6,9 @@ import logging
 
 import pytest
 
-from gtrac_id.cache import content_hash
+from gtrac_id.fleet.cache import content_hash
 from gtrac_id.errors import UnreadableLogError
-from gtrac_id.parallel import LogFailure, _batches, map_logs
+from gtrac_id.fleet.runner import LogFailure, _batches, map_logs
 from scale_helpers import write_synthetic
 
 distributed = pytest.importorskip("distributed")

@@ -1,6 +1,6 @@
 """The decode's writer process writes exactly what the writer thread writes, and fails loudly.
 
-The CLI's decode forks its writer (gtrac_id.process_writer) when it runs on Linux as a
+The CLI's decode forks its writer (gtrac_id.decoding.writer_process) when it runs on Linux as a
 single thread; these tests force each writer and compare the files, cell by cell (NaN
 equal to NaN), and the summaries, on chunk sizes that cut transport sessions and reuse
 every shared buffer many times.  Then the failures: a file the child cannot create, a
@@ -22,14 +22,14 @@ import pytest
 
 from gtrac_id.can.dbc import load_database
 from gtrac_id.can.io import write_log
-from gtrac_id.channels import CANONICAL_CHANNELS
-from gtrac_id.decoding import DecodeOptions, decode_to_file
-from gtrac_id.rows import ChannelRows
-from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+from gtrac_id.bus.channels import CANONICAL_CHANNELS
+from gtrac_id.decoding.pipeline import DecodeOptions, decode_to_file
+from gtrac_id.decoding.rows import ChannelRows
+from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the writer process is Linux-only")
 
-from gtrac_id.process_writer import (  # noqa: E402
+from gtrac_id.decoding.writer_process import (  # noqa: E402
     ProcessTableWriter,
     SharedChunkBuffers,
     WriterProcessError,
@@ -107,8 +107,8 @@ def test_the_cli_decode_forks_its_writer_and_writes_the_same(log, tmp_path):
     """The real entry point, as a user runs it: single-threaded, so the writer process is
     chosen ('auto'); the file equals the thread writer's."""
     exe = Path(sys.executable).with_name("gtrac-id")
-    probe = ("import os, sys; os.environ['OPENBLAS_NUM_THREADS'] = '1'; import gtrac_id.decoding; "
-             "from gtrac_id.process_writer import process_writer_available as a; print(a())")
+    probe = ("import os, sys; os.environ['OPENBLAS_NUM_THREADS'] = '1'; import gtrac_id.decoding.pipeline; "
+             "from gtrac_id.decoding.writer_process import process_writer_available as a; print(a())")
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip() == "True", r.stderr  # what the CLI's decode finds
     r = subprocess.run([str(exe), "decode", str(log), "-o", str(tmp_path / "cli.parquet"), "-q"],
@@ -205,8 +205,8 @@ def test_unknown_writer_is_refused(log, tmp_path):
 
 def test_the_direct_parquet_writer_writes_what_pyarrow_parquet_writes(tmp_path):
     """parquet_file_writer skips pyarrow.parquet's import; the bytes must not change."""
-    from gtrac_id.rows import parquet_schema, parquet_table, parquet_writer_options
-    from gtrac_id.table_writer import parquet_file_writer
+    from gtrac_id.decoding.rows import parquet_schema, parquet_table, parquet_writer_options
+    from gtrac_id.decoding.table_writer import parquet_file_writer
 
     table = parquet_table(_rows(3000, 7).to_arrow(), True)
     opts = dict(compression="lz4", **parquet_writer_options(table.schema))
@@ -224,7 +224,7 @@ def test_the_direct_parquet_writer_writes_what_pyarrow_parquet_writes(tmp_path):
 def test_pandas_version_of_the_metadata_is_the_installed_one():
     from importlib.metadata import version
 
-    from gtrac_id.rows import _installed_pandas_version
+    from gtrac_id.decoding.rows import _installed_pandas_version
 
     assert _installed_pandas_version() == version("pandas")
 
@@ -234,7 +234,7 @@ def test_a_progress_bar_starts_no_thread():
     multi-threaded, and the decode could not fork its writer."""
     import threading
 
-    from gtrac_id.parallel import map_logs
+    from gtrac_id.fleet.runner import map_logs
 
     before = threading.active_count()
     seen = map_logs(lambda _: threading.active_count(), ["a"], jobs=1, progress=True)
@@ -242,7 +242,7 @@ def test_a_progress_bar_starts_no_thread():
 
 
 def test_no_fork_possible_falls_back_to_the_thread(log, tmp_path, monkeypatch):
-    import gtrac_id.process_writer as pw
+    import gtrac_id.decoding.writer_process as pw
 
     def no_fork():
         raise BlockingIOError(11, "Resource temporarily unavailable")
@@ -261,9 +261,9 @@ def test_a_chunk_of_more_frames_than_the_buffers_goes_through_in_ranges(log, tmp
     """RowParts of 2,000 frames into buffers made for 60 (the worst case: every channel
     in every frame): cut into ranges of frames, whose rows put together are the chunk's
     own rows."""
-    from gtrac_id.decoding import ChannelStream
-    from gtrac_id.process_writer import packed_size, parts_between
-    from gtrac_id.rows import RowParts
+    from gtrac_id.decoding.pipeline import ChannelStream
+    from gtrac_id.decoding.writer_process import packed_size, parts_between
+    from gtrac_id.decoding.rows import RowParts
 
     chunk = next(ChannelStream(log, DecodeOptions(chunk_frames=2000)).iter_parts())
     buffers = SharedChunkBuffers(60)
@@ -291,7 +291,7 @@ def test_the_decode_does_not_wait_for_the_writer_to_exit(log, tmp_path):
     reaped, without waiting, by the next writer."""
     import time
 
-    import gtrac_id.process_writer as pw
+    import gtrac_id.decoding.writer_process as pw
 
     w = ProcessTableWriter(tmp_path / "a.parquet", ".parquet", SharedChunkBuffers(100))
     w.put(_rows(50))

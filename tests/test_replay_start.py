@@ -10,7 +10,7 @@ import numpy as np
 
 import gtrac_id
 from gtrac_id.model.scenarios import get_scenario
-from gtrac_id.simulation import replay_commands, write_replay_log, write_scenario_log
+from gtrac_id.sim.logs import replay_commands, write_replay_log, write_scenario_log
 
 
 def test_replay_starts_at_the_logged_engine_speed_and_altitude(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 
 from gtrac_id.cli import main
 from gtrac_id.errors import UsageError
-from gtrac_id.parallel import Runner
+from gtrac_id.fleet.runner import Runner
 from report_helpers import LOGS, parse_report, table_dicts
 
 

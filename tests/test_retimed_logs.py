@@ -25,7 +25,7 @@ from gtrac_id.analysis.comparison import compare_logs
 from gtrac_id.analysis.logdata import read_log_data
 from gtrac_id.analysis.maneuvers import classify, find_tests, logger_gaps
 from gtrac_id.analysis.metrics import log_metrics
-from gtrac_id.batch import shared_database
+from gtrac_id.fleet.tasks import shared_database
 from gtrac_id.can.stream import LogDecoder
 from gtrac_id.cli import main
 from metrics_sim import START_S, sim_log, true_crossing, true_mean
@@ -302,7 +302,7 @@ def test_a_logger_gap_over_a_watchdog_stop_ends_the_stretch(tmp_path):
     """The logger lost 2 s in which the tractor slowed to a stop (as its watchdog would
     have it): the same commands either side, but not one stretch."""
     from gtrac_id.model.scenarios import FRONT, MAX_ACCEL, REAR, SPEED, STATUS, Scenario, Setpoints, hold, ramp
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     segs = (hold(MAX_ACCEL, 0.0, 40.0, 0.5), hold(SPEED, 0.0, 1.0, 0.0), ramp(SPEED, 1.0, 4.0, 1.5, from_=0.0),
             hold(SPEED, 4.0, 24.0, 1.5), hold(SPEED, 24.0, 25.5, 0.0), hold(SPEED, 25.5, 40.0, 1.5),
@@ -441,7 +441,7 @@ def replay_source(tmp_path_factory, scenario):
     """A log made by ``gtrac-id simulate`` (the sample suite's 'real' tractor, with noise)."""
     if scenario not in _REPLAY_SRC:
         from gtrac_id.model.scenarios import get_scenario
-        from gtrac_id.simulation import write_scenario_log
+        from gtrac_id.sim.logs import write_scenario_log
         from metrics_sim import real_params
 
         params = real_params()
@@ -466,7 +466,7 @@ def replay_cases():
 
 @pytest.mark.parametrize("scenario, name", replay_cases())
 def test_the_replayed_twin_of_a_retimed_log_reproduces_it(tmp_path_factory, tmp_path, scenario, name):
-    from gtrac_id.simulation import write_replay_log
+    from gtrac_id.sim.logs import write_replay_log
 
     src, frames, params, clean, counts = replay_source(tmp_path_factory, scenario)
     if name == "clean":
@@ -507,7 +507,7 @@ def test_the_replay_holds_the_commands_through_a_logger_gap(tmp_path_factory, tm
     """The tractor got the commands the logger lost: the twin is driven on through the
     gap with the last logged command (exact here, the commands being constant), and its
     own bus has every message in it."""
-    from gtrac_id.simulation import replay_commands, write_replay_log
+    from gtrac_id.sim.logs import replay_commands, write_replay_log
 
     src, frames, params, _, _ = replay_source(tmp_path_factory, "turn_35_-12")
     real = tmp_path / "real.log"
@@ -529,7 +529,7 @@ def test_the_replay_holds_the_commands_through_a_logger_gap(tmp_path_factory, tm
 def test_message_phase_through_bursts_with_equal_stamps():
     """Bursts of three samples stamped with the last one's time: two thirds of the spacings
     are 0 (the median too), and the schedule is still found."""
-    from gtrac_id.simulation import message_phase
+    from gtrac_id.sim.logs import message_phase
 
     k = np.arange(3000)
     true = 1_781_000_000.0071 + 0.02 * (1 + 50e-6) * k

@@ -9,7 +9,7 @@ import yaml
 
 from gtrac_id.model import load_params
 from gtrac_id.model.scenarios import get_scenario, scenario_names
-from gtrac_id.samples import REAL_PARAMS
+from gtrac_id.sim.samples import REAL_PARAMS
 
 LOGS = Path(__file__).resolve().parents[1] / "logs"
 
@@ -42,7 +42,7 @@ def test_the_manifest_records_the_parameters_that_made_the_real_logs(manifest):
 
 
 def test_real_logs_show_their_dropped_messages_and_twins_none(manifest):
-    from gtrac_id.decoding import ChannelStream
+    from gtrac_id.decoding.pipeline import ChannelStream
 
     for e in manifest["logs"]:
         if e["test"] != "turn_35_-12":

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 from tqdm import tqdm
 
-from gtrac_id.cache import content_hash
+from gtrac_id.fleet.cache import content_hash
 from gtrac_id.cli import main
 from gtrac_id.errors import GtracError, UnreadableLogError, UsageError
-from gtrac_id.parallel import LogFailure, LogTaskError, dask_address, default_jobs, map_logs
+from gtrac_id.fleet.runner import LogFailure, LogTaskError, dask_address, default_jobs, map_logs
 from scale_helpers import write_synthetic
 
 distributed = pytest.importorskip("distributed")
@@ -196,7 +196,7 @@ def test_filecmp_helper_sanity(folder, tmp_path):
 
 def test_workers_elsewhere_resolve_relative_paths_against_the_client(folder, tmp_path, monkeypatch):
     # A Dask worker started in another folder gets the client's folder as ``base``.
-    from gtrac_id.batch import decode_log, metrics_entry
+    from gtrac_id.fleet.tasks import decode_log, metrics_entry
 
     monkeypatch.chdir(folder)
     rel_log, rel_out = Path("a") / "run_2.blf", Path("decoded") / "run_2.parquet"

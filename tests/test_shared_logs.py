@@ -13,7 +13,7 @@ import pytest
 from gtrac_id.can.dbc import load_database
 from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk
 from gtrac_id.can.stream import LogDecoder
-from gtrac_id.decoding import decode
+from gtrac_id.decoding.pipeline import decode
 
 
 def _reference(path):

@@ -71,7 +71,7 @@ def test_replay_reproduces_a_log_made_with_the_same_parameters(tmp_path):
     same, other = tmp_path / "same.log", tmp_path / "other.log"
     assert run_cli("simulate", "--replay", str(real), "-o", str(same), "--fix", "steer_time_constant_front_s=0.4").returncode == 0
     assert run_cli("simulate", "--replay", str(real), "-o", str(other), "--fix", "wheelbase_m=3.0").returncode == 0
-    from gtrac_id.decoding import decode
+    from gtrac_id.decoding.pipeline import decode
 
     a, sa = decode(real)
     b, sb = decode(same)
@@ -198,7 +198,7 @@ def test_replay_is_phase_locked_to_the_real_log(tmp_path):
 
 
 def test_message_phase_recovers_the_schedule_through_jitter_drift_and_drops():
-    from gtrac_id.simulation import message_phase
+    from gtrac_id.sim.logs import message_phase
 
     rng = np.random.default_rng(7)
     period = 0.020 * (1 + 80e-6)  # a logger clock 80 ppm fast

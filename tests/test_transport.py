@@ -1,4 +1,4 @@
-"""Transport protocol and fast-packet reassembly (gtrac_id.can.transport).
+"""Transport protocol and fast-packet reassembly (gtrac_id.can.transport.sessions).
 
 canboat's analyzer test vectors (../shared/data/canboat/analyzer-tests) are read in
 place; their 'plain' text format is parsed here, since it is no log format of gtrac-id.
@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from gtrac_id.can import j1939
 from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk, concat_chunks
-from gtrac_id.can.transport import (
+from gtrac_id.can.transport.sessions import (
     J1939_TIMEOUTS,
     KIND_BAM,
     KIND_ETP,
@@ -769,7 +769,7 @@ def test_vectorised_equals_state_machine_on_canboat_and_pcan(shared_data):
 
 def test_vectorised_equals_state_machine_on_the_gtrac_bus():
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.synthetic import SyntheticDrive, synthetic_bus
+    from gtrac_id.sim.synthetic import SyntheticDrive, synthetic_bus
 
     chunk, _ = synthetic_bus(load_database(), SyntheticDrive(duration_s=30))
     rng = np.random.default_rng(3)

@@ -22,11 +22,11 @@ import gtrac_id
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import load_database
 from gtrac_id.can.decode import decode_message
-from gtrac_id.can.encode_channels import MESSAGE_OFFSETS_S, default_node_names
+from gtrac_id.bus.encode_channels import MESSAGE_OFFSETS_S, default_node_names
 from gtrac_id.can.io import read_log
 from gtrac_id.cli import main
 from gtrac_id.errors import BusError
-from gtrac_id.simulation import write_scenario_log
+from gtrac_id.sim.logs import write_scenario_log
 from gtrac_id.twin import Driver, Recorder, Twin
 from gtrac_id.twin.node import MAX_LEAD_S
 from twin_helpers import claim, short_turn, speed_cmd, steer_cmd

@@ -13,13 +13,13 @@ import pytest
 
 from gtrac_id.can import j1939
 from gtrac_id.can.encode import BUS_SCHEDULE
-from gtrac_id.can.encode_channels import DEFAULT_START_S, default_node_names, encode_run
+from gtrac_id.bus.encode_channels import DEFAULT_START_S, default_node_names, encode_run
 from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk
 from gtrac_id.can.io import read_log, write_log
 from gtrac_id.can.stream import LogDecoder
 from gtrac_id.model import Params, simulate
-from gtrac_id.model.simulate import limit_acceleration
-from gtrac_id.simulation import DEFAULT_ORIGIN, scenario_run
+from gtrac_id.model.integrate import limit_acceleration
+from gtrac_id.sim.logs import DEFAULT_ORIGIN, scenario_run
 from gtrac_id.twin.claims import AddressClaimer
 from gtrac_id.twin.driver import command_frames
 from gtrac_id.twin.node import MAX_LEAD_S, TWIN_PGNS, TwinNode
@@ -358,7 +358,7 @@ LEAD_S = MAX_LEAD_S
 
 def _triggers(until_s: float) -> np.ndarray:
     """Run times at which the twin's messages have their first frame due."""
-    from gtrac_id.can.encode_channels import sample_times, transport_span
+    from gtrac_id.bus.encode_channels import sample_times, transport_span
 
     return np.concatenate([sample_times(p, 0.0, until_s + 1.0) - transport_span(DB, p) for p in TWIN_PGNS])
 

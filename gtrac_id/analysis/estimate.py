@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gtrac_id.analysis.geo import POSITION_RESOLUTION_DEG, antenna_to_rear_axle, preferred_fixes
+from gtrac_id.geo import POSITION_RESOLUTION_DEG, antenna_to_rear_axle, preferred_fixes
 from gtrac_id.errors import UsageError
 
 __all__ = ["EstimatorSettings", "OUTPUT_COLUMNS", "smooth_run", "smooth_log", "unwrap_heading"]
@@ -66,7 +66,7 @@ class EstimatorSettings:
 
     Measurement noise is one standard deviation of white noise per sample; the defaults
     are typical of an RTK dual-antenna receiver and a vehicle yaw-rate sensor (and are the
-    simulator's, :class:`gtrac_id.can.encode_channels.ChannelNoise`).  Process noise is the
+    simulator's, :class:`gtrac_id.bus.encode_channels.ChannelNoise`).  Process noise is the
     square root of a white-noise power spectral density: it says how fast the motion may
     change, and sets how much the smoother averages.
 
@@ -578,7 +578,7 @@ def smooth_run(table, settings: EstimatorSettings | None = None, *, rate_hz: flo
 
 def smooth_log(path: str | Path, settings: EstimatorSettings | None = None, *, rate_hz: float | None = None):
     """Decode a log at its native rate and smooth it (:func:`smooth_run`)."""
-    from gtrac_id.decoding import decode
+    from gtrac_id.decoding.pipeline import decode
 
     table, _ = decode(path)
     return smooth_run(table, settings, rate_hz=rate_hz, path=path)

@@ -4,7 +4,7 @@ The analysis needs both the canonical channels (axle angles, positions, speeds) 
 signals that are not canonical (MaxAcceleration, CommandStatus of the
 automation computer's commands).  :func:`read_log_data` decodes the log once, at its
 native rate, streaming, through the same :class:`~gtrac_id.can.stream.LogDecoder` and
-channel conversions (:func:`gtrac_id.channels.channels_of_message`) as ``gtrac-id
+channel conversions (:func:`gtrac_id.bus.channels.channels_of_message`) as ``gtrac-id
 decode``, and keeps each message's samples apart (so that, e.g., 129025 and 129029
 positions are not mixed).  ``x_m``/``y_m`` are east and north of the log's first valid
 fix, as in decode.
@@ -27,7 +27,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from gtrac_id.analysis.geo import POSITION_PGNS, LocalFrame, geodetic_to_enu
+from gtrac_id.geo import POSITION_PGNS, LocalFrame, geodetic_to_enu
 from gtrac_id.errors import UnreadableLogError
 
 __all__ = [
@@ -266,10 +266,10 @@ def read_log_data(path: str | Path, *, channel: str | None = None,
     UnreadableLogError, LogFormatError
         Missing file, unknown format, or no readable CAN frame (one line naming the file).
     """
-    from gtrac_id.batch import shared_database
+    from gtrac_id.fleet.tasks import shared_database
     from gtrac_id.can.io import read_log
     from gtrac_id.can.stream import LogDecoder
-    from gtrac_id.channels import channels_of_message
+    from gtrac_id.bus.channels import channels_of_message
 
     path = Path(path)
     selection = _selection(ANALYSIS_SIGNALS if signals is _ANALYSIS else signals)

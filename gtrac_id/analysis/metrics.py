@@ -15,7 +15,7 @@ Turn and minimum-turn-radius tests
     least-squares circle fit (:func:`gtrac_id.analysis.circle.fit_circle`), ``_std`` its
     standard uncertainty (inflated for correlated residuals); with the lever arm
     (``params``), ``rear_axle_turn_radius_m`` from the rear-axle-centre path
-    (:func:`gtrac_id.analysis.geo.antenna_to_rear_axle`) and, with a track width
+    (:func:`gtrac_id.geo.antenna_to_rear_axle`) and, with a track width
     (``track_m``), ``turning_diameter_iso789_m``: ISO 789-3's turning diameter, twice
     the distance from the turn centre to the tyre contact centre of the outermost wheel
     (wheels at the rear axle and one wheelbase ahead, half a track either side), with the
@@ -41,7 +41,7 @@ import numpy as np
 
 from gtrac_id.analysis.acceleration import ACCELERATION_KEYS, acceleration_metrics
 from gtrac_id.analysis.circle import CircleFitError, fit_circle
-from gtrac_id.analysis.geo import POSITION_PGNS, antenna_to_rear_axle, preferred_fixes
+from gtrac_id.geo import POSITION_PGNS, antenna_to_rear_axle, preferred_fixes
 from gtrac_id.analysis.logdata import LogData, command_profile, read_log_data
 from gtrac_id.analysis.maneuvers import TestSegment, classify, ground_speed, heading_unwrapped
 from gtrac_id.analysis.stats import circular_stats, effective_n, finite_or_none, in_window, mean_stats, wrap_deg

@@ -93,7 +93,7 @@ class SignalLayout:
     (sawtooth) number of the most significant bit.  ``spn`` is the J1939 Suspect
     Parameter Number (1..524287) where the DBC gives one (the signal attribute ``SPN``,
     as Vector's J1939 template and vendors' J1939 DBCs write it), else None: a canonical
-    channel finds its signal by SPN first (:func:`gtrac_id.channels.channels_of_message`).
+    channel finds its signal by SPN first (:func:`gtrac_id.bus.channels.channels_of_message`).
     """
 
     name: str

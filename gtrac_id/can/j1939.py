@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gtrac_id.can.n2k_fast_pgns import FAST_PACKET_PGN_LIST, FAST_PACKET_PROPRIETARY_RANGE
+from gtrac_id.can.transport.n2k_fast_pgns import FAST_PACKET_PGN_LIST, FAST_PACKET_PROPRIETARY_RANGE
 
 __all__ = [
     "PGN_REQUEST",

@@ -23,7 +23,7 @@ from gtrac_id.can.decode_rows import decode_message_at
 from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FrameChunk
 from gtrac_id.can.health import CHECKSUM_PGNS, COUNTER_PGNS, HealthTracker, gtrac_checksum
 from gtrac_id.can.nodes import NodeTable
-from gtrac_id.can.transport import Reassembler
+from gtrac_id.can.transport.sessions import Reassembler
 
 __all__ = ["MessageSamples", "FrameCounts", "LogDecoder"]
 

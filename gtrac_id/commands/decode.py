@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from gtrac_id.errors import UsageError
-from gtrac_id.parallel import LogFailure, add_runner_arguments, runner_from_args
+from gtrac_id.fleet.runner import LogFailure, add_runner_arguments, runner_from_args
 
 #: The files are closed when run() returns: the CLI may end the process without the
 #: interpreter's teardown (see gtrac_id.cli._exit_now).
@@ -60,8 +60,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 def _rate(text: str) -> float | None:
     """The argparse type of --rate: None for 'native', else a rate in Hz in (0,
-    :data:`~gtrac_id.channels.MAX_GRID_RATE_HZ`] (10 kHz, above any CAN bus's frame rate)."""
-    from gtrac_id.channels import MAX_GRID_RATE_HZ
+    :data:`~gtrac_id.bus.channels.MAX_GRID_RATE_HZ`] (10 kHz, above any CAN bus's frame rate)."""
+    from gtrac_id.bus.channels import MAX_GRID_RATE_HZ
 
     if text.lower() == "native":
         return None
@@ -127,9 +127,9 @@ def _print_summary(s: dict, out) -> None:
 def run(args: argparse.Namespace) -> int:
     from functools import partial
 
-    from gtrac_id.batch import decode_log, log_labels
+    from gtrac_id.fleet.tasks import decode_log, log_labels
     from gtrac_id.can.discover import find_logs
-    from gtrac_id.decoding import DecodeOptions, parse_source_option
+    from gtrac_id.decoding.pipeline import DecodeOptions, parse_source_option
 
     from gtrac_id.outputs import check_not_input, protect_inputs, replace_atomically
 
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     runner = runner_from_args(args)
     cache = runner.decode_cache()
     if args.dataset:
-        from gtrac_id.dataset import decode_to_dataset
+        from gtrac_id.fleet.dataset import decode_to_dataset
 
         root = _dataset_root(args, rate)
         manifest = _manifest(args)
@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     results = runner.map(task, items, desc="decode")
     summaries = [r for r in results if not isinstance(r, LogFailure)]
     if args.dataset:
-        from gtrac_id.dataset import update_index
+        from gtrac_id.fleet.dataset import update_index
 
         update_index(root, {label: r["dataset"]["file"] for (_, label), r in zip(items, results)
                             if not isinstance(r, LogFailure)})

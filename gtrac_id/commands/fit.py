@@ -9,7 +9,7 @@ from pathlib import Path
 
 from gtrac_id.commands._types import integer
 from gtrac_id.errors import UsageError
-from gtrac_id.parallel import add_runner_arguments, runner_from_args
+from gtrac_id.fleet.runner import add_runner_arguments, runner_from_args
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:

@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 
 from gtrac_id.commands._output import write_json_document
-from gtrac_id.parallel import add_runner_arguments, runner_from_args
+from gtrac_id.fleet.runner import add_runner_arguments, runner_from_args
 
 __all__ = ["build_parser", "run", "format_table"]
 
@@ -106,7 +106,7 @@ def _parallel_document(logs: list[str], runner, manifest, params, track) -> dict
     from functools import partial
 
     from gtrac_id.analysis.metrics import METRICS_SCHEMA, resolve_manifest, resolve_params
-    from gtrac_id.batch import metrics_entry
+    from gtrac_id.fleet.tasks import metrics_entry
 
     task = partial(metrics_entry, manifest=resolve_manifest(manifest), params=resolve_params(params),
                    track_m=track, cache=runner.decode_cache(), base=os.getcwd())

@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from gtrac_id.parallel import LOCAL_DASK, add_runner_arguments, runner_from_args
+from gtrac_id.fleet.runner import LOCAL_DASK, add_runner_arguments, runner_from_args
 
 __all__ = ["build_parser", "run"]
 

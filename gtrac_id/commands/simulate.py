@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--drop-fraction {args.drop_fraction}: must be in [0, 1)")
     from gtrac_id.model import Params, load_params, parse_fix
     from gtrac_id.outputs import check_not_input
-    from gtrac_id.simulation import with_fixes, write_replay_log, write_scenario_log
+    from gtrac_id.sim.logs import with_fixes, write_replay_log, write_scenario_log
 
     # never over an input (the replayed log, the parameters, a scenario file): one line, first
     check_not_input(args.output, [args.replay, args.params, args.scenario])

@@ -61,7 +61,7 @@ def summary_line(stats: dict, why: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from gtrac_id.model import load_params, parse_fix
-    from gtrac_id.simulation import with_fixes
+    from gtrac_id.sim.logs import with_fixes
     from gtrac_id.twin.bus import check_duration, describe_bus, open_bus, sigterm_as_interrupt, wait_until
     from gtrac_id.twin.twin import Twin, resolve_params
 

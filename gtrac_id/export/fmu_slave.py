@@ -6,15 +6,15 @@ model's own source (``resources/gtrac_id/``) and the twin config of the export
 Python 3 interpreter that has numpy and casadi.
 
 Each ``doStep`` of length ``h`` runs the model's fixed-step RK4
-(:func:`gtrac_id.model.simulate.rk4_step`, the same CasADi function ``gtrac-id simulate``
+(:func:`gtrac_id.model.integrate.rk4_step`, the same CasADi function ``gtrac-id simulate``
 uses) ``floor(h / internal_step_s)`` times, and once more for a remainder, with the
 inputs held.  So with communication points on the ``internal_step_s`` grid the FMU
-reproduces :func:`gtrac_id.model.simulate` to rounding.
+reproduces :func:`gtrac_id.model.integrate` to rounding.
 
 Inputs: ``front_axle_angle_cmd_deg``, ``rear_axle_angle_cmd_deg`` (ISO 8855, positive
 left), ``speed_cmd_mps`` (signed) and ``speed_cmd_max_accel_mps2`` (GTRAC_SpeedCommand's
 MaxAcceleration; 0: no limit), which ramps the speed setpoint at each communication point
-as the tractor's speed controller does (:func:`gtrac_id.model.simulate.limit_acceleration`).
+as the tractor's speed controller does (:func:`gtrac_id.model.integrate.limit_acceleration`).
 Outputs: every output of the model (:data:`gtrac_id.model.vehicle.OUTPUT_NAMES`: x, y of
 the rear-axle centre, compass heading wrapped to [0, 360), yaw rate, speeds, axle angles,
 engine speed, ...; the antenna's position as ``gnss_x_m``, ``gnss_y_m``), computed from
@@ -59,7 +59,7 @@ def output_names() -> tuple[str, ...]:
 
 
 #: The start state's parameters: name, default, unit, meaning (the defaults are those of
-#: :func:`gtrac_id.model.simulate.initial_state`: at rest at the origin, facing east).
+#: :func:`gtrac_id.model.integrate.initial_state`: at rest at the origin, facing east).
 _START = (
     ("initial_x_m", 0.0, "m", "rear-axle centre east of the origin at the start"),
     ("initial_y_m", 0.0, "m", "rear-axle centre north of the origin at the start"),
@@ -73,7 +73,7 @@ _START = (
 @lru_cache(maxsize=64)
 def _stepper(level: int, dt: float, transmission: str, n: int, engine=None):
     """``n`` RK4 steps of ``dt`` with the input held: ``F(x, U, p) -> (X, Y)``."""
-    from gtrac_id.model.simulate import rk4_step
+    from gtrac_id.model.integrate import rk4_step
 
     step = rk4_step(level, dt, _options(transmission, engine))
     return step if n == 1 else step.mapaccum("run", n)
@@ -179,7 +179,7 @@ class GtracTwin(Fmi2Slave):
 
     def _build(self) -> None:
         from gtrac_id.model.params import Params
-        from gtrac_id.model.simulate import initial_state
+        from gtrac_id.model.integrate import initial_state
 
         params = Params(**self._p).check()
         level = int(self.model_level)

@@ -3,10 +3,10 @@
 An :class:`Experiment` holds what one log tells the fit:
 
 - the **inputs**: the automation computer's commands (GTRAC_SteerCommand and
-  GTRAC_SpeedCommand, :func:`gtrac_id.simulation.replay_commands`), each acting from its
+  GTRAC_SpeedCommand, :func:`gtrac_id.sim.logs.replay_commands`), each acting from its
   logged time, averaged over the cells of one fit grid (:data:`GRID_STEP_S`) whatever the
   log's command period or its logger's timing (:func:`grid_commands`), the speed command
-  ramped by its MaxAcceleration (:func:`gtrac_id.model.simulate.limit_acceleration`),
+  ramped by its MaxAcceleration (:func:`gtrac_id.model.integrate.limit_acceleration`),
   since the model's input is the speed controller's setpoint;
 - the **measurements**: every canonical channel the fit compares, at the times the
   messages carried them (no resampling: the model is interpolated to the sample times
@@ -31,7 +31,7 @@ import scipy.sparse as sp
 
 from gtrac_id.errors import UsageError
 from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
-from gtrac_id.model.simulate import limit_acceleration
+from gtrac_id.model.integrate import limit_acceleration
 
 __all__ = [
     "CHANNEL_RESOLUTION",
@@ -463,7 +463,7 @@ def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed
     and however unevenly the logger stamped it (jitter, bursts of equal stamps, drift,
     quantised stamps); the model's input over a grid cell is the hold's mean over the
     cell, so the integral of every command is exact.  The speed command is ramped by its
-    MaxAcceleration first (:func:`gtrac_id.model.simulate.limit_acceleration`) and acts
+    MaxAcceleration first (:func:`gtrac_id.model.integrate.limit_acceleration`) and acts
     from its own frame's logged time (``speed_frames``), else ``speed_offset_s`` after
     its cycle's SteerCommand.
 
@@ -478,7 +478,7 @@ def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed
     ----------
     cmd : mapping of str to ndarray, each shape (m,)
         ``time_s`` (s from the first command) and the commands as
-        :func:`gtrac_id.simulation.replay_commands` returns them.
+        :func:`gtrac_id.sim.logs.replay_commands` returns them.
     start_speed : float
         Speed setpoint before the first command, m/s.
     path : str or Path
@@ -555,7 +555,7 @@ def grid_commands(cmd: Mapping[str, np.ndarray], start_speed: float, path, speed
 def _ramped_setpoint(t_speed: np.ndarray, speed: np.ndarray, accel: np.ndarray, start_speed: float,
                      gaps: Sequence[tuple[float, float]], speed_after_gap: Callable[[float], float] | None) -> np.ndarray:
     """The speed command ramped by MaxAcceleration
-    (:func:`gtrac_id.model.simulate.limit_acceleration`), restarted after each gap from
+    (:func:`gtrac_id.model.integrate.limit_acceleration`), restarted after each gap from
     the measured speed when ``speed_after_gap`` gives it."""
     limit = np.where(np.isfinite(accel), accel, np.inf)
     cuts = [0] + ([int(np.searchsorted(t_speed, b - 1e-9)) for _, b in gaps] if speed_after_gap is not None else [])
@@ -607,7 +607,7 @@ def experiment_from_run(
         (compass degrees for heading and course; ``engine_torque_pct`` in percent of
         ``reference_torque_nm``).
     cmd : mapping of str to ndarray
-        ``time_s`` and the commands as :func:`gtrac_id.simulation.replay_commands`
+        ``time_s`` and the commands as :func:`gtrac_id.sim.logs.replay_commands`
         returns them.
     start_speed_mps : float
         Setpoint of the speed ramp before the first command, m/s.
@@ -619,7 +619,7 @@ def experiment_from_run(
         Test name.
     speed_cmd_offset_s : float
         When each cycle's speed command arrives after its steer command, s
-        (:func:`gtrac_id.simulation.replay_commands`' ``speed_cmd_offset_s``), where
+        (:func:`gtrac_id.sim.logs.replay_commands`' ``speed_cmd_offset_s``), where
         ``speed_frames`` are not given.
     speed_frames : mapping of str to ndarray, optional
         The GTRAC_SpeedCommand frames at their own times (:func:`grid_commands`).
@@ -729,8 +729,8 @@ def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
     GtracError
         The log cannot be read, has no commands to replay, or is too short.
     """
-    from gtrac_id.decoding import decode
-    from gtrac_id.simulation import replay_commands
+    from gtrac_id.decoding.pipeline import decode
+    from gtrac_id.sim.logs import replay_commands
 
     path = Path(path)
     cmd, start, frames = replay_commands(path, speed_frames=True)

@@ -97,10 +97,10 @@ def _load_one(args: tuple[str, str | None]) -> Experiment | _Skipped:
 def load_experiments(paths: Sequence[str | Path], *, tests: Sequence[str | None] | None = None, jobs: int | None = 1,
                      progress: bool = True, runner: Any = None) -> list[Experiment | _Skipped]:
     """Decode logs into experiments, one task per log on ``runner`` (a
-    :class:`gtrac_id.parallel.Runner`: --jobs, --scheduler, --dask), else ``jobs`` local
+    :class:`gtrac_id.fleet.runner.Runner`: --jobs, --scheduler, --dask), else ``jobs`` local
     processes; progress over the logs' bytes on a terminal; results in the order of
     ``paths``, a log the fit cannot use (no commands to replay, too short) as the reason."""
-    from gtrac_id.parallel import Runner
+    from gtrac_id.fleet.runner import Runner
 
     items = [(str(p), None if tests is None else tests[i]) for i, p in enumerate(paths)]
     runner = runner or Runner(jobs=jobs, progress=None if progress else False)
@@ -863,7 +863,7 @@ def validate(experiments: Sequence[Experiment], params: Params, *, level: str = 
     dict
         Per log (its name): ``{"rmse": {channel: value}}`` over the samples the simulation covers.
     """
-    from gtrac_id.model.simulate import simulate
+    from gtrac_id.model.integrate import simulate
     from gtrac_id.model.vehicle import state_names
 
     out: dict[str, Any] = {}

@@ -9,7 +9,7 @@ simulator (:func:`simulate`, fixed-step RK4) and the identification call the sam
 - :mod:`~gtrac_id.model.steering`, :mod:`~gtrac_id.model.tyre`,
   :mod:`~gtrac_id.model.powertrain`: the sub-models.
 - :mod:`~gtrac_id.model.vehicle`: the levels and :func:`model_function`.
-- :mod:`~gtrac_id.model.simulate`: :func:`rk4_step`, :func:`simulate`.
+- :mod:`~gtrac_id.model.integrate`: :func:`rk4_step`, :func:`simulate`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from gtrac_id.model.params import (
     parse_prior,
     save_params,
 )
-from gtrac_id.model.simulate import initial_state, rk4_step, simulate
+from gtrac_id.model.integrate import initial_state, rk4_step, simulate
 from gtrac_id.model.vehicle import (
     INPUT_NAMES,
     OUTPUT_NAMES,

@@ -42,7 +42,7 @@ Vectors of ``f(x, u, p) -> (xdot, y)``:
   ``ModelOptions(transmission="stepped")`` it is the stepped box's ratio, and
   :func:`gtrac_id.model.powertrain.gear_of_ratio` gives the gear (DriveStatus CurrentGear).
   ``heading_deg`` and ``course_deg`` are unwrapped (continuous, not reduced mod 360) so
-  that they stay differentiable; :func:`gtrac_id.model.simulate.simulate` wraps them.
+  that they stay differentiable; :func:`gtrac_id.model.integrate.simulate` wraps them.
 """
 
 from __future__ import annotations

@@ -119,7 +119,7 @@ def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: s
         (:data:`gtrac_id.report.tolerances.DEFAULT_TOLERANCES`).
     progress : bool, optional
         tqdm bars (default: when stderr is a terminal).
-    runner : gtrac_id.parallel.Runner, optional
+    runner : gtrac_id.fleet.runner.Runner, optional
         Reads the logs in parallel and through its decode cache (see
         :func:`gtrac_id.report.collect.collect`).
 

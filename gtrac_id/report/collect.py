@@ -2,7 +2,7 @@
 
 Every log is decoded twice: once by :func:`gtrac_id.analysis.logdata.read_log_data`
 (the samples the metrics and figures use) and once through the decode command's own
-stream (:class:`gtrac_id.decoding.ChannelStream`) for its summary (frame accounting,
+stream (:class:`gtrac_id.decoding.pipeline.ChannelStream`) for its summary (frame accounting,
 node table, bus health), so that the report shows exactly what ``gtrac-id decode
 --summary-json`` would.
 
@@ -11,7 +11,7 @@ label count as real).  Each real log takes the first unused twin of the same tes
 setpoints (:func:`gtrac_id.analysis.comparison.same_test`; ``other`` logs pair only by
 the same manifest name).  A real log left without a twin gets one simulated on the fly
 when a params file is given: the model replays the log's commands from the state it
-starts in, on its time base (:func:`gtrac_id.simulation.write_replay_log`, what
+starts in, on its time base (:func:`gtrac_id.sim.logs.write_replay_log`, what
 ``gtrac-id simulate --replay`` does), and the twin inherits the real log's manifest
 entry (test, kind, window) with the kind set to ``twin``.  Like the reading, the
 replays run through the runner (``--jobs``, Dask), one task per real log, with the
@@ -32,7 +32,7 @@ from gtrac_id.analysis.logdata import LogData, read_log_data
 from gtrac_id.analysis.metrics import expand_log_args, log_metrics
 from gtrac_id.errors import GtracError, UsageError
 from gtrac_id.manifest import Manifest, ManifestEntry, find_manifest, load_manifest
-from gtrac_id.parallel import LogFailure
+from gtrac_id.fleet.runner import LogFailure
 from gtrac_id.report.tolerances import Check, comparison_checks
 
 __all__ = ["LogRecord", "Pair", "Collection", "TEST_ORDER", "decode_summary", "collect"]
@@ -118,7 +118,7 @@ class Collection:
 
 def decode_summary(path: str | Path, database: Any = None) -> dict:
     """The decode summary of a log, as ``gtrac-id decode --summary-json`` writes it."""
-    from gtrac_id.decoding import ChannelStream
+    from gtrac_id.decoding.pipeline import ChannelStream
 
     stream = ChannelStream(path, database=database)
     for _ in stream.iter_parts():  # rows are not assembled: only the summary is kept
@@ -140,9 +140,9 @@ def _pairs_by_test(a: dict, b: dict) -> bool:
 
 def _measure(path: str, kind: str | None, man: Manifest | None, params: Any, database: Any,
              simulated_from: str | None = None, cache: Any = None) -> LogRecord:
-    # ``cache``: a gtrac_id.cache.DecodeCache that holds (or keeps) both decodes of the log.
+    # ``cache``: a gtrac_id.fleet.cache.DecodeCache that holds (or keeps) both decodes of the log.
     if database is None:
-        from gtrac_id.batch import shared_database
+        from gtrac_id.fleet.tasks import shared_database
 
         database = shared_database()  # once per process (a pool's or Dask's worker)
     data = read_log_data(path) if cache is None else cache.log_data(path)
@@ -158,11 +158,11 @@ def _simulate_twin(item: tuple[str, int, ManifestEntry | None], *, pf: Any, work
     """The twin of a real log simulated from the params file by replaying its commands.
 
     ``item`` is (real log, index, its manifest entry); the work of one log, run by a
-    :class:`~gtrac_id.parallel.Runner` (another process, or a Dask worker: ``workdir``
+    :class:`~gtrac_id.fleet.runner.Runner` (another process, or a Dask worker: ``workdir``
     is created where it runs).  Returns the twin's record, or why there is none (a
     GtracError of the replay, one line).
     """
-    from gtrac_id.simulation import write_replay_log
+    from gtrac_id.sim.logs import write_replay_log
 
     real_path, index, base = item
     out = Path(workdir) / f"{index:03d}_{Path(real_path).name.split('.')[0]}.twin.blf"
@@ -201,7 +201,7 @@ def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, ma
         Where simulated twins are written (required when they are needed).
     progress : bool, optional
         A tqdm bar (default: when stderr is a terminal).
-    runner : gtrac_id.parallel.Runner, optional
+    runner : gtrac_id.fleet.runner.Runner, optional
         Reads and measures the logs in parallel (``--jobs``, Dask) and through its decode
         cache; default: one after another in this process.
 

@@ -21,7 +21,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from gtrac_id.analysis.geo import POSITION_PGNS, geodetic_to_enu, preferred_fixes
+from gtrac_id.geo import POSITION_PGNS, geodetic_to_enu, preferred_fixes
 from gtrac_id.analysis.logdata import LogData
 from gtrac_id.analysis.maneuvers import ground_speed, heading_unwrapped
 from gtrac_id.analysis.stats import wrap_deg

@@ -318,7 +318,7 @@ class CommandGate:
         self._t = max(self._t, t)
 
     def _ramp(self, t: float, v: dict) -> None:
-        """The speed controller's setpoint, as :func:`gtrac_id.model.simulate.limit_acceleration`
+        """The speed controller's setpoint, as :func:`gtrac_id.model.integrate.limit_acceleration`
         applies it at the command times; it moves only while commands are in control."""
         target = v["TargetSpeed"] * (-1.0 if v["Direction"] == 0.0 else 1.0)
         a = v["MaxAcceleration"]

@@ -1,7 +1,7 @@
 """The scenario driver: a test's command profile played on a live bus as the automation computer.
 
 :func:`command_frames` encodes a scenario's commands exactly as ``gtrac-id simulate``
-writes them (:func:`gtrac_id.can.encode_channels.encode_run` over the simulator's 1 ms
+writes them (:func:`gtrac_id.bus.encode_channels.encode_run` over the simulator's 1 ms
 zero-order hold of the 20 ms commands: GTRAC_SteerCommand and GTRAC_SpeedCommand every
 20 ms with counters and checksums, the Guidance System Command every 100 ms, at the
 encoder's offsets).  :class:`Driver` claims the automation computer's address (0x80,
@@ -39,7 +39,7 @@ COMMAND_MESSAGES = (44288, 65297, 65298)
 
 def automation_name() -> int:
     """The automation computer's NAME on this bus (function 130, industry group 2)."""
-    from gtrac_id.can.encode_channels import default_node_names
+    from gtrac_id.bus.encode_channels import default_node_names
 
     return default_node_names()[AUTOMATION_ADDRESS]
 
@@ -52,7 +52,7 @@ def _hold(t_cmd: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def command_run(scenario, *, wheelbase_m: float | None = None, dt_s: float = 0.001) -> dict[str, np.ndarray]:
     """The commanded channels of a scenario on the simulator's grid (what
-    :func:`gtrac_id.simulation.scenario_run` puts beside the model's outputs).
+    :func:`gtrac_id.sim.logs.scenario_run` puts beside the model's outputs).
 
     Returns
     -------
@@ -85,7 +85,7 @@ def command_frames(scenario, *, database: Database | None = None, wheelbase_m: f
     writes for the scenario (same offsets, counters, checksums), without the address
     claims.
     """
-    from gtrac_id.can.encode_channels import encode_run
+    from gtrac_id.bus.encode_channels import encode_run
 
     db = database or load_database()
     return encode_run(db, command_run(scenario, wheelbase_m=wheelbase_m), start_s=0.0,

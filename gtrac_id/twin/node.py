@@ -6,24 +6,24 @@ and benchmarks run in virtual time.  It plays the tractor's nodes of
 TECU 0xF0): it claims their addresses (:mod:`gtrac_id.twin.claims`), takes the
 automation computer's commands through :class:`gtrac_id.twin.commands.CommandGate`,
 steps the built-in model (the same ``casadi.Function`` RK4 step that
-:func:`gtrac_id.model.simulate` integrates, :func:`gtrac_id.model.simulate.rk4_step`)
+:func:`gtrac_id.model.integrate` integrates, :func:`gtrac_id.model.integrate.rk4_step`)
 on its fixed grid, and sends every status message of
 :data:`gtrac_id.can.encode.BUS_SCHEDULE` at its period, encoded exactly as ``gtrac-id
 simulate`` encodes it.
 
 Time is the node's run time in seconds (0 at start); the bus's epoch is
-``start_epoch_s`` plus run time.  Matching :mod:`gtrac_id.simulation`:
+``start_epoch_s`` plus run time.  Matching :mod:`gtrac_id.sim.logs`:
 
 - the commands are held from their time on and the step from grid time ``t_k`` takes
   the command in force at ``t_k`` (the zero-order hold of the simulator); the speed
   setpoint is the command ramped by its MaxAcceleration at the command times;
 - message ``m`` is sampled at ``MESSAGE_OFFSETS_S[m] + j * period`` (the encoder's
-  :func:`~gtrac_id.can.encode_channels.sample_times`), its channels linearly
+  :func:`~gtrac_id.bus.encode_channels.sample_times`), its channels linearly
   interpolated between the model's grid points as the encoder interpolates the
   simulator's run (GNSS at the antenna, compass angles modulo 360, distances the
   trapezoidal integral of the speeds); then the encoder's public one-sample path,
-  :class:`~gtrac_id.can.encode_channels.MessageEncoder` (the signal conversion,
-  counters, checksums, quantisation of :func:`~gtrac_id.can.encode_channels.encode_run`),
+  :class:`~gtrac_id.bus.encode_channels.MessageEncoder` (the signal conversion,
+  counters, checksums, quantisation of :func:`~gtrac_id.bus.encode_channels.encode_run`),
   makes the frames.  The model is one step ahead of the clock so that the next grid
   point exists; its outputs there use the command in force now.
   A multi-frame message (EC1 by BAM, 129029 by fast packet) completes at its sample
@@ -63,7 +63,7 @@ import numpy as np
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import Database, load_database
 from gtrac_id.can.encode import BUS_SCHEDULE
-from gtrac_id.can.encode_channels import (
+from gtrac_id.bus.encode_channels import (
     DEFAULT_ENGINE_CONFIG,
     DEFAULT_START_S,
     MESSAGE_OFFSETS_S,
@@ -140,12 +140,12 @@ class TwinNode:
     seed : int, optional
         Seed of the noise.
     origin : LocalFrame, optional
-        Where the tractor starts (default :data:`gtrac_id.simulation.DEFAULT_ORIGIN`).
+        Where the tractor starts (default :data:`gtrac_id.sim.logs.DEFAULT_ORIGIN`).
     start_epoch_s : float
         Epoch time of run time 0 (129029 date and time).
     names : mapping of int to int, optional
         NAMEs of the nodes by preferred address (default the bus's,
-        :func:`~gtrac_id.can.encode_channels.default_node_names`).
+        :func:`~gtrac_id.bus.encode_channels.default_node_names`).
     database : Database, optional
     stop_decel_mps2 : float
         Deceleration of the controlled stop after the watchdog, m/s^2.
@@ -171,7 +171,7 @@ class TwinNode:
     ) -> None:
         from gtrac_id.model import Params, initial_state, model_function, rk4_step, state_names
         from gtrac_id.model.vehicle import OUTPUT_NAMES, level_of
-        from gtrac_id.simulation import DEFAULT_ORIGIN, model_options
+        from gtrac_id.sim.logs import DEFAULT_ORIGIN, model_options
 
         if not dt_s > 0:
             raise ValueError(f"model step {dt_s} must be > 0")

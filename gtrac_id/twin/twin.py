@@ -138,7 +138,7 @@ class Twin(BusWorker):
                  stop_decel_mps2: float = 1.5, send_timeout_s: float = 0.005, lead_s: float = DEFAULT_LEAD_S,
                  spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None, engine=None) -> None:
         super().__init__(bus)
-        from gtrac_id.can.encode_channels import ChannelNoise
+        from gtrac_id.bus.encode_channels import ChannelNoise
         from gtrac_id.errors import UsageError
 
         if not 1.0 <= float(rate_hz) <= 100_000.0:

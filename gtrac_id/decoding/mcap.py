@@ -24,7 +24,7 @@ where the sample has none), exactly the values of ``gtrac-id decode``'s native-r
 
 ``/gtrac/gnss/fix`` is the GNSS track as ``foxglove.LocationFix`` (Foxglove's Map
 panel): one message per GNSS epoch from its best message (129029, else 129025, else
-65267: :func:`gtrac_id.analysis.geo.preferred_fixes`), altitude from the latest 129029
+65267: :func:`gtrac_id.geo.preferred_fixes`), altitude from the latest 129029
 (the first one of its chunk before any; 0 in a log without 129029), frame ``gnss``, the
 covariance unknown (type 0: the bus carries no accuracy).
 
@@ -46,8 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from gtrac_id.channels import MESSAGE_CHANNELS
-from gtrac_id.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
+from gtrac_id.bus.channels import MESSAGE_CHANNELS
+from gtrac_id.decoding.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
 
 __all__ = ["GROUP_TOPICS", "LOCATION_TOPIC", "RAW_TOPIC", "LOCATION_FIX_SCHEMA", "group_schema", "cdr_frames",
            "decode_to_mcap"]
@@ -243,7 +243,7 @@ class _Track:
         self.altitude: float | None = None
 
     def feed(self, parts: list[tuple], heights: tuple[np.ndarray, np.ndarray], final: bool = False) -> list:
-        from gtrac_id.analysis.geo import preferred_fixes
+        from gtrac_id.geo import preferred_fixes
 
         cols = {k: [v] for k, v in self.held.items()}
         for t, pgn, _sa, _fi, chans in parts:
@@ -317,10 +317,10 @@ def decode_to_mcap(path: str | Path, out: str | Path, *, options: Any = None, da
     Returns
     -------
     dict
-        The decode summary (as :func:`gtrac_id.decoding.decode_to_file`), with ``mcap``:
+        The decode summary (as :func:`gtrac_id.decoding.pipeline.decode_to_file`), with ``mcap``:
         messages per topic and ``fd_frames_left_out``.
     """
-    from gtrac_id.decoding import ChannelStream
+    from gtrac_id.decoding.pipeline import ChannelStream
     from gtrac_id.outputs import AtomicOutput
 
     out = Path(out)

@@ -16,14 +16,14 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from gtrac_id.analysis.geo import LocalFrame, preferred_fixes
+from gtrac_id.geo import LocalFrame, preferred_fixes
 from gtrac_id.can.dbc import Database, load_database
 from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FrameChunk
 from gtrac_id.can.io import detect_format, read_log
 from gtrac_id.can.stream import LogDecoder, MessageSamples
-from gtrac_id.channels import CANONICAL_CHANNELS, channels_of_message, resample, resample_chunks
+from gtrac_id.bus.channels import CANONICAL_CHANNELS, channels_of_message, resample, resample_chunks
 from gtrac_id.errors import GtracError, UnreadableLogError
-from gtrac_id.rows import (
+from gtrac_id.decoding.rows import (
     CHANNEL_INDEX,
     ChannelRows,
     RowParts,
@@ -31,7 +31,7 @@ from gtrac_id.rows import (
     arrow_schema,
     empty_columns,
 )
-from gtrac_id.table_writer import MatrixPool, TableWriter
+from gtrac_id.decoding.table_writer import MatrixPool, TableWriter
 
 #: NMEA 2000 GNSS Position Data: full resolution and the altitude.
 GNSS_POSITION_PGN = 129029
@@ -279,7 +279,7 @@ def _best_fix_samples(rows: ChannelRows) -> dict[str, tuple[np.ndarray, np.ndarr
 
     A receiver sends one fix in 129029 (full resolution), 129025 (1e-7 deg) and 65267;
     on a uniform grid they would be mixed, so a fix that a better message of the same
-    epoch carries is dropped (:func:`gtrac_id.analysis.geo.preferred_fixes`).
+    epoch carries is dropped (:func:`gtrac_id.geo.preferred_fixes`).
     """
     samples = rows.samples()
     if "lat_deg" in samples:
@@ -295,7 +295,7 @@ def _best_fix_samples(rows: ChannelRows) -> dict[str, tuple[np.ndarray, np.ndarr
 
 def resampled_tables(rows: Iterable[ChannelRows], rate_hz: float) -> Iterator:
     """The channel rows of a log (chunk by chunk) on a uniform grid, as pyarrow Tables of at
-    most :data:`~gtrac_id.channels.GRID_CHUNK_ROWS` rows each, made one at a time.
+    most :data:`~gtrac_id.bus.channels.GRID_CHUNK_ROWS` rows each, made one at a time.
 
     Parameters
     ----------
@@ -314,7 +314,7 @@ def resampled_tables(rows: Iterable[ChannelRows], rate_hz: float) -> Iterator:
     Raises
     ------
     UsageError
-        The grid would have more than :data:`~gtrac_id.channels.MAX_GRID_POINTS` points.
+        The grid would have more than :data:`~gtrac_id.bus.channels.MAX_GRID_POINTS` points.
     """
     samples = _samples([_best_fix_samples(c) for c in rows])
     for columns in resample_chunks(samples, rate_hz):
@@ -380,7 +380,7 @@ def decode_to_file(
         Parquet codec (ignored for CSV).
     writer : {'auto', 'process', 'thread'}
         Where a native-rate decode writes its chunks while the next ones decode: in a
-        forked process (:mod:`gtrac_id.process_writer`; 'auto' chooses it on Linux when
+        forked process (:mod:`gtrac_id.decoding.writer_process`; 'auto' chooses it on Linux when
         this process runs a single thread, as the CLI's decode does) or in a thread of
         this process (always for a resampled decode).  The file is the same.
     kind : {'.parquet', '.csv'}, optional
@@ -398,7 +398,7 @@ def decode_to_file(
         ``transport`` (sessions completed, aborted, incomplete); ``time_span_s``.
     """
     from gtrac_id.outputs import AtomicOutput
-    from gtrac_id.process_writer import ProcessTableWriter, SharedChunkBuffers, process_writer_available
+    from gtrac_id.decoding.writer_process import ProcessTableWriter, SharedChunkBuffers, process_writer_available
 
     if writer not in ("auto", "process", "thread"):
         raise ValueError(f"writer must be 'auto', 'process' or 'thread', not {writer!r}")

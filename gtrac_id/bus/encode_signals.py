@@ -4,7 +4,7 @@
 message's sample times and converts the values to that message's DBC signals (physical
 values, DBC units and signs, noise added, not yet quantised).  :func:`~gtrac_id.can.
 encode_channels.encode_run` does this for every message of a whole run, and
-:class:`~gtrac_id.can.encode_channels.MessageEncoder` for one sample at a time (the twin).
+:class:`~gtrac_id.bus.encode_channels.MessageEncoder` for one sample at a time (the twin).
 
 The run's channels are linearly interpolated at the sample times (compass angles
 unwrapped, then modulo 360); status columns (:data:`STATUS_FIELDS`) and the commands
@@ -12,7 +12,7 @@ unwrapped, then modulo 360); status columns (:data:`STATUS_FIELDS`) and the comm
 force when it was sent, never a blend with the next one; the distance fields are the trapezoidal integral of the speeds from the run's start (or the
 distances the run carries, :meth:`ChannelRun.from_columns`).
 
-The inverse conventions (channel -> signal, the inverse of :mod:`gtrac_id.channels`):
+The inverse conventions (channel -> signal, the inverse of :mod:`gtrac_id.bus.channels`):
 
 * speeds (wheel, ground, command) are signed by direction: the magnitude is sent and the
   message's direction field is 0 (reverse) where the channel is negative, 1 (forward)

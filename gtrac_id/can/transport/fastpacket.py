@@ -3,8 +3,8 @@
 Three parts:
 
 - :class:`FastPacketMixin`: the exact fast-packet state machine of
-  :class:`gtrac_id.can.transport.Reassembler` (canboat's analyzer rules, see the module
-  docstring of :mod:`gtrac_id.can.transport`), one frame at a time.
+  :class:`gtrac_id.can.transport.sessions.Reassembler` (canboat's analyzer rules, see the module
+  docstring of :mod:`gtrac_id.can.transport.sessions`), one frame at a time.
 - :class:`Runs` and :func:`find_runs`: the vectorised path.  A *run* is a session in its
   common shape: its opening frame (fast-packet frame 0, or a TP.CM BAM) followed, among
   the frames of its session key and in chunk order, by exactly the frames it declared
@@ -30,7 +30,7 @@ from gtrac_id.can import j1939
 from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk
 
 if TYPE_CHECKING:
-    from gtrac_id.can.transport import Reassembler, Timeouts
+    from gtrac_id.can.transport.sessions import Reassembler, Timeouts
 
 __all__ = [
     "KIND_FAST", "FAST_PACKET_MAX_SIZE", "REASON_INCOMPLETE", "FastPacketMixin", "FastSession",
@@ -368,7 +368,7 @@ def bam_runs(f: TransportFrames, sel: np.ndarray, timeout: float | None, pmax: n
 
 
 def run_messages(f: TransportFrames, runs: Runs) -> dict:
-    """Columns of :class:`~gtrac_id.can.transport.LongMessages` for the accepted runs.
+    """Columns of :class:`~gtrac_id.can.transport.sessions.LongMessages` for the accepted runs.
 
     Each message is stamped with, and indexed by, its last frame; fast packets take that
     frame's priority, BAMs the TP.CM's.  Data bytes 1..7 of the runs' frames, joined, hold
@@ -406,7 +406,7 @@ def run_messages(f: TransportFrames, runs: Runs) -> dict:
 def find_all_runs(f: TransportFrames, timeouts: "Timeouts | None", fast_lut: np.ndarray, fast_table: dict, tp_table: dict) -> list[Runs]:
     """The candidate runs of a chunk: fast packets (``fast_lut``: bool, (2**18,)) and TP BAMs.
 
-    ``timeouts`` is the reassembler's :class:`~gtrac_id.can.transport.Timeouts` or None;
+    ``timeouts`` is the reassembler's :class:`~gtrac_id.can.transport.sessions.Timeouts` or None;
     the tables are its open fast-packet and TP sessions.
     """
     pmax = None if timeouts is None else np.fmax.accumulate(f.t)

@@ -182,7 +182,7 @@ class DecodeCache:
 
     def channels_key(self, path: str | Path, options: Any = None) -> str:
         """The key of a log's channel table and summary under ``options`` (DecodeOptions)."""
-        from gtrac_id.decoding import DecodeOptions
+        from gtrac_id.decoding.pipeline import DecodeOptions
 
         options = options or DecodeOptions()
         path = self._check(path)
@@ -251,7 +251,7 @@ class DecodeCache:
         summary : dict
             The decode summary, ``log`` set to ``path``.
         """
-        from gtrac_id.decoding import decode_to_file
+        from gtrac_id.decoding.pipeline import decode_to_file
 
         path = self._check(path)
         key = self.channels_key(path, options)
@@ -270,7 +270,7 @@ class DecodeCache:
     def summary(self, path: str | Path, options: Any = None, database: Any = None) -> dict:
         """A log's decode summary (what ``gtrac-id decode --summary-json`` writes), from the
         cache or by a decode that assembles no rows (and then cached)."""
-        from gtrac_id.decoding import ChannelStream
+        from gtrac_id.decoding.pipeline import ChannelStream
 
         path = self._check(path)
         key = self.channels_key(path, options)
@@ -289,7 +289,7 @@ class DecodeCache:
     def decode_to_file(self, path: str | Path, out: str | Path, *, rate_hz: float | None = None,
                        options: Any = None, database: Any = None, compression: str = "lz4",
                        kind: str | None = None) -> dict:
-        """:func:`gtrac_id.decoding.decode_to_file` through the cache: the same file, byte
+        """:func:`gtrac_id.decoding.pipeline.decode_to_file` through the cache: the same file, byte
         for byte, made from the cached table (a copy at the native rate and the cache's
         codec; otherwise rewritten row group by row group, or resampled).
 
@@ -332,7 +332,7 @@ class DecodeCache:
 def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | None = None,
                      compression: str = "lz4", kind: str | None = None, inputs: Any = ()) -> None:
     """Write a decode output (``.parquet`` or ``.csv``) from a decoded native-rate parquet
-    file, as :func:`gtrac_id.decoding.decode_to_file` would have written it from the log.
+    file, as :func:`gtrac_id.decoding.pipeline.decode_to_file` would have written it from the log.
 
     ``kind`` is the format of an ``out`` without a suffix; ``out`` must be none of
     ``inputs`` (the log it was decoded from).
@@ -344,10 +344,10 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     """
     import pyarrow.parquet as pq
 
-    from gtrac_id.decoding import resampled_tables, table_output
+    from gtrac_id.decoding.pipeline import resampled_tables, table_output
     from gtrac_id.outputs import AtomicOutput
-    from gtrac_id.rows import rows_from_arrow
-    from gtrac_id.table_writer import TableWriter
+    from gtrac_id.decoding.rows import rows_from_arrow
+    from gtrac_id.decoding.table_writer import TableWriter
 
     out, kind = table_output(out, kind)
     with AtomicOutput(out, inputs=inputs) as target:  # whole or not at all (gtrac_id.outputs)
@@ -404,7 +404,7 @@ def _list_column(values: list) -> Any:
     """
     import pyarrow as pa
 
-    from gtrac_id.rows import arrow_from_numpy
+    from gtrac_id.decoding.rows import arrow_from_numpy
 
     lengths = np.array([0 if v is None else len(v) for v in values], np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
@@ -419,7 +419,7 @@ def _write_log_data(data: Any, path: Path) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from gtrac_id.rows import arrow_from_numpy
+    from gtrac_id.decoding.rows import arrow_from_numpy
 
     pgns = list(data.messages)
     names: list[str] = []
@@ -445,9 +445,9 @@ def _write_log_data(data: Any, path: Path) -> None:
 def _read_log_data(entry: Path, log: Path):
     import pyarrow.parquet as pq
 
-    from gtrac_id.analysis.geo import LocalFrame
+    from gtrac_id.geo import LocalFrame
     from gtrac_id.analysis.logdata import LogData
-    from gtrac_id.rows import numpy_of
+    from gtrac_id.decoding.rows import numpy_of
 
     table = pq.ParquetFile(entry).read()  # not pq.read_table: pyarrow.dataset imports pandas
     md = table.schema.metadata or {}

@@ -1,4 +1,4 @@
-"""Canonical channels -> CAN frames: the inverse of :mod:`gtrac_id.channels`.
+"""Canonical channels -> CAN frames: the inverse of :mod:`gtrac_id.bus.channels`.
 
 :func:`encode_run` takes a run (a time-indexed table of the canonical channels of
 design.md, seconds from the test start) and writes the whole bus of
@@ -6,7 +6,7 @@ design.md, seconds from the test start) and writes the whole bus of
 :data:`~gtrac_id.can.encode.BUS_SCHEDULE` whose channels the run has, sampled at the
 message's period (the run linearly interpolated there, compass angles modulo 360),
 converted to the message's signals with the exact inverse of the conventions of
-:mod:`gtrac_id.channels` (:mod:`gtrac_id.can.encode_signals`), and encoded through
+:mod:`gtrac_id.bus.channels` (:mod:`gtrac_id.bus.encode_signals`), and encoded through
 :func:`~gtrac_id.can.encode.encode_samples` (quantisation, 'not available' for missing
 values, counters and checksums); EC1 by TP BAM every 5 s, 129029 as NMEA 2000 fast
 packets, Address Claimed of every node at the start.  The simulator writes its logs
@@ -39,7 +39,7 @@ from gtrac_id.can.encode import (
     encode_samples,
     merge_frames,
 )
-from gtrac_id.can.encode_signals import (  # noqa: F401  (the private names re-exported for old imports)
+from gtrac_id.bus.encode_signals import (  # noqa: F401  (the private names re-exported for old imports)
     DEFAULT_ENGINE_CONFIG,
     MESSAGE_CHANNEL_INPUTS,
     STATUS_FIELDS,
@@ -51,7 +51,7 @@ from gtrac_id.can.encode_signals import (  # noqa: F401  (the private names re-e
     _Sampler,
     message_signals,
 )
-from gtrac_id.can.fastpacket import bam_frames, fast_packet_frames
+from gtrac_id.can.transport.fastpacket import bam_frames, fast_packet_frames
 from gtrac_id.can.frames import FrameChunk
 from gtrac_id.can.health import CHECKSUM_PGNS, COUNTER_PGNS, gtrac_checksum
 
@@ -80,7 +80,7 @@ DEFAULT_START_S = 1_781_000_000.0
 #: address claims (which take the first 6 ms).  EC1 completes 0.5 s in (its BAM takes
 #: 0.3 s), the 129029 fast packet 22 ms in.  The automation computer sends its two
 #: command messages together; the simulated tractor acts on them from its next 1 ms step
-#: (:func:`gtrac_id.simulation.applied_commands`), 0.9 ms after them, so both commands
+#: (:func:`gtrac_id.sim.logs.applied_commands`), 0.9 ms after them, so both commands
 #: change at the same instant of a fit's grid (its command delay: 0.9 ms).
 MESSAGE_OFFSETS_S: dict[int, float] = {
     61444: 0.0071,
@@ -255,7 +255,7 @@ class MessageEncoder:
     def signals(self, run: ChannelRun, time_s: float, *, start_s: float = DEFAULT_START_S,
                 rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
         """The message's physical signals at ``time_s`` (s of run time), each of shape (1,)
-        (:func:`~gtrac_id.can.encode_signals.message_signals`); ``start_s`` is the epoch
+        (:func:`~gtrac_id.bus.encode_signals.message_signals`); ``start_s`` is the epoch
         of run time 0, ``rng`` draws the noise."""
         return message_signals(self.pgn, run, np.array([float(time_s)]), start_s=start_s, origin=self.origin,
                                noise=self.noise, rng=rng, engine_config=self.engine_config)

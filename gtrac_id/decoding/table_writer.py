@@ -5,7 +5,7 @@ column of parquet added on the way); :class:`TableWriter` runs a sink in a backg
 thread, so that writing a chunk overlaps with reading and decoding the next, and
 :class:`MatrixPool` hands out the NaN-filled (channels x rows) matrices the chunks are
 assembled in, reusing a few buffers so the memory stays flat.
-:mod:`gtrac_id.process_writer` runs the same sink in a process of its own.
+:mod:`gtrac_id.decoding.writer_process` runs the same sink in a process of its own.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gtrac_id.channels import CANONICAL_CHANNELS
-from gtrac_id.rows import (
+from gtrac_id.bus.channels import CANONICAL_CHANNELS
+from gtrac_id.decoding.rows import (
     EPOCH_MIN_S,
     ChannelRows,
     RowParts,

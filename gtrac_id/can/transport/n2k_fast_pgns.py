@@ -12,7 +12,7 @@ the PGNs listed here are fast packets there.  PGN 65240 (ISO Commanded Address) 
 with ISO 11783 TP BAM, not as a fast packet, and is not listed.
 
 Note: on a J1939 bus PGN 126720 is Proprietary A2 (single frame); see
-``gtrac_id.can.transport.Reassembler(fast_packet_pgns=...)``.
+``gtrac_id.can.transport.sessions.Reassembler(fast_packet_pgns=...)``.
 """
 
 from __future__ import annotations

@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from gtrac_id import kernels
-from gtrac_id.channels import CANONICAL_CHANNELS
+from gtrac_id.bus.channels import CANONICAL_CHANNELS
 
 if TYPE_CHECKING:
-    from gtrac_id.table_writer import MatrixPool
+    from gtrac_id.decoding.table_writer import MatrixPool
 
 __all__ = [
     "ChannelRows",

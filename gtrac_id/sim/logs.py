@@ -2,9 +2,9 @@
 
 This is where the model (which knows nothing of CAN) and the encoder (which knows
 nothing of the model) meet: a scenario's command profile drives
-:func:`gtrac_id.model.simulate`, the model's outputs become a run of canonical channels
+:func:`gtrac_id.model.integrate`, the model's outputs become a run of canonical channels
 (GNSS at the antenna, the axle commands and the automation computer's status fields
-beside them), and :func:`gtrac_id.can.encode_channels.encode_run` puts that run on the
+beside them), and :func:`gtrac_id.bus.encode_channels.encode_run` puts that run on the
 bus with every message at its period.
 """
 
@@ -16,7 +16,7 @@ from typing import Mapping
 
 import numpy as np
 
-from gtrac_id.analysis.geo import LocalFrame
+from gtrac_id.geo import LocalFrame
 
 __all__ = [
     "DEFAULT_ORIGIN",
@@ -161,8 +161,8 @@ def applied_commands(cmd: Mapping[str, np.ndarray], period_s: float | None = Non
         Front and rear axle angle commands (deg) and the ramped speed setpoint (m/s),
         held from each time to the next.
     """
-    from gtrac_id.can.encode_channels import sample_times
-    from gtrac_id.model.simulate import limit_acceleration
+    from gtrac_id.bus.encode_channels import sample_times
+    from gtrac_id.model.integrate import limit_acceleration
 
     t_cmd = np.asarray(cmd["time_s"], np.float64)
     t0, t1 = float(t_cmd[0]), float(t_cmd[-1])
@@ -199,7 +199,7 @@ def scenario_run(sim: Mapping[str, np.ndarray], cmd: Mapping[str, np.ndarray], p
     Parameters
     ----------
     sim : mapping
-        :func:`gtrac_id.model.simulate` output (``t`` and the outputs, shape (m,)).
+        :func:`gtrac_id.model.integrate` output (``t`` and the outputs, shape (m,)).
     cmd : mapping
         :func:`gtrac_id.model.scenarios.commands` output (20 ms command samples).
     params : gtrac_id.model.Params
@@ -271,7 +271,7 @@ def write_scenario_log(
         ``frames`` written, ``duration_s``, ``model``, ``scenario``.
     """
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.encode_channels import DEFAULT_START_S, MESSAGE_OFFSETS_S, ChannelNoise, encode_run
+    from gtrac_id.bus.encode_channels import DEFAULT_START_S, MESSAGE_OFFSETS_S, ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
 
     run = simulate_scenario(scenario, params, model=model, transmission=transmission, engine=engine,
@@ -439,7 +439,7 @@ def replay_inputs(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, fl
         Per PGN of the bus schedule (:data:`gtrac_id.can.encode.BUS_SCHEDULE`) that the log
         carries from its scheduled source address: ``(t_first, period)`` of
         :func:`message_phase` (epoch s, s), what
-        :func:`gtrac_id.can.encode_channels.encode_run` takes as ``phases``.
+        :func:`gtrac_id.bus.encode_channels.encode_run` takes as ``phases``.
     """
     from gtrac_id.can.encode import BUS_SCHEDULE
 
@@ -640,10 +640,10 @@ def write_replay_log(
     gap.  Each twin command frame carries the command of the real frame nearest to it.
     """
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.encode_channels import ChannelNoise, encode_run
+    from gtrac_id.bus.encode_channels import ChannelNoise, encode_run
     from gtrac_id.can.io import write_log
     from gtrac_id.model import Params, initial_state, simulate
-    from gtrac_id.model.simulate import limit_acceleration
+    from gtrac_id.model.integrate import limit_acceleration
 
     from gtrac_id.outputs import check_not_input
 

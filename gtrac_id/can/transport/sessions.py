@@ -8,7 +8,7 @@ frame of a fast-packet PGN) and the long messages completed in that chunk, as
 Everything is computed for the whole chunk at once but the state machine below, which
 sees one frame at a time: by default (``Reassembler(vectorised=True)``) only the frames
 that are not part of a complete, in-order fast packet or BAM (see
-:mod:`gtrac_id.can.fastpacket`); those are built with numpy, with the same result.
+:mod:`gtrac_id.can.transport.fastpacket`); those are built with numpy, with the same result.
 
 A long message takes the timestamp of its last frame (design.md, Conventions).
 
@@ -64,7 +64,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gtrac_id.can import j1939
-from gtrac_id.can.fastpacket import (
+from gtrac_id.can.transport.fastpacket import (
     CM_BAM, FAST_PACKET_MAX_SIZE, KIND_BAM, KIND_FAST, TP_MAX_SIZE, REASON_INCOMPLETE,
     FastPacketMixin, FrameArrays, Runs, TransportFrames, bam_frames, fast_packet_frames,
     find_all_runs, run_messages, schedule,

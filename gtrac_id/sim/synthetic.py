@@ -3,9 +3,9 @@
 Much faster than the built-in model and enough for decoding: a tractor
 driving at constant speed through a cycle of steering setpoints with a kinematic
 four-wheel-steering single track and first-order axle lags, as a run of canonical
-channels that the encoder (:func:`gtrac_id.can.encode_channels.encode_run`) puts on the
+channels that the encoder (:func:`gtrac_id.bus.encode_channels.encode_run`) puts on the
 bus.  It makes the large logs of the decode benchmarks (``logs/`` holds the model-made
-suite of :mod:`gtrac_id.samples`), and the encoded signal values are returned so that
+suite of :mod:`gtrac_id.sim.samples`), and the encoded signal values are returned so that
 tests can compare a decode with them.
 """
 
@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gtrac_id.analysis.geo import LocalFrame
+from gtrac_id.geo import LocalFrame
 from gtrac_id.can.dbc import Database
-from gtrac_id.can.encode_channels import encode_run, run_signals
+from gtrac_id.bus.encode_channels import encode_run, run_signals
 from gtrac_id.can.frames import FrameChunk
 
 __all__ = ["SyntheticDrive", "synthetic_run", "synthetic_bus"]

@@ -15,7 +15,7 @@ Partition values:
   NAME (hex) that the tractor ECU (0xF0) claimed in the log, or the lowest address that
   claimed one; ``unknown`` when the log holds no Address Claimed.
 * ``date``: the UTC date of the log's first frame, for logs with an epoch clock (see
-  :data:`gtrac_id.rows.EPOCH_MIN_S`); ``unknown`` for ASC and TRC logs, whose clock counts
+  :data:`gtrac_id.decoding.rows.EPOCH_MIN_S`); ``unknown`` for ASC and TRC logs, whose clock counts
   from the start of the recording.
 * ``test``: the manifest entry's ``test``; else the test the commands show
   (:func:`gtrac_id.analysis.maneuvers.classify`: ``turn_20_0``, ``min_turn_radius``,
@@ -91,8 +91,8 @@ def vehicle_of(summary: dict, entry: Any = None) -> str | None:
 
 def date_of(summary: dict) -> str | None:
     """The UTC date (``YYYY-MM-DD``) of a log's first frame, or None for a relative clock."""
-    from gtrac_id.decoding import RELATIVE_CLOCK_FORMATS
-    from gtrac_id.rows import EPOCH_MIN_S
+    from gtrac_id.decoding.pipeline import RELATIVE_CLOCK_FORMATS
+    from gtrac_id.decoding.rows import EPOCH_MIN_S
 
     span = summary.get("time_span_s") or {}
     start = span.get("start")
@@ -157,7 +157,7 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
     import pyarrow.parquet as pq
 
     from gtrac_id.outputs import AtomicOutput
-    from gtrac_id.rows import arrow_from_numpy, parquet_schema, parquet_writer_options
+    from gtrac_id.decoding.rows import arrow_from_numpy, parquet_schema, parquet_writer_options
 
     src = pq.ParquetFile(table)
     base = src.schema_arrow
@@ -327,7 +327,7 @@ def decode_to_dataset(item: tuple[str | Path, str], *, root: str | Path, options
         The decode summary (``log`` as given), with ``dataset``: the file written, its
         partition values and rows.
     """
-    from gtrac_id.decoding import decode_to_file
+    from gtrac_id.decoding.pipeline import decode_to_file
 
     given, label = Path(item[0]), str(item[1])
     log = given if base is None or given.is_absolute() else Path(base) / given

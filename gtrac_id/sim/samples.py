@@ -1,6 +1,6 @@
 """The sample log suite of ``logs/``: every scenario as the twin and as a synthetic "real" tractor.
 
-    python -m gtrac_id.samples logs/
+    python -m gtrac_id.sim.samples logs/
 
 writes ``logs/twin/<scenario>.blf`` (the built-in model with its default parameters, no
 noise) and ``logs/real/<scenario>.<fmt>`` (the same commands on a tractor whose
@@ -51,7 +51,7 @@ def write_suite(folder: str | Path, *, model: str = "dynamic-linear", seed: int 
 
     from gtrac_id.model import Params, save_params
     from gtrac_id.model.scenarios import list_scenarios
-    from gtrac_id.simulation import write_scenario_log
+    from gtrac_id.sim.logs import write_scenario_log
 
     folder = Path(folder)
     default = Params()
@@ -75,7 +75,7 @@ def write_suite(folder: str | Path, *, model: str = "dynamic-linear", seed: int 
         "schema": "gtrac-id/manifest/1",
         "note": "Synthetic stand-ins until real G-trac logs are published: the 'real' logs are the built-in "
         "model with the parameters of real/params_used.json, sensor noise and 0.2 % dropped messages; "
-        "the 'twin' logs are the model with its default parameters. Regenerate: python -m gtrac_id.samples logs/",
+        "the 'twin' logs are the model with its default parameters. Regenerate: python -m gtrac_id.sim.samples logs/",
         "model": model,
         "true_parameters": {k: float(getattr(real, k)) for k in (*REAL_PARAMS, "yaw_inertia_kgm2")},
         "logs": entries,
@@ -87,7 +87,16 @@ def write_suite(folder: str | Path, *, model: str = "dynamic-linear", seed: int 
     return path
 
 
-if __name__ == "__main__":
-    import sys
+def main(argv: list[str] | None = None) -> None:
+    """``python -m gtrac_id.sim.samples [FOLDER]``: write the sample suite (default ``logs``)."""
+    import argparse
 
-    print(write_suite(sys.argv[1] if len(sys.argv) > 1 else "logs"))
+    parser = argparse.ArgumentParser(prog="python -m gtrac_id.sim.samples",
+                                     description="Write the sample log suite: every scenario as the twin and as a "
+                                                 "synthetic 'real' tractor, with its manifest.")
+    parser.add_argument("folder", nargs="?", default="logs", help="where to write it (default logs)")
+    print(write_suite(parser.parse_args(argv).folder))
+
+
+if __name__ == "__main__":
+    main()

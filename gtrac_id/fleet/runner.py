@@ -3,7 +3,7 @@
 One function runs a command's per-log work over a list of logs, however many there are
 and wherever it runs::
 
-    from gtrac_id.parallel import map_logs
+    from gtrac_id.fleet.runner import map_logs
     summaries = map_logs(decode_one, logs, jobs=4)                   # 4 local processes
     summaries = map_logs(decode_one, logs, scheduler="dask://sched:8786")   # a cluster
 
@@ -207,7 +207,7 @@ class _Progress:
 
             # No monitor thread (it only retunes bars that stall): a process with a second
             # thread may not fork, and a decode then writes from a thread, not a process
-            # (gtrac_id.process_writer), 10 % slower.
+            # (gtrac_id.decoding.writer_process), 10 % slower.
             tqdm.monitor_interval = 0
             self.bar = tqdm(total=sum(sizes), unit="B", unit_scale=True, unit_divisor=1024, desc=desc,
                             file=sys.stderr, dynamic_ncols=True)
@@ -288,7 +288,7 @@ def _pool_context():
     ctx = mp.get_context("forkserver")
     # The server imports these once; every worker forks from it with them loaded.
     # ``__main__`` stays first so that functions of a user's script unpickle.
-    ctx.set_forkserver_preload(["__main__", "gtrac_id.decoding", "gtrac_id.analysis.logdata"])
+    ctx.set_forkserver_preload(["__main__", "gtrac_id.decoding.pipeline", "gtrac_id.analysis.logdata"])
     return ctx
 
 
@@ -510,7 +510,7 @@ class Runner:
         See :func:`map_logs` (None: the core count).
     scheduler : str, distributed.Client or None
     cache : Path or None
-        The decode cache folder (:class:`gtrac_id.cache.DecodeCache`), opt-in.
+        The decode cache folder (:class:`gtrac_id.fleet.cache.DecodeCache`), opt-in.
     progress : bool or None
     keep_going : bool
     """
@@ -527,10 +527,10 @@ class Runner:
                         progress=self.progress, keep_going=self.keep_going)
 
     def decode_cache(self):
-        """The :class:`gtrac_id.cache.DecodeCache` of ``cache``, or None."""
+        """The :class:`gtrac_id.fleet.cache.DecodeCache` of ``cache``, or None."""
         if self.cache is None:
             return None
-        from gtrac_id.cache import DecodeCache
+        from gtrac_id.fleet.cache import DecodeCache
 
         return DecodeCache(self.cache)
 

@@ -1,4 +1,4 @@
-"""The per-log work of ``decode`` and ``metrics``, as functions :func:`gtrac_id.parallel.map_logs`
+"""The per-log work of ``decode`` and ``metrics``, as functions :func:`gtrac_id.fleet.runner.map_logs`
 can send to other processes or machines (module-level, picklable arguments).
 
 Each takes one log (with its output, for decode) and returns what the command prints or
@@ -99,7 +99,7 @@ def decode_log(item: tuple[str | Path, Path | None], *, rate_hz: float | None = 
 
 def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compression: str, cache: Any,
                 kind: str | None = None) -> dict:
-    from gtrac_id.decoding import ChannelStream, DecodeOptions, decode_to_file
+    from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file
 
     options = options or DecodeOptions()
     database = _database(options.dbc)
@@ -113,7 +113,7 @@ def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compre
     out = Path(out)
     if (out.suffix.lower() or kind) == ".mcap":
         from gtrac_id.errors import UsageError
-        from gtrac_id.mcap_export import decode_to_mcap
+        from gtrac_id.decoding.mcap import decode_to_mcap
 
         if rate_hz is not None:
             raise UsageError("MCAP holds the native-rate samples: --rate HZ is for parquet and CSV", out)

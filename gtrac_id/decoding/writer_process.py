@@ -7,12 +7,12 @@ while the first chunks decode).  Here the writer is a child process forked once 
 is open: it imports pyarrow while the parent decodes, and then writes while the parent
 decodes the next chunk, each on its own core.
 
-What crosses is each chunk's decoded samples, compact (:class:`~gtrac_id.rows.RowParts`:
+What crosses is each chunk's decoded samples, compact (:class:`~gtrac_id.decoding.rows.RowParts`:
 per message the times, sources, frame indices and channel values), packed by the parent
 into one of :data:`SLOTS` buffers of an anonymous shared mapping made before the fork;
 a short description of the packing goes down a pipe, and the child assembles the
 chunk's (channels x rows) matrix in its own memory, writes it with the same
-:class:`~gtrac_id.table_writer.TableSink` the writer thread uses, and sends the buffer's
+:class:`~gtrac_id.decoding.table_writer.TableSink` the writer thread uses, and sends the buffer's
 number back (4 bytes) when it is free again.  The compact samples are about a sixth of
 the NaN-filled matrix, and the matrix never leaves the core that writes it: assembling
 it in shared memory for the child made the parent's part of the work twice as slow as
@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from gtrac_id import errors
-from gtrac_id.channels import CANONICAL_CHANNELS
+from gtrac_id.bus.channels import CANONICAL_CHANNELS
 from gtrac_id.errors import GtracError
-from gtrac_id.rows import CHANNEL_INDEX, ChannelRows, RowParts
-from gtrac_id.table_writer import MatrixPool, TableSink
+from gtrac_id.decoding.rows import CHANNEL_INDEX, ChannelRows, RowParts
+from gtrac_id.decoding.table_writer import MatrixPool, TableSink
 
 __all__ = ["SLOTS", "WriterProcessError", "SharedChunkBuffers", "ProcessTableWriter", "process_writer_available"]
 
@@ -93,7 +93,7 @@ def packed_size(parts: list) -> int:
 
 class SharedChunkBuffers:
     """Buffers, in memory shared with a :class:`ProcessTableWriter`'s child, that chunks'
-    decoded samples (:class:`~gtrac_id.rows.RowParts`) are packed into for the child.
+    decoded samples (:class:`~gtrac_id.decoding.rows.RowParts`) are packed into for the child.
 
     Parameters
     ----------
@@ -185,11 +185,11 @@ def parts_of_rows(rows: ChannelRows) -> list:
 
 def _describe(exc: BaseException) -> bytes:
     """An exception of the child in a form that crosses processes (our own errors pickle
-    without their path, others may not pickle at all), as gtrac_id.parallel carries a
+    without their path, others may not pickle at all), as gtrac_id.fleet.runner carries a
     worker's: the nearest class of gtrac_id.errors, message, path, traceback."""
     import traceback
 
-    from gtrac_id.parallel import _errors_class_name
+    from gtrac_id.fleet.runner import _errors_class_name
 
     gtrac = _errors_class_name(exc) if isinstance(exc, GtracError) else ""
     is_os = isinstance(exc, OSError)  # pyarrow's I/O errors are OSErrors without an errno
@@ -203,7 +203,7 @@ def _describe(exc: BaseException) -> bytes:
 
 
 def _rebuild(payload: bytes) -> BaseException:
-    from gtrac_id.parallel import _RemoteTraceback
+    from gtrac_id.fleet.runner import _RemoteTraceback
 
     name, gtrac, message, path, errno, strerror, filename, tb, is_os = pickle.loads(payload)
     if gtrac:
@@ -274,8 +274,8 @@ def _child(buffers: SharedChunkBuffers, sink: TableSink, commands: int, replies:
 class ProcessTableWriter:
     """Write a native-rate decode's chunks to parquet or CSV from a forked process.
 
-    The same interface as :class:`~gtrac_id.table_writer.TableWriter`: :meth:`put` a
-    chunk (:class:`~gtrac_id.rows.RowParts`, or ChannelRows), :meth:`close` at the end;
+    The same interface as :class:`~gtrac_id.decoding.table_writer.TableWriter`: :meth:`put` a
+    chunk (:class:`~gtrac_id.decoding.rows.RowParts`, or ChannelRows), :meth:`close` at the end;
     :meth:`abort` after an error of the caller.  Check :func:`process_writer_available`
     first.
 
@@ -290,7 +290,7 @@ class ProcessTableWriter:
     compression : str
         Parquet codec.
     epoch : bool, optional
-        As for :class:`~gtrac_id.table_writer.TableSink`.
+        As for :class:`~gtrac_id.decoding.table_writer.TableSink`.
     name : Path, optional
         The output the errors name (default ``path``).
     """

@@ -1,0 +1,1 @@
+"""The G-trac bus: its canonical channels and their encoding into the messages of the DBC."""

@@ -1,0 +1,1 @@
+"""The one decode pipeline: log -> messages -> canonical channels, and its writers."""
