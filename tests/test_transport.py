@@ -26,9 +26,8 @@ from gtrac_id.can.transport.sessions import (
     LongMessages,
     Reassembler,
     Timeouts,
-    bam_frames,
-    fast_packet_frames,
 )
+from gtrac_id.can.transport.encode import bam_frames, fast_packet_frames
 
 # ------------------------------------------------------------------ helpers
 
@@ -637,7 +636,7 @@ def _fast_and_exact(chunks, **kw):
         for col in ("timestamp_s", "pgn", "source", "destination", "priority", "channel", "kind", "frame_index"):
             assert getattr(oa, col).dtype == getattr(ob, col).dtype, col
         # Same open sessions, in the same (dict) order: later expiries record in that order.
-        assert [list(t) for t in (fast._tp, fast._etp, fast._fast)] == [list(t) for t in (exact._tp, exact._etp, exact._fast)]
+        assert [list(t) for t in (fast.tp, fast.etp, fast.fast)] == [list(t) for t in (exact.tp, exact.etp, exact.fast)]
         assert repr(fast.summary()) == repr(exact.summary())
         out.append(ob)
     assert repr(fast.finish()) == repr(exact.finish())

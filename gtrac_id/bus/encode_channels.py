@@ -51,7 +51,7 @@ from gtrac_id.bus.encode_signals import (  # noqa: F401  (the private names re-e
     _Sampler,
     message_signals,
 )
-from gtrac_id.can.transport.fastpacket import bam_frames, fast_packet_frames
+from gtrac_id.can.transport.encode import bam_frames, fast_packet_frames
 from gtrac_id.can.frames import FrameChunk
 from gtrac_id.can.health import CHECKSUM_PGNS, COUNTER_PGNS, gtrac_checksum
 

@@ -19,7 +19,7 @@ from gtrac_id.can.dbc import Database
 from gtrac_id.can.decode import encode_message
 from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk, concat_chunks
 from gtrac_id.can.health import CHECKSUM_PGNS, COUNTER_PGNS, gtrac_checksum
-from gtrac_id.can.transport.sessions import bam_frames, fast_packet_frames
+from gtrac_id.can.transport.encode import bam_frames, fast_packet_frames
 
 __all__ = ["MessageSchedule", "BUS_SCHEDULE", "NODE_ADDRESSES", "encode_samples", "encode_address_claims", "merge_frames"]
 

@@ -1,56 +1,19 @@
-"""NMEA 2000 fast packets, and the vectorised path of transport reassembly.
+"""NMEA 2000 fast packets: the state machine, one frame at a time.
 
-Three parts:
-
-- :class:`FastPacketMixin`: the exact fast-packet state machine of
-  :class:`gtrac_id.can.transport.sessions.Reassembler` (canboat's analyzer rules, see the module
-  docstring of :mod:`gtrac_id.can.transport.sessions`), one frame at a time.
-- :class:`Runs` and :func:`find_runs`: the vectorised path.  A *run* is a session in its
-  common shape: its opening frame (fast-packet frame 0, or a TP.CM BAM) followed, among
-  the frames of its session key and in chunk order, by exactly the frames it declared
-  (frame 1..k-1, or TP.DT 1..n), every one 8 bytes long, with no gap long enough for a
-  timeout.  A run whose key has no open session when it opens completes at its last frame
-  whatever else goes on around it, so its message is built with array indexing and its
-  frames never reach the state machine.  Whether the key is free is known in numpy for
-  most runs (the previous frame of the key ended a run); for the others (the first run of
-  a key that is open at the chunk start, or that follows an irregular frame) the
-  reassembler asks the state machine at the run's first frame, in bus order, and hands
-  the run's frames to it if the key is taken.
-- :func:`fast_packet_frames`, :func:`bam_frames` and :class:`FrameArrays`: the encoder side.
+The exact rules of canboat's analyzer (see the module docstring of
+:mod:`gtrac_id.can.transport.sessions`): :func:`fast_frame` takes one frame into the
+open sessions of a :class:`~gtrac_id.can.transport.state.SessionState`.  Complete,
+in-order fast packets are built without it by :mod:`gtrac_id.can.transport.runs`; the
+frames of a fast packet are made by :func:`gtrac_id.can.transport.encode.fast_packet_frames`.
 """
 
 from __future__ import annotations
 
-import heapq
-from typing import TYPE_CHECKING, Callable, Iterator, NamedTuple
-
 import numpy as np
 
-from gtrac_id.can import j1939
-from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk
+from gtrac_id.can.transport.state import FAST_PACKET_MAX_SIZE, KIND_FAST, REASON_INCOMPLETE, SessionState
 
-if TYPE_CHECKING:
-    from gtrac_id.can.transport.sessions import Reassembler, Timeouts
-
-__all__ = [
-    "KIND_FAST", "FAST_PACKET_MAX_SIZE", "REASON_INCOMPLETE", "FastPacketMixin", "FastSession",
-    "TransportFrames", "Runs", "find_runs", "fast_runs", "bam_runs", "run_messages",
-    "find_all_runs", "schedule", "expire_between", "FrameArrays", "fast_packet_frames",
-    "bam_frames",
-]
-
-KIND_FAST = "fast"
-FAST_PACKET_MAX_SIZE = 223  # 6 + 31 * 7
-REASON_INCOMPLETE = "incomplete"
-# TP constants the vectorised BAM path needs (transport.py re-exports them).
-KIND_BAM = "tp.bam"
-TP_MAX_SIZE = 1785  # 255 packets of 7 bytes
-CM_BAM = 32
-
-_CH_OFFSET = 32768  # int16 channel -> non-negative key field
-
-
-# ------------------------------------------------------------------ state machine
+__all__ = ["FastSession", "fast_frame"]
 
 
 class FastSession:
@@ -72,532 +35,52 @@ class FastSession:
         self.deadline = np.inf
 
 
-class FastPacketMixin:
-    """The fast-packet part of the reassembler's state machine.
-
-    The host class provides ``_fast`` (dict: (channel, source, destination, pgn,
-    sequence counter) -> :class:`FastSession`), ``_stats``, ``_fail``, ``_emit`` and
-    ``_set_deadline``.
-    """
-
-    _fast: dict
-
-    def _fast_frame(self, t: float, pgn: int, src: int, dst: int, prio: int, ch: int, d: bytes) -> None:
-        """Take one fast-packet frame (``d``: its 0..8 data bytes)."""
-        if not d:
-            self._stats.ignored["invalid_fast"] += 1
-            return
-        frame = d[0] & 0x1F
-        seq = d[0] >> 5
-        if frame == 0 and len(d) < 2:
-            self._stats.ignored["invalid_fast"] += 1
-            return
-        key = (ch, src, dst, pgn, seq)
-        s = self._fast.get(key)
-        if s is None:
+def fast_frame(state: SessionState, t: float, pgn: int, src: int, dst: int, prio: int, ch: int, d: bytes) -> None:
+    """Take one fast-packet frame (``d``: its 0..8 data bytes) into ``state``
+    (its ``fast`` table: (channel, source, destination, pgn, sequence counter) ->
+    :class:`FastSession`)."""
+    if not d:
+        state.stats.ignored["invalid_fast"] += 1
+        return
+    frame = d[0] & 0x1F
+    seq = d[0] >> 5
+    if frame == 0 and len(d) < 2:
+        state.stats.ignored["invalid_fast"] += 1
+        return
+    key = (ch, src, dst, pgn, seq)
+    s = state.fast.get(key)
+    if s is None:
+        s = FastSession(pgn, src, dst, prio, ch)
+        state.fast[key] = s
+    bit = 1 << frame
+    if s.frames & bit:
+        # A frame index already held: the previous burst was incomplete.
+        state.fail(s, REASON_INCOMPLETE, t)
+        s = FastSession(pgn, src, dst, prio, ch)
+        state.fast[key] = s
+    if frame == 0:
+        size = min(d[1], FAST_PACKET_MAX_SIZE)
+        need = (1 << (1 + size // 7)) - 1
+        if s.frames and need != 1 and ((s.frames | 1) & need) == need:
+            # Held frames would complete the declared mask the moment frame 0 lands:
+            # they are the body of an earlier burst whose frame 0 was lost.
+            state.fail(s, REASON_INCOMPLETE, t)
             s = FastSession(pgn, src, dst, prio, ch)
-            self._fast[key] = s
-        bit = 1 << frame
-        if s.frames & bit:
-            # A frame index already held: the previous burst was incomplete.
-            self._fail(s, REASON_INCOMPLETE, t)
-            s = FastSession(pgn, src, dst, prio, ch)
-            self._fast[key] = s
-        if frame == 0:
-            size = min(d[1], FAST_PACKET_MAX_SIZE)
-            need = (1 << (1 + size // 7)) - 1
-            if s.frames and need != 1 and ((s.frames | 1) & need) == need:
-                # Held frames would complete the declared mask the moment frame 0 lands:
-                # they are the body of an earlier burst whose frame 0 was lost.
-                self._fail(s, REASON_INCOMPLETE, t)
-                s = FastSession(pgn, src, dst, prio, ch)
-                self._fast[key] = s
-            s.size = size
-            s.need = need
-            part = d[2:8]
-            s.buf[0 : len(part)] = part
-            s.buf[len(part) : 6] = b"\xff" * (6 - len(part))
-        else:
-            part = d[1:8]
-            i = 6 + 7 * (frame - 1)
-            s.buf[i : i + len(part)] = part
-            s.buf[i + len(part) : i + 7] = b"\xff" * (7 - len(part))
-        s.frames |= bit
-        s.prio = prio
-        if s.need and s.frames == s.need:
-            del self._fast[key]
-            self._emit(t, s, s.buf[: s.size])
-        else:
-            self._set_deadline(s, t, "fast_packet")
-
-
-# ------------------------------------------------------------------ vectorised path
-
-
-class TransportFrames(NamedTuple):
-    """The transport frames of one chunk, in chunk order (m frames).
-
-    ``index`` (int64) is each frame's index in the chunk; ``t`` (float64), ``pgn``
-    (uint32), ``source``, ``destination``, ``priority`` (uint8), ``channel`` (int16) and
-    ``length`` (uint8, the data length cut to 8) have shape (m,); ``data`` is (m, 8) uint8.
-    """
-
-    index: np.ndarray
-    t: np.ndarray
-    pgn: np.ndarray
-    source: np.ndarray
-    destination: np.ndarray
-    priority: np.ndarray
-    channel: np.ndarray
-    length: np.ndarray
-    data: np.ndarray
-
-    @classmethod
-    def of(cls, chunk: FrameChunk, idx: np.ndarray, pgn, source, destination) -> "TransportFrames":
-        """The frames ``idx`` (int64, (m,), ascending) of ``chunk``; ``pgn``, ``source``,
-        ``destination``: arrays of shape (n,) for the whole chunk, as :func:`j1939.split_id`."""
-        return cls(
-            index=idx,
-            t=chunk.timestamp_s[idx],
-            pgn=np.asarray(pgn)[idx],
-            source=np.asarray(source)[idx],
-            destination=np.asarray(destination)[idx],
-            priority=((chunk.can_id[idx] >> np.uint32(26)) & np.uint32(7)).astype(np.uint8),
-            channel=chunk.channel[idx],
-            length=np.minimum(chunk.dlc[idx], 8),
-            data=np.ascontiguousarray(chunk.data.take(idx, axis=0)[:, :8]),
-        )
-
-
-class Runs:
-    """The candidate runs of one kind in one chunk (see the module docstring).
-
-    Attributes
-    ----------
-    kind : str
-        Session kind of the runs (``"fast"`` or ``"tp.bam"``).
-    pos : ndarray of int64, shape (g,)
-        Transport positions (indices into :class:`TransportFrames`) of the grouped frames,
-        sorted by session key, then chunk order.
-    head, end : ndarray of int64, shape (r,)
-        First and last frame of each run, as indices into ``pos``.
-    head_pos : ndarray of int64, shape (r,)
-        ``pos[head]``.
-    check : ndarray of bool, shape (r,)
-        The key's state is unknown in numpy: the state machine is asked at the run's start.
-    succ : ndarray of int64, shape (r,)
-        The run that starts on the next frame of the same key, or -1: it needs asking if
-        this run is refused.
-    accepted : ndarray of bool, shape (r,)
-        Cleared for each run handed to the state machine (:meth:`refuse_if_taken`).
-    table : dict
-        The state machine's open sessions of this kind, by session key.
-    key_of : callable
-        Transport position of a run's first frame -> its key in ``table`` (a tuple).
-    """
-
-    def __init__(
-        self,
-        kind: str,
-        table: dict,
-        key_of: Callable[[int], tuple],
-        pos: np.ndarray,
-        head: np.ndarray,
-        end: np.ndarray,
-        check: np.ndarray,
-        succ: np.ndarray,
-    ) -> None:
-        self.kind = kind
-        self.table = table
-        self.key_of = key_of
-        self.pos = pos
-        self.head = head
-        self.end = end
-        self.head_pos = pos[head]
-        self.check = check
-        self.succ = succ
-        self.accepted = np.ones(head.shape[0], bool)
-
-    def __len__(self) -> int:
-        return int(self.head.shape[0])
-
-    def members(self, r: int) -> list[int]:
-        """Transport positions of run ``r``'s frames after its first."""
-        return self.pos[self.head[r] + 1 : self.end[r] + 1].tolist()
-
-    def refuse_if_taken(self, r: int) -> bool:
-        """At run ``r``'s first frame: True (and the run is refused) if its key is open."""
-        if self.key_of(int(self.head_pos[r])) in self.table:
-            self.accepted[r] = False
-            return True
-        return False
-
-    def member_positions(self, only_accepted: bool = False) -> np.ndarray:
-        """Transport positions of every frame of the (accepted) runs, int64, run by run."""
-        sel = np.flatnonzero(self.accepted) if only_accepted else np.arange(len(self))
-        h, e = self.head[sel], self.end[sel]
-        lens = e - h + 1
-        within = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-        return self.pos[np.repeat(h, lens) + within]
-
-
-def find_runs(
-    sel: np.ndarray,
-    key: np.ndarray,
-    num: np.ndarray,
-    extra: np.ndarray,
-    ok: np.ndarray,
-    t: np.ndarray,
-    pmax: np.ndarray | None,
-    timeout: float | None,
-    open_keys: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Find candidate runs among one kind's frames.
-
-    Parameters
-    ----------
-    sel : ndarray of int64, shape (g,)
-        Transport positions of the frames (chunk order).
-    key : ndarray of int64, shape (g,)
-        Session key of each frame, as one integer.
-    num : ndarray of int32, shape (g,)
-        Frame number within the session: 0 for an opening frame; a run needs its frames
-        numbered 0, 1, 2, ... (give frames that never belong to a run a negative number
-        that no step can reach).
-    extra : ndarray of int64, shape (g,)
-        For an opening frame, the number of frames that follow it in its session; -1
-        for every other frame.
-    ok : ndarray of bool, shape (g,)
-        Frames a run may contain (8 data bytes).
-    t, pmax : ndarray of float64, shape (m,)
-        Timestamps of all transport frames and their running maximum (``np.fmax``: NaN
-        timestamps, which expire nothing, are passed over).
-    timeout : float or None
-        Largest gap between two frames of a session (None: no timeouts).
-    open_keys : ndarray of int64
-        Keys with a session open at the chunk start.
-
-    Returns
-    -------
-    pos, head, end, check, succ : ndarrays, as the attributes of :class:`Runs`.
-    """
-    order = np.argsort(key, kind="stable")
-    pos, k, nm, ex = sel[order], key[order], num[order], extra[order]
-    same = k[1:] == k[:-1]
-    step = same & (nm[1:] == nm[:-1] + 1) & ok[order][1:]
-    if timeout is not None:
-        # No frame between two frames of the session (up to the second) may be later
-        # than the first's deadline: pmax bounds them all.
-        step &= pmax[pos[1:]] <= t[pos[:-1]] + timeout
-    bad = np.concatenate(([0], np.cumsum(~step)))
-    head = np.flatnonzero(ex >= 0)
-    end = head + ex[head]
-    keep = end < k.shape[0]
-    head, end = head[keep], end[keep]
-    keep = bad[end] == bad[head]
-    head, end = head[keep], end[keep]
-    is_end = np.zeros(k.shape[0] + 1, bool)
-    is_end[end] = True
-    has_pred = np.zeros(head.shape[0], bool)
-    nz = head > 0
-    has_pred[nz] = same[head[nz] - 1]
-    first_open = np.isin(k[head], open_keys) if open_keys.size else np.zeros(head.shape[0], bool)
-    check = np.where(has_pred, ~is_end[head - 1], first_open)
-    # Successor: the run that opens right after this one's last frame, same key.
-    run_at = np.full(k.shape[0] + 1, -1, np.int64)
-    run_at[head] = np.arange(head.shape[0])
-    nxt = end + 1
-    succ = np.where(np.concatenate((same, [False]))[end], run_at[nxt], -1)
-    return pos, head, end, check, succ
-
-
-def fast_key(ch, src, dst, pgn, seq):
-    """Fast-packet session keys (channel, source, destination, 18-bit PGN, sequence
-    counter) as one int64 each; takes int64 arrays of one shape, or Python ints."""
-    return ((ch + _CH_OFFSET) << 37) | (pgn << 19) | (src << 11) | (dst << 3) | seq
-
-
-def fast_runs(f: TransportFrames, sel: np.ndarray, timeout: float | None, pmax: np.ndarray | None, table: dict) -> Runs:
-    """Candidate fast-packet runs among the transport frames ``sel`` (int64, (g,))."""
-    d = f.data.take(sel, axis=0)
-    i64 = np.int64
-    key = fast_key(
-        f.channel[sel].astype(i64),
-        f.source[sel].astype(i64),
-        f.destination[sel].astype(i64),
-        f.pgn[sel].astype(i64),
-        (d[:, 0] >> 5).astype(i64),
-    )
-    num = (d[:, 0] & 0x1F).astype(np.int32)
-    ok = f.length[sel] == 8
-    size = np.minimum(d[:, 1], FAST_PACKET_MAX_SIZE).astype(i64)
-    extra = np.where((num == 0) & ok, size // 7, -1)
-    open_keys = np.array([fast_key(*k) for k in table], i64)
-    found = find_runs(sel, key, num, extra, ok, f.t, pmax, timeout, open_keys)
-
-    def key_of(p: int) -> tuple:
-        return (int(f.channel[p]), int(f.source[p]), int(f.destination[p]), int(f.pgn[p]), int(f.data[p, 0]) >> 5)
-
-    return Runs(KIND_FAST, table, key_of, *found)
-
-
-def bam_runs(f: TransportFrames, sel: np.ndarray, timeout: float | None, pmax: np.ndarray | None, table: dict) -> Runs:
-    """Candidate BAM runs (TP.CM BAM, then TP.DT 1..n) among the TP frames ``sel`` (int64, (g,))."""
-    i64 = np.int64
-    d = f.data.take(sel, axis=0)
-    sa, da = f.source[sel].astype(i64), f.destination[sel].astype(i64)
-    # A CM from address 255 reaches the sessions (its destination, 255) (a CTS, EOMA or
-    # abort names the session by its reversed key): group it there.
-    swap = sa == j1939.ADDRESS_GLOBAL
-    key = ((f.channel[sel].astype(i64) + _CH_OFFSET) << 16) | (np.where(swap, da, sa) << 8) | np.where(swap, sa, da)
-    ok = f.length[sel] == 8
-    size = d[:, 1].astype(i64) | (d[:, 2].astype(i64) << 8)
-    packets = d[:, 3].astype(i64)
-    is_cm = f.pgn[sel] == j1939.PGN_TP_CM
-    head = is_cm & ok & (d[:, 0] == CM_BAM) & (da == j1939.ADDRESS_GLOBAL) & ~swap
-    head &= (size > 0) & (packets > 0) & (packets * 7 >= size) & (size <= TP_MAX_SIZE)
-    num = np.where(is_cm, np.where(head, 0, -1000), d[:, 0]).astype(np.int32)
-    extra = np.where(head, packets, -1)
-    open_keys = np.array([((c + _CH_OFFSET) << 16) | (s << 8) | t for c, s, t in table], i64)
-    found = find_runs(sel, key, num, extra, ok, f.t, pmax, timeout, open_keys)
-
-    def key_of(p: int) -> tuple:
-        return (int(f.channel[p]), int(f.source[p]), int(f.destination[p]))
-
-    return Runs(KIND_BAM, table, key_of, *found)
-
-
-def run_messages(f: TransportFrames, runs: Runs) -> dict:
-    """Columns of :class:`~gtrac_id.can.transport.sessions.LongMessages` for the accepted runs.
-
-    Each message is stamped with, and indexed by, its last frame; fast packets take that
-    frame's priority, BAMs the TP.CM's.  Data bytes 1..7 of the runs' frames, joined, hold
-    every payload in one piece: a fast packet's from its frame 0's byte 2 on, a BAM's from
-    its first TP.DT's byte 1 on.
-    """
-    acc = runs.accepted
-    h, e = runs.head[acc], runs.end[acc]
-    head_pos, end_pos = runs.pos[h], runs.pos[e]
-    lens = e - h + 1
-    first = 7 * (np.cumsum(lens) - lens)  # offset of each run's first frame in ``body``
-    body = f.data.take(runs.member_positions(only_accepted=True), axis=0)[:, 1:].tobytes()
-    d = f.data.take(head_pos, axis=0).astype(np.int64)
-    if runs.kind == KIND_FAST:
-        first += 1  # frame 0's length byte
-        sizes, prio, pgn = np.minimum(d[:, 1], FAST_PACKET_MAX_SIZE), f.priority[end_pos], f.pgn[head_pos]
+            state.fast[key] = s
+        s.size = size
+        s.need = need
+        part = d[2:8]
+        s.buf[0 : len(part)] = part
+        s.buf[len(part) : 6] = b"\xff" * (6 - len(part))
     else:
-        first += 7  # the TP.CM carries no payload
-        sizes, prio = d[:, 1] | (d[:, 2] << 8), f.priority[head_pos]
-        pgn = d[:, 5] | (d[:, 6] << 8) | ((d[:, 7] & 0x03) << 16)
-    payloads = [body[o : o + n] for o, n in zip(first.tolist(), sizes.tolist())]
-    return dict(
-        timestamp_s=f.t[end_pos].astype(np.float64),
-        pgn=pgn.astype(np.uint32),
-        source=f.source[head_pos].astype(np.uint8),
-        destination=f.destination[head_pos].astype(np.uint8),
-        priority=prio.astype(np.uint8),
-        channel=f.channel[head_pos].astype(np.int16),
-        kind=np.full(len(payloads), runs.kind, "<U6"),
-        payload=payloads,
-        frame_index=f.index[end_pos].astype(np.int64),
-    )
-
-
-def find_all_runs(f: TransportFrames, timeouts: "Timeouts | None", fast_lut: np.ndarray, fast_table: dict, tp_table: dict) -> list[Runs]:
-    """The candidate runs of a chunk: fast packets (``fast_lut``: bool, (2**18,)) and TP BAMs.
-
-    ``timeouts`` is the reassembler's :class:`~gtrac_id.can.transport.sessions.Timeouts` or None;
-    the tables are its open fast-packet and TP sessions.
-    """
-    pmax = None if timeouts is None else np.fmax.accumulate(f.t)
-    p = f.pgn
-    is_tp = (p == j1939.PGN_TP_CM) | (p == j1939.PGN_TP_DT)
-    is_fast = ~is_tp & (p != j1939.PGN_ETP_CM) & (p != j1939.PGN_ETP_DT) & fast_lut[p]
-    runs = []
-    if is_fast.any():
-        runs.append(fast_runs(f, np.flatnonzero(is_fast), None if timeouts is None else timeouts.fast_packet, pmax, fast_table))
-    if is_tp.any():
-        runs.append(bam_runs(f, np.flatnonzero(is_tp), None if timeouts is None else timeouts.t1, pmax, tp_table))
-    return [r for r in runs if len(r)]
-
-
-def schedule(host: "Reassembler", f: TransportFrames, runs: list[Runs]) -> Iterator[tuple]:
-    """The frames the state machine must see, in chunk order, with every timeout on the way.
-
-    Yields ``(t, pgn, source, destination, priority, channel, data bytes)`` for each
-    transport frame of no accepted run, after setting ``host._frame`` (its chunk index)
-    and expiring the sessions whose deadline it passes (``host._expire``), as the state
-    machine does before each frame.  The expiries the frames of accepted runs would have
-    caused are replayed where they fall (:func:`expire_between`).  At the first frame of
-    each run marked ``check`` the key's table is asked: if the key is open, the run is
-    refused, its frames are yielded in their turn, and the run that follows it on the
-    same key is checked in its turn.  With no runs, every frame is yielded.
-    """
-    m = f.index.shape[0]
-    checks: dict[int, tuple] = {}
-    pmax = None
-    if runs:
-        in_run = np.zeros(m, bool)
-        for R in runs:
-            in_run[R.member_positions()] = True
-            for r in np.flatnonzero(R.check).tolist():
-                checks[int(R.head_pos[r])] = (R, r)
-        keep = ~in_run
-        if checks:  # the union, sorted (a mask: np.union1d would import numpy.ma, 15-40 ms)
-            keep[np.fromiter(checks, np.int64, len(checks))] = True
-        ev = np.flatnonzero(keep)
-        if host.timeouts is not None:
-            pmax = np.fmax.accumulate(f.t)
+        part = d[1:8]
+        i = 6 + 7 * (frame - 1)
+        s.buf[i : i + len(part)] = part
+        s.buf[i + len(part) : i + 7] = b"\xff" * (7 - len(part))
+    s.frames |= bit
+    s.prio = prio
+    if s.need and s.frames == s.need:
+        del state.fast[key]
+        state.emit(t, s, s.buf[: s.size])
     else:
-        ev = np.arange(m)
-    evl, ts, fi = ev.tolist(), f.t[ev].tolist(), f.index[ev].tolist()
-    pg, sa, da = f.pgn[ev].tolist(), f.source[ev].tolist(), f.destination[ev].tolist()
-    pr, chs, dl = f.priority[ev].tolist(), f.channel[ev].tolist(), f.length[ev].tolist()
-    raw = f.data.take(ev, axis=0).tobytes()
-    heap: list[int] = []  # frames of refused runs and the checks they pass on
-    n, k, prev = len(evl), 0, -1
-    while True:
-        if heap and (k >= n or heap[0] < evl[k]):
-            p = heapq.heappop(heap)
-            t, pgn, src, dst = float(f.t[p]), int(f.pgn[p]), int(f.source[p]), int(f.destination[p])
-            prio, ch, d = int(f.priority[p]), int(f.channel[p]), f.data[p, : f.length[p]].tobytes()
-            host._frame = int(f.index[p])
-        elif k < n:
-            p, t, pgn, src, dst, prio, ch = evl[k], ts[k], pg[k], sa[k], da[k], pr[k], chs[k]
-            d = raw[8 * k : 8 * k + dl[k]]
-            host._frame = fi[k]
-            k += 1
-        else:
-            break
-        if pmax is not None and p - prev > 1 and pmax[p - 1] > host._next_deadline:
-            expire_between(host, f.t[prev + 1 : p])
-        prev = p
-        if t > host._next_deadline:
-            host._expire(t)
-        if checks and p in checks:
-            R, r = checks.pop(p)
-            if not R.refuse_if_taken(r):
-                continue
-            for q in R.members(r):
-                heapq.heappush(heap, q)
-            s = int(R.succ[r])
-            if s >= 0:
-                checks[int(R.head_pos[s])] = (R, s)
-                heapq.heappush(heap, int(R.head_pos[s]))
-        yield t, pgn, src, dst, prio, ch, d
-    if pmax is not None and prev < m - 1 and pmax[m - 1] > host._next_deadline:
-        expire_between(host, f.t[prev + 1 : m])
-
-
-def expire_between(host: "Reassembler", t: np.ndarray) -> None:
-    """The expiries that frames at times ``t`` (float64, (k,), frames of accepted runs, in
-    chunk order) cause, in order: each frame expires what it is later than."""
-    while t.size:
-        over = t > host._next_deadline
-        j = int(over.argmax())
-        if not over[j]:
-            return
-        host._expire(float(t[j]))
-        t = t[j + 1 :]
-
-
-# ------------------------------------------------------------------ encoder side
-
-
-class FrameArrays(NamedTuple):
-    """Frames of one long message, ready to go into a FrameChunk.
-
-    Unpacks as ``ids, data, timestamps = bam_frames(...)``.
-    """
-
-    can_id: np.ndarray  # uint32 (n,)
-    data: np.ndarray  # uint8 (n, 8)
-    timestamp_s: np.ndarray  # float64 (n,)
-
-    @property
-    def dlc(self) -> np.ndarray:
-        """uint8 (n,): every frame carries 8 bytes."""
-        return np.full(self.can_id.shape[0], 8, np.uint8)
-
-    def to_chunk(self, channel: int = -1, channels: tuple[str, ...] = ()) -> FrameChunk:
-        n = self.timestamp_s.shape[0]
-        return FrameChunk(
-            timestamp_s=self.timestamp_s,
-            can_id=self.can_id,
-            flags=np.full(n, FLAG_EXTENDED, np.uint8),
-            dlc=self.dlc,
-            data=self.data,
-            channel=np.full(n, channel, np.int16),
-            channels=channels,
-            records=n,
-        )
-
-
-def payload_array(payload) -> np.ndarray:
-    """``payload`` (bytes-like or array) as a flat uint8 array."""
-    if isinstance(payload, np.ndarray):
-        return payload.astype(np.uint8, copy=False).ravel()
-    return np.frombuffer(bytes(payload), dtype=np.uint8)
-
-
-def fast_packet_frames(
-    pgn: int,
-    payload,
-    source: int,
-    priority: int = 3,
-    sequence: int = 0,
-    start_time_s: float = 0.0,
-    dt_s: float = 0.001,
-    destination: int = j1939.ADDRESS_GLOBAL,
-) -> FrameArrays:
-    """The NMEA 2000 fast-packet frames of ``payload`` (0..223 bytes).
-
-    Frame 0: ``sequence << 5 | 0``, the length, 6 bytes; frame k: ``sequence << 5 | k``,
-    7 bytes; the last frame is padded with 0xFF.  Frame k goes at ``start_time_s + k * dt_s``.
-    Returns n = 1 + len(payload) // 7 frames: can_id (n,), data (n, 8), timestamp_s (n,).
-    """
-    b = payload_array(payload)
-    size = int(b.size)
-    if size > FAST_PACKET_MAX_SIZE:
-        raise ValueError(f"a fast packet carries at most {FAST_PACKET_MAX_SIZE} bytes, not {size}")
-    if not 0 <= int(sequence) <= 7:
-        raise ValueError("the fast-packet sequence counter takes 3 bits (0..7)")
-    nframes = 1 + size // 7  # 6 bytes in frame 0, then 7 per frame
-    body = np.full(6 + 7 * (nframes - 1), 0xFF, np.uint8)
-    body[:size] = b
-    data = np.full((nframes, 8), 0xFF, np.uint8)
-    data[:, 0] = (int(sequence) << 5) | np.arange(nframes, dtype=np.uint8)
-    data[0, 1] = size
-    data[0, 2:] = body[:6]
-    if nframes > 1:
-        data[1:, 1:] = body[6:].reshape(nframes - 1, 7)
-    ids = np.full(nframes, j1939.make_id(int(pgn), source, priority, destination), np.uint32)
-    ts = float(start_time_s) + float(dt_s) * np.arange(nframes, dtype=np.float64)
-    return FrameArrays(ids, data, ts)
-
-
-def bam_frames(pgn: int, payload, source: int, priority: int = 7, start_time_s: float = 0.0, dt_s: float = 0.05) -> FrameArrays:
-    """The TP.CM BAM and TP.DT frames that broadcast ``payload`` (9..1785 bytes).
-
-    The CM goes at ``start_time_s`` and DT packet k (1-based) at ``start_time_s + k *
-    dt_s`` (J1939-21 wants 50..200 ms between packets); the last packet is padded with 0xFF.
-    """
-    b = payload_array(payload)
-    size = int(b.size)
-    if not 9 <= size <= TP_MAX_SIZE:
-        raise ValueError(f"a TP BAM carries 9..{TP_MAX_SIZE} bytes, not {size}")
-    pgn = int(pgn)
-    if not 0 <= pgn < (1 << 18):
-        raise ValueError("a PGN is an 18-bit number")
-    packets = -(-size // 7)
-    data = np.full((packets + 1, 8), 0xFF, np.uint8)
-    data[0, :] = [CM_BAM, size & 0xFF, size >> 8, packets, 0xFF, pgn & 0xFF, (pgn >> 8) & 0xFF, pgn >> 16]
-    body = np.full(packets * 7, 0xFF, np.uint8)
-    body[:size] = b
-    data[1:, 0] = np.arange(1, packets + 1, dtype=np.uint8)
-    data[1:, 1:] = body.reshape(packets, 7)
-    ids = np.empty(packets + 1, np.uint32)
-    ids[0] = j1939.make_id(j1939.PGN_TP_CM, source, priority, j1939.ADDRESS_GLOBAL)
-    ids[1:] = j1939.make_id(j1939.PGN_TP_DT, source, priority, j1939.ADDRESS_GLOBAL)
-    ts = float(start_time_s) + float(dt_s) * np.arange(packets + 1, dtype=np.float64)
-    return FrameArrays(ids, data, ts)
+        state.set_deadline(s, t, "fast_packet")

@@ -8,9 +8,9 @@ frame of a fast-packet PGN) and the long messages completed in that chunk, as
 Everything is computed for the whole chunk at once but the state machine below, which
 sees one frame at a time: by default (``Reassembler(vectorised=True)``) only the frames
 that are not part of a complete, in-order fast packet or BAM (see
-:mod:`gtrac_id.can.transport.fastpacket`); those are built with numpy, with the same result.
+:mod:`gtrac_id.can.transport.runs`); those are built with numpy, with the same result.
 
-A long message takes the timestamp of its last frame (design.md, Conventions).
+A long message takes the timestamp of its last frame (the frame that completes it).
 
 Rules (what a passive monitor of the bus can check):
 
@@ -51,8 +51,8 @@ Aborted, superseded, incomplete and timed-out sessions are counted by (kind, rea
 PGN, source) and never emitted; :meth:`Reassembler.finish` closes what is still open as
 ``incomplete``.
 
-The inverse, for the encoder and the twin: :func:`bam_frames` and
-:func:`fast_packet_frames` return the frames of one long message as arrays.
+The inverse, for the encoder and the twin: :func:`~gtrac_id.can.transport.encode.bam_frames` and
+:func:`~gtrac_id.can.transport.encode.fast_packet_frames` return the frames of one long message as arrays.
 """
 
 from __future__ import annotations
@@ -64,55 +64,23 @@ from typing import NamedTuple
 import numpy as np
 
 from gtrac_id.can import j1939
-from gtrac_id.can.transport.fastpacket import (
-    CM_BAM, FAST_PACKET_MAX_SIZE, KIND_BAM, KIND_FAST, TP_MAX_SIZE, REASON_INCOMPLETE,
-    FastPacketMixin, FrameArrays, Runs, TransportFrames, bam_frames, fast_packet_frames,
-    find_all_runs, run_messages, schedule,
-)
 from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FrameChunk
+from gtrac_id.can.transport.fastpacket import fast_frame
+from gtrac_id.can.transport.runs import Runs, TransportFrames, find_all_runs, run_messages, schedule
+from gtrac_id.can.transport.state import (
+    CM_ABORT, CM_BAM, CM_CTS, CM_EOMA, CM_RTS, ECM_CTS, ECM_DPO, ECM_EOMA, ECM_RTS, ETP_MAX_SIZE,
+    FAST_PACKET_MAX_SIZE, J1939_TIMEOUTS, KIND_BAM, KIND_ETP, KIND_FAST, KIND_RTS, KINDS,
+    REASON_ABORTED, REASON_INCOMPLETE, REASON_SUPERSEDED, REASON_TIMEOUT, TP_MAX_SIZE,
+    SessionState, Timeouts,
+)
 
 __all__ = [
     "KIND_BAM", "KIND_RTS", "KIND_ETP", "KIND_FAST", "TP_MAX_SIZE", "ETP_MAX_SIZE",
     "FAST_PACKET_MAX_SIZE", "Timeouts", "J1939_TIMEOUTS", "LongMessages", "Reassembled",
-    "FrameArrays", "Reassembler", "bam_frames", "fast_packet_frames",
+    "Reassembler",
 ]
 
-KIND_RTS = "tp.rts"
-KIND_ETP = "etp"
-KINDS = (KIND_BAM, KIND_RTS, KIND_ETP, KIND_FAST)
-
-ETP_MAX_SIZE = 117_440_505  # (2**24 - 1) packets of 7 bytes
-
-# TP.CM / ETP.CM control bytes
-CM_RTS = 16
-CM_CTS = 17
-CM_EOMA = 19
-CM_ABORT = 255
-ECM_RTS = 20
-ECM_CTS = 21
-ECM_DPO = 22
-ECM_EOMA = 23
-
-# Failure reasons
-REASON_ABORTED = "aborted"
-REASON_SUPERSEDED = "superseded"
-REASON_TIMEOUT = "timeout"
-
 _FLAG_NOT_DATA = np.uint8(FLAG_REMOTE | FLAG_ERROR | FLAG_FD)
-
-
-@dataclass(frozen=True)
-class Timeouts:
-    """J1939-21 transport timeouts, seconds."""
-
-    t1: float = 0.75  # receiver: between DT packets (and BAM CM -> first DT)
-    t2: float = 1.25  # receiver: after CTS, waiting for DT
-    t3: float = 1.25  # originator: after the last DT of a window (or RTS), waiting for CTS/EOMA
-    t4: float = 1.05  # originator: after a hold CTS (0 packets), waiting for the next CTS
-    fast_packet: float = 0.75  # between frames of one fast packet (not standardized; T1)
-
-
-J1939_TIMEOUTS = Timeouts()
 
 
 # ------------------------------------------------------------------ output shapes
@@ -242,19 +210,10 @@ class _Session:
         self.ngot = 0
 
 
-@dataclass
-class _Stats:
-    completed: Counter = field(default_factory=Counter)  # kind -> n
-    failed: Counter = field(default_factory=Counter)  # (kind, reason, pgn, source) -> n
-    ignored: Counter = field(default_factory=Counter)  # frame category -> n
-    failures: list = field(default_factory=list)  # first MAX_FAILURE_RECORDS failure records
-
-
-MAX_FAILURE_RECORDS = 1000
 _TP_PGNS = (j1939.PGN_TP_CM, j1939.PGN_TP_DT, j1939.PGN_ETP_CM, j1939.PGN_ETP_DT)
 
 
-class Reassembler(FastPacketMixin):
+class Reassembler(SessionState):
     """Reassemble TP, ETP and fast-packet messages, chunk after chunk.
 
     Parameters
@@ -279,26 +238,14 @@ class Reassembler(FastPacketMixin):
     """
 
     def __init__(self, timeouts: Timeouts | None = J1939_TIMEOUTS, fast_packet_pgns=None, vectorised: bool = True) -> None:
-        self.timeouts = timeouts
+        super().__init__(timeouts)
         self.vectorised = bool(vectorised)
         self._fast_lut = j1939.fast_packet_lut(fast_packet_pgns)
         self._transport_lut = self._fast_lut.copy()
         self._transport_lut[list(_TP_PGNS)] = True
-        self._tp: dict[tuple, _Session] = {}  # (channel, src, dst) -> TP session
-        self._etp: dict[tuple, _Session] = {}  # (channel, src, dst) -> ETP session
-        self._fast: dict[tuple, object] = {}  # (channel, src, dst, pgn, seq) -> FastSession
-        self._next_deadline = np.inf  # at most the earliest deadline of an open session
-        self._stats = _Stats()
-        self._out: list[tuple] = []
-        self._frame = -1
         self._finished = False
 
     # ------------------------------------------------------------ public
-
-    @property
-    def open_sessions(self) -> int:
-        """Sessions open now (carried into the next chunk)."""
-        return len(self._tp) + len(self._etp) + len(self._fast)
 
     def transport_mask(self, chunk: FrameChunk, pgn=None, j1939_mask=None) -> np.ndarray:
         """Boolean mask of the chunk's transport frames, shape (n,) (no state is touched)."""
@@ -326,19 +273,19 @@ class Reassembler(FastPacketMixin):
             _prio, pgn, destination, source = j1939.split_id(chunk.can_id)
         mask = self.transport_mask(chunk, pgn, j1939_mask)
         idx = np.flatnonzero(mask)
-        self._out = []
+        self.out = []
         parts = []
         if idx.size:
             f = TransportFrames.of(chunk, idx, pgn, source, destination)
-            runs = find_all_runs(f, self.timeouts, self._fast_lut, self._fast, self._tp) if self.vectorised else []
+            runs = find_all_runs(f, self.timeouts, self._fast_lut, self.fast, self.tp) if self.vectorised else []
             self._frames(f, runs)
             parts = [self._run_messages(f, r) for r in runs if r.accepted.any()]
         if len(chunk) and self.timeouts is not None:
             t_end = float(chunk.timestamp_s[-1])
-            if t_end > self._next_deadline:
-                self._expire(t_end)
-        out = LongMessages._from_rows(self._out)
-        self._out = []
+            if t_end > self.next_deadline:
+                self.expire(t_end)
+        out = LongMessages._from_rows(self.out)
+        self.out = []
         if parts:
             out = LongMessages.concat([out] + parts)
             out = out.select(np.argsort(out.frame_index, kind="stable"))
@@ -347,11 +294,11 @@ class Reassembler(FastPacketMixin):
     def finish(self) -> list[dict]:
         """End of log: close every open session as ``incomplete``; return those records."""
         closed = []
-        for table in (self._tp, self._etp, self._fast):
+        for table in (self.tp, self.etp, self.fast):
             for s in list(table.values()):
-                closed.append(self._fail(s, REASON_INCOMPLETE, None))
+                closed.append(self.fail(s, REASON_INCOMPLETE, None))
             table.clear()
-        self._next_deadline = np.inf
+        self.next_deadline = np.inf
         self._finished = True
         return closed
 
@@ -371,7 +318,7 @@ class Reassembler(FastPacketMixin):
             source, destination, received, expected} (``incomplete`` is accepted for
             compatibility and ignored: :meth:`finish` has counted them).
         """
-        st = self._stats
+        st = self.stats
         by_reason = Counter()
         for (_kind, reason, _pgn, _src), n in st.failed.items():
             by_reason[reason] += n
@@ -403,122 +350,84 @@ class Reassembler(FastPacketMixin):
             elif pgn == j1939.PGN_ETP_CM:
                 self._etp_cm(t, src, dst, prio, ch, d)
             elif fast_lut[pgn]:
-                self._fast_frame(t, pgn, src, dst, prio, ch, d)
+                fast_frame(self, t, pgn, src, dst, prio, ch, d)
 
     def _run_messages(self, f: TransportFrames, runs: Runs) -> LongMessages:
         """The messages of the accepted runs, counted as completed."""
         cols = run_messages(f, runs)
-        self._stats.completed[runs.kind] += len(cols["payload"])
+        self.stats.completed[runs.kind] += len(cols["payload"])
         return LongMessages(**cols)
-
-    # ------------------------------------------------------------ bookkeeping
-
-    def _fail(self, s, reason: str, t) -> dict:
-        if s.kind == KIND_FAST:
-            received, expected = bin(s.frames).count("1"), (bin(s.need).count("1") if s.need else None)
-        else:
-            received, expected = s.ngot, s.packets
-        rec = {"time_s": None if t is None else float(t), "kind": s.kind, "reason": reason, "pgn": int(s.pgn),
-               "source": int(s.src), "destination": int(s.dst), "received": received, "expected": expected}
-        self._stats.failed[(s.kind, reason, int(s.pgn), int(s.src))] += 1
-        if len(self._stats.failures) < MAX_FAILURE_RECORDS:
-            self._stats.failures.append(rec)
-        return rec
-
-    def _emit(self, t, s, payload) -> None:
-        self._stats.completed[s.kind] += 1
-        self._out.append((t, s.pgn, s.src, s.dst, s.prio, s.channel, s.kind, bytes(payload), self._frame))
-
-    def _set_deadline(self, s, t: float, which: str) -> None:
-        if self.timeouts is None:
-            s.deadline = np.inf
-            return
-        s.deadline = t + getattr(self.timeouts, which)
-        if s.deadline < self._next_deadline:
-            self._next_deadline = s.deadline
-
-    def _expire(self, t: float) -> None:
-        nxt = np.inf
-        for table in (self._tp, self._etp, self._fast):
-            dead = [k for k, s in table.items() if s.deadline < t]
-            for k in dead:
-                s = table.pop(k)
-                self._fail(s, REASON_TIMEOUT, s.deadline)
-            for s in table.values():
-                if s.deadline < nxt:
-                    nxt = s.deadline
-        self._next_deadline = nxt
 
     # ------------------------------------------------------------ TP
 
     def _open_cm(self, table, key, kind, t, src, dst, prio, ch, pgn, size, packets, which):
         old = table.pop(key, None)
         if old is not None:
-            self._fail(old, REASON_SUPERSEDED, t)
+            self.fail(old, REASON_SUPERSEDED, t)
         s = _Session(kind, pgn, src, dst, prio, ch, size, packets)
         table[key] = s
-        self._set_deadline(s, t, which)
+        self.set_deadline(s, t, which)
         return s
 
     def _tp_cm(self, t, src, dst, prio, ch, d: bytes) -> None:
         if not d:
-            self._stats.ignored["invalid_cm"] += 1
+            self.stats.ignored["invalid_cm"] += 1
             return
         control = d[0]
         if control == CM_ABORT:
-            self._abort(self._tp, t, ch, src, dst)
+            self._abort(self.tp, t, ch, src, dst)
             return
         if len(d) < 8:
-            self._stats.ignored["invalid_cm"] += 1
+            self.stats.ignored["invalid_cm"] += 1
             return
         pgn = d[5] | (d[6] << 8) | ((d[7] & 0x03) << 16)
         if control in (CM_BAM, CM_RTS):
             size = d[1] | (d[2] << 8)
             packets = d[3]
             if size == 0 or packets == 0 or packets * 7 < size or size > TP_MAX_SIZE or (control == CM_RTS and dst == j1939.ADDRESS_GLOBAL):
-                self._stats.ignored["invalid_cm"] += 1
+                self.stats.ignored["invalid_cm"] += 1
                 return
             kind = KIND_BAM if control == CM_BAM else KIND_RTS
-            self._open_cm(self._tp, (ch, src, dst), kind, t, src, dst, prio, ch, pgn, size, packets, "t1" if kind == KIND_BAM else "t3")
+            self._open_cm(self.tp, (ch, src, dst), kind, t, src, dst, prio, ch, pgn, size, packets, "t1" if kind == KIND_BAM else "t3")
         elif control == CM_CTS:
-            s = self._tp.get((ch, dst, src))  # from the receiver to the originator
+            s = self.tp.get((ch, dst, src))  # from the receiver to the originator
             if s is None or s.kind != KIND_RTS:
                 return
             n, nxt = d[1], d[2]
             if n == 0:
-                self._set_deadline(s, t, "t4")
+                self.set_deadline(s, t, "t4")
             else:
                 s.window_end = nxt + n - 1
-                self._set_deadline(s, t, "t2")
+                self.set_deadline(s, t, "t2")
         elif control == CM_EOMA:
             key = (ch, dst, src)
-            s = self._tp.get(key)
+            s = self.tp.get(key)
             if s is not None and s.kind == KIND_RTS:
-                del self._tp[key]
-                self._fail(s, REASON_INCOMPLETE, t)
+                del self.tp[key]
+                self.fail(s, REASON_INCOMPLETE, t)
 
     def _abort(self, table, t, ch, src, dst) -> None:
         for key in ((ch, src, dst), (ch, dst, src)):
             s = table.pop(key, None)
             if s is not None:
-                self._fail(s, REASON_ABORTED, t)
+                self.fail(s, REASON_ABORTED, t)
 
     def _tp_dt(self, t, src, dst, ch, d: bytes) -> None:
-        s = self._tp.get((ch, src, dst))
+        s = self.tp.get((ch, src, dst))
         if s is None:
-            self._stats.ignored["orphan_dt"] += 1
+            self.stats.ignored["orphan_dt"] += 1
             return
         if not d or d[0] == 0 or d[0] > s.packets:
-            self._stats.ignored["bad_sequence"] += 1
+            self.stats.ignored["bad_sequence"] += 1
             return
         self._store_packet(s, d[0], d)
         if s.ngot == s.packets:
-            del self._tp[(ch, src, dst)]
-            self._emit(t, s, s.buf[: s.size])
+            del self.tp[(ch, src, dst)]
+            self.emit(t, s, s.buf[: s.size])
         elif s.kind == KIND_RTS and d[0] >= s.window_end:
-            self._set_deadline(s, t, "t3")
+            self.set_deadline(s, t, "t3")
         else:
-            self._set_deadline(s, t, "t1")
+            self.set_deadline(s, t, "t1")
 
     @staticmethod
     def _store_packet(s: _Session, number: int, d: bytes) -> None:
@@ -535,63 +444,63 @@ class Reassembler(FastPacketMixin):
 
     def _etp_cm(self, t, src, dst, prio, ch, d: bytes) -> None:
         if not d:
-            self._stats.ignored["invalid_cm"] += 1
+            self.stats.ignored["invalid_cm"] += 1
             return
         control = d[0]
         if control == CM_ABORT:
-            self._abort(self._etp, t, ch, src, dst)
+            self._abort(self.etp, t, ch, src, dst)
             return
         if len(d) < 8:
-            self._stats.ignored["invalid_cm"] += 1
+            self.stats.ignored["invalid_cm"] += 1
             return
         pgn = d[5] | (d[6] << 8) | ((d[7] & 0x03) << 16)
         if control == ECM_RTS:
             size = d[1] | (d[2] << 8) | (d[3] << 16) | (d[4] << 24)
             if size == 0 or size > ETP_MAX_SIZE or dst == j1939.ADDRESS_GLOBAL:
-                self._stats.ignored["invalid_cm"] += 1
+                self.stats.ignored["invalid_cm"] += 1
                 return
             packets = -(-size // 7)
-            self._open_cm(self._etp, (ch, src, dst), KIND_ETP, t, src, dst, prio, ch, pgn, size, packets, "t3")
+            self._open_cm(self.etp, (ch, src, dst), KIND_ETP, t, src, dst, prio, ch, pgn, size, packets, "t3")
         elif control == ECM_CTS:
-            s = self._etp.get((ch, dst, src))
+            s = self.etp.get((ch, dst, src))
             if s is None:
                 return
             n = d[1]
             nxt = d[2] | (d[3] << 8) | (d[4] << 16)
             if n == 0:
-                self._set_deadline(s, t, "t4")
+                self.set_deadline(s, t, "t4")
             else:
                 s.window_end = nxt + n - 1
-                self._set_deadline(s, t, "t2")
+                self.set_deadline(s, t, "t2")
         elif control == ECM_DPO:
-            s = self._etp.get((ch, src, dst))
+            s = self.etp.get((ch, src, dst))
             if s is None:
                 return
             s.offset = d[2] | (d[3] << 8) | (d[4] << 16)
-            self._set_deadline(s, t, "t1")
+            self.set_deadline(s, t, "t1")
         elif control == ECM_EOMA:
             key = (ch, dst, src)
-            s = self._etp.pop(key, None)
+            s = self.etp.pop(key, None)
             if s is not None:
-                self._fail(s, REASON_INCOMPLETE, t)
+                self.fail(s, REASON_INCOMPLETE, t)
 
     def _etp_dt(self, t, src, dst, ch, d: bytes) -> None:
-        s = self._etp.get((ch, src, dst))
+        s = self.etp.get((ch, src, dst))
         if s is None:
-            self._stats.ignored["orphan_dt"] += 1
+            self.stats.ignored["orphan_dt"] += 1
             return
         if not d or d[0] == 0:
-            self._stats.ignored["bad_sequence"] += 1
+            self.stats.ignored["bad_sequence"] += 1
             return
         number = s.offset + d[0]
         if number > s.packets:
-            self._stats.ignored["bad_sequence"] += 1
+            self.stats.ignored["bad_sequence"] += 1
             return
         self._store_packet(s, number, d)
         if s.ngot == s.packets:
-            del self._etp[(ch, src, dst)]
-            self._emit(t, s, s.buf[: s.size])
+            del self.etp[(ch, src, dst)]
+            self.emit(t, s, s.buf[: s.size])
         elif number >= s.window_end:
-            self._set_deadline(s, t, "t3")
+            self.set_deadline(s, t, "t3")
         else:
-            self._set_deadline(s, t, "t1")
+            self.set_deadline(s, t, "t1")
