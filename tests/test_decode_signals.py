@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from gtrac_id.can.dbc import SignalLayout, load_database, pgn_from_can_id
-from gtrac_id.can.decode import decode_message, decode_reference_stations, encode_message
+from gtrac_id.can.decode import decode_message, decode_reference_stations
+from gtrac_id.can.encode import encode_message
 
 NAN = float("nan")
 
@@ -302,7 +303,7 @@ def test_big_endian_and_wide_signals_equal_cantools(tmp_path):
 
 
 def _physical_range(sig: SignalLayout):
-    from gtrac_id.can.decode import _valid_raw_bounds
+    from gtrac_id.can.encode import _valid_raw_bounds
 
     lo, hi = _valid_raw_bounds(sig)
     a, b = lo * sig.scale + sig.offset, hi * sig.scale + sig.offset

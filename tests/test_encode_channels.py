@@ -542,7 +542,7 @@ def test_message_encoder_noise_and_run_distances(db):
 def test_encode_message_row_equals_the_array_path(db):
     """The one-row fast path gives the array path's bytes for every message of the DBC,
     with values in and out of range, on and half-way between steps, NaN and infinite."""
-    from gtrac_id.can.decode import encode_message, encode_message_row
+    from gtrac_id.can.encode import encode_message, encode_message_row
 
     rng = np.random.default_rng(11)
     n = 0

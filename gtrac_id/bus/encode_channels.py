@@ -30,7 +30,7 @@ import numpy as np
 
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import Database
-from gtrac_id.can.decode import encode_message_row
+from gtrac_id.can.encode import encode_message_row
 from gtrac_id.can.encode import (
     BUS_SCHEDULE,
     NODE_ADDRESSES,

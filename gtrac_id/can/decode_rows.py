@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from gtrac_id import kernels
+from gtrac_id.can import bits
 from gtrac_id.can.dbc import MessageLayout
-from gtrac_id.can.decode import _TWO53, _decode_signals, _is_integral, _mask, _window, decode_message
+from gtrac_id.can.decode import decode_message, decode_signals
 
 __all__ = ["decode_message_at"]
 
@@ -27,7 +28,7 @@ def _c_plan(layout: MessageLayout, width: int):
     """Per (layout, payload width): (layout, plan array, its signals, the other signals).
 
     The compiled kernel takes the signals whose physical value is ``raw * scale +
-    offset`` rounded once per operation in float64 (what :func:`_physical` computes on
+    offset`` rounded once per operation in float64 (what :mod:`gtrac_id.can.decode` computes on
     that path): not float, at most 52 bits, read from one window of 1-8 bytes inside
     the payload, integer scalings exact below 2**53.  The rest go through numpy.
     """
@@ -37,14 +38,14 @@ def _c_plan(layout: MessageLayout, width: int):
         return plan
     rows, names, rest = [], [], []
     for sig in layout.signals:
-        win = None if sig.is_float or sig.length > 52 else _window(sig, width)
+        win = None if sig.is_float or sig.length > 52 else bits.window(sig, width)
         L = sig.length
         scale, offset = sig.scale, sig.offset
-        max_abs = (1 << (L - 1)) if sig.is_signed else _mask(L)
-        if _is_integral(scale) and _is_integral(offset):
-            exact = max_abs * abs(int(scale)) + abs(int(offset)) < _TWO53
+        max_abs = (1 << (L - 1)) if sig.is_signed else bits.mask(L)
+        if bits.is_integral(scale) and bits.is_integral(offset):
+            exact = max_abs * abs(int(scale)) + abs(int(offset)) < bits.TWO53
         else:
-            exact = not (isinstance(scale, int) and max_abs * abs(scale) >= _TWO53)
+            exact = not (isinstance(scale, int) and max_abs * abs(scale) >= bits.TWO53)
         if win is None or win[0] + win[1] > width or not exact:
             rest.append(sig)
             continue
@@ -101,5 +102,5 @@ def decode_message_at(layout: MessageLayout, data: np.ndarray, index: np.ndarray
         ext.decode_signals(data, w, idx, lens, plan, len(names), m)
         got = dict(zip(names, m))
     if rest:
-        got.update(_decode_signals(rest, data[idx], lens))
+        got.update(decode_signals(rest, data[idx], lens))
     return {s.name: got[s.name] for s in layout.signals}

@@ -116,7 +116,8 @@ def bus_quantised_commands(cmd: Mapping[str, np.ndarray]) -> dict[str, np.ndarra
         The same keys; the four commanded values as the DBC's encoding rounds them.
     """
     from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.decode import decode_message, encode_message
+    from gtrac_id.can.decode import decode_message
+    from gtrac_id.can.encode import encode_message
 
     db = load_database()
     out = dict(cmd)
