@@ -21,6 +21,10 @@ __all__ = [
     "parse_origin",
     "geodetic_to_enu",
     "antenna_to_rear_axle",
+    "degrees_per_metre",
+    "WGS84_A_M",
+    "WGS84_F",
+    "WGS84_E2",
     "POSITION_PGNS",
     "POSITION_RESOLUTION_DEG",
     "preferred_fixes",
@@ -42,9 +46,11 @@ def _from_ecef():
     return Transformer.from_crs("EPSG:4978", "EPSG:4979")
 
 
+#: WGS84 semi-major axis (m) and flattening.
 WGS84_A_M = 6378137.0
 WGS84_F = 1.0 / 298.257223563
-_E2 = WGS84_F * (2.0 - WGS84_F)
+#: WGS84 first eccentricity squared, f (2 - f).
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 
 
 def _ecef(lat_deg: np.ndarray, lon_deg: np.ndarray, height_m: np.ndarray) -> np.ndarray:
@@ -53,9 +59,9 @@ def _ecef(lat_deg: np.ndarray, lon_deg: np.ndarray, height_m: np.ndarray) -> np.
     lam = np.radians(np.asarray(lon_deg, np.float64))
     h = np.asarray(height_m, np.float64)
     sphi = np.sin(phi)
-    n = WGS84_A_M / np.sqrt(1.0 - _E2 * sphi * sphi)  # prime vertical radius of curvature
+    n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * sphi * sphi)  # prime vertical radius of curvature
     r = (n + h) * np.cos(phi)
-    return np.stack([r * np.cos(lam), r * np.sin(lam), (n * (1.0 - _E2) + h) * sphi], axis=-1)
+    return np.stack([r * np.cos(lam), r * np.sin(lam), (n * (1.0 - WGS84_E2) + h) * sphi], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -242,6 +248,16 @@ def parse_origin(text: str) -> LocalFrame:
     if not (-90.0 <= values[0] <= 90.0 and -180.0 <= values[1] <= 360.0):
         raise UsageError(f"origin {text!r}: latitude must be in [-90, 90] and longitude in [-180, 360] degrees")
     return LocalFrame(values[0], values[1], values[2] if len(values) == 3 else 0.0)
+
+
+def degrees_per_metre(lat_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Degrees of latitude and of longitude per metre north and east at ``lat_deg``
+    (the WGS84 meridian and prime-vertical radii of curvature, on the ellipsoid)."""
+    s2 = np.sin(np.radians(lat_deg)) ** 2
+    w = np.sqrt(1.0 - WGS84_E2 * s2)
+    meridian = WGS84_A_M * (1.0 - WGS84_E2) / w**3
+    normal = WGS84_A_M / w
+    return np.degrees(1.0 / meridian), np.degrees(1.0 / (normal * np.cos(np.radians(lat_deg))))
 
 
 def preferred_fixes(time_s: np.ndarray, pgn: np.ndarray, same_epoch_s: float = 0.05) -> np.ndarray:

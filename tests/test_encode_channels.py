@@ -570,11 +570,11 @@ def test_encode_message_row_equals_the_array_path(db):
         encode_message_row(db[65296], {"NoSuchSignal": 1.0})
 
 
-def test_the_old_private_names_still_import():
-    # the twin and others imported these before encode_signals was split off
+def test_encode_channels_takes_the_public_names_of_encode_signals_and_channels():
+    from gtrac_id.bus import channels
     from gtrac_id.bus import encode_channels as ec
     from gtrac_id.bus import encode_signals as es
 
-    assert ec._Run is es.ChannelRun and ec._Sampler is es._Sampler and ec._message_signals is es._message_signals
-    assert ec._transport_span is ec.transport_span and ec.ChannelNoise is es.ChannelNoise
+    assert ec.ChannelRun is es.ChannelRun and ec.ChannelNoise is es.ChannelNoise
     assert ec.STATUS_FIELDS is es.STATUS_FIELDS and ec.MESSAGE_CHANNEL_INPUTS is es.MESSAGE_CHANNEL_INPUTS
+    assert es.MESSAGE_CHANNEL_INPUTS is channels.MESSAGE_CHANNEL_INPUTS

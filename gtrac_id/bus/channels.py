@@ -23,6 +23,7 @@ __all__ = [
     "CANONICAL_CHANNELS",
     "ANGLE_CHANNELS",
     "MESSAGE_CHANNELS",
+    "MESSAGE_CHANNEL_INPUTS",
     "ChannelSpec",
     "channels_of_message",
     "resample",
@@ -184,6 +185,13 @@ MESSAGE_CHANNELS: dict[int, tuple[ChannelSpec, ...]] = {
 }
 MESSAGE_CHANNELS = {pgn: tuple(replace(spec, spn=SIGNAL_SPNS.get(pgn, {}).get(spec.signal)) for spec in specs)
                     for pgn, specs in MESSAGE_CHANNELS.items()}
+
+#: PGN -> the canonical channels its message carries, by name: what the encoder needs
+#: of a run to send the message (:mod:`gtrac_id.bus.encode_signals`; the position
+#: messages also take ``x_m``/``y_m`` with an origin).
+MESSAGE_CHANNEL_INPUTS: dict[int, tuple[str, ...]] = {
+    pgn: tuple(spec.channel for spec in specs) for pgn, specs in MESSAGE_CHANNELS.items()
+}
 
 
 def channels_of_message(pgn: int, signals: Signals, layout=None) -> dict[str, np.ndarray]:

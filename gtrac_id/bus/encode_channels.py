@@ -39,17 +39,16 @@ from gtrac_id.can.encode import (
     encode_samples,
     merge_frames,
 )
-from gtrac_id.bus.encode_signals import (  # noqa: F401  (the private names re-exported for old imports)
+from gtrac_id.bus.channels import MESSAGE_CHANNEL_INPUTS
+from gtrac_id.bus.encode_signals import (
     DEFAULT_ENGINE_CONFIG,
-    MESSAGE_CHANNEL_INPUTS,
     STATUS_FIELDS,
     ChannelNoise,
     ChannelRun,
-    _has_inputs,
-    _message_signals,
-    _Run,
-    _Sampler,
+    Sampler,
+    has_inputs,
     message_signals,
+    sampled_signals,
 )
 from gtrac_id.can.transport.encode import bam_frames, fast_packet_frames
 from gtrac_id.can.frames import FrameChunk
@@ -178,7 +177,7 @@ def run_signals(
     r = run if isinstance(run, ChannelRun) else ChannelRun(run)
     entropy = _entropy if _entropy is not None else np.random.SeedSequence(seed).entropy
     if messages is None:
-        pgns = [p for p in BUS_SCHEDULE if p in MESSAGE_CHANNEL_INPUTS and _has_inputs(r, p, origin)]
+        pgns = [p for p in BUS_SCHEDULE if p in MESSAGE_CHANNEL_INPUTS and has_inputs(r, p, origin)]
     else:
         pgns = list(messages)
         unknown = [p for p in pgns if p not in MESSAGE_CHANNEL_INPUTS]
@@ -191,8 +190,8 @@ def run_signals(
         t = sample_times(pgn, float(r.t[0]), float(r.t[-1]), period_s=period,
                          anchor_s=None if anchor is None else float(anchor) - start_s)
         t_abs = start_s + t
-        sampler = _Sampler(r, t, noise, _rng(entropy, pgn, 0))
-        out[pgn] = (t_abs, _message_signals(pgn, sampler, t_abs, origin, config))
+        sampler = Sampler(r, t, noise, _rng(entropy, pgn, 0))
+        out[pgn] = (t_abs, sampled_signals(pgn, sampler, t_abs, origin, config))
     return out
 
 
@@ -204,7 +203,6 @@ def transport_span(database: Database, pgn: int) -> float:
     return float(probe.timestamp_s.max() - probe.timestamp_s.min())
 
 
-_transport_span = transport_span  # the former private name
 
 
 class MessageEncoder:
@@ -387,7 +385,7 @@ def encode_run(
     if claims:  # at the run's start, 1 ms apart, before the first message
         parts.append(encode_address_claims(database, start_s + float(r.t[0]), claims))
     for pgn, (t, values) in sig.items():
-        span = _transport_span(database, pgn)
+        span = transport_span(database, pgn)
         n = t.size
         # Counters (encode_samples counts 0, 1, ...) and fast-packet sequence numbers are
         # the sender's, so they are assigned to every sample before any loss.

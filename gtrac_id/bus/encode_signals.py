@@ -32,6 +32,9 @@ from typing import Mapping
 
 import numpy as np
 
+from gtrac_id.bus.channels import ANGLE_CHANNELS, MESSAGE_CHANNEL_INPUTS
+from gtrac_id.geo import POSITION_PGNS, degrees_per_metre
+
 __all__ = [
     "MESSAGE_CHANNEL_INPUTS",
     "STATUS_FIELDS",
@@ -39,30 +42,11 @@ __all__ = [
     "ChannelNoise",
     "ChannelRun",
     "HELD_CHANNELS",
+    "Sampler",
+    "has_inputs",
+    "sampled_signals",
     "message_signals",
 ]
-
-#: The canonical channels each message carries (the inverse of channels.MESSAGE_CHANNELS);
-#: a message is sent by default when the run has at least one of them.  The position
-#: messages also take ``x_m``/``y_m`` (with an ``origin``).
-MESSAGE_CHANNEL_INPUTS: dict[int, tuple[str, ...]] = {
-    61444: ("engine_speed_rpm", "engine_torque_pct"),
-    65251: ("engine_reference_torque_nm",),
-    65096: ("wheel_speed_mps",),
-    65097: ("ground_speed_mps",),
-    61449: ("yaw_rate_dps", "ay_mps2", "ax_mps2"),
-    44032: ("curvature_per_m",),
-    44288: ("curvature_cmd_per_m",),
-    129025: ("lat_deg", "lon_deg"),
-    129029: ("lat_deg", "lon_deg"),
-    65267: ("lat_deg", "lon_deg"),
-    129026: ("course_deg", "sog_mps"),
-    127250: ("heading_deg",),
-    65296: ("front_axle_angle_deg", "rear_axle_angle_deg"),
-    65297: ("front_axle_angle_cmd_deg", "rear_axle_angle_cmd_deg"),
-    65298: ("speed_cmd_mps",),
-    65299: ("drive_speed_ratio", "front_wheel_speed_radps", "rear_wheel_speed_radps"),
-}
 
 #: Commanded channels: piecewise constant (a command holds until the next), so they are
 #: sampled with a zero-order hold like the status fields, not interpolated.
@@ -81,14 +65,10 @@ STATUS_FIELDS: dict[str, float] = {
     "altitude_m": np.nan,  # 129029 Altitude; default the origin's height with x/y, else not available
 }
 
-_ANGLES = frozenset({"heading_deg", "course_deg"})
 #: The columns of a run that the encoder reads; any other column is ignored.
 _RUN_COLUMNS = frozenset(
     {c for chans in MESSAGE_CHANNEL_INPUTS.values() for c in chans} | {"x_m", "y_m", "z_m"} | set(STATUS_FIELDS)
 )
-_POSITION_PGNS = (129025, 129029, 65267)
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
 
 
 @dataclass(frozen=True)
@@ -192,7 +172,7 @@ class ChannelRun:
         v = self.cols.get(name)
         if v is None:
             return np.full(t.shape, np.nan)
-        if name in _ANGLES:
+        if name in ANGLE_CHANNELS:
             ok = np.isfinite(v)
             u = v.copy()
             u[ok] = np.unwrap(v[ok], period=360.0)
@@ -270,16 +250,7 @@ def _curvature_iso11783(curvature_per_m: np.ndarray) -> np.ndarray:
     return -1000.0 * curvature_per_m
 
 
-def _metres_to_degrees(lat_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Degrees of latitude and of longitude per metre north and east (WGS84 radii)."""
-    s2 = np.sin(np.radians(lat_deg)) ** 2
-    w = np.sqrt(1.0 - _WGS84_E2 * s2)
-    meridian = _WGS84_A * (1.0 - _WGS84_E2) / w**3
-    normal = _WGS84_A / w
-    return np.degrees(1.0 / meridian), np.degrees(1.0 / (normal * np.cos(np.radians(lat_deg))))
-
-
-class _Sampler:
+class Sampler:
     """The run's channels at one message's sample times, with that message's noise."""
 
     def __init__(self, run: ChannelRun, t: np.ndarray, noise: ChannelNoise | None, rng: np.random.Generator):
@@ -291,7 +262,7 @@ class _Sampler:
 
     def __call__(self, channel: str) -> np.ndarray:
         v = self.clean(channel) + self._noise(channel)
-        return np.mod(v, 360.0) if channel in _ANGLES else v
+        return np.mod(v, 360.0) if channel in ANGLE_CHANNELS else v
 
     def clean(self, channel: str) -> np.ndarray:
         if channel in HELD_CHANNELS:
@@ -308,7 +279,7 @@ class _Sampler:
         alt = self.status("altitude_m")
         if self.run.has("lat_deg") and self.run.has("lon_deg"):
             lat, lon = self.clean("lat_deg"), self.clean("lon_deg")
-            per_n, per_e = _metres_to_degrees(lat)
+            per_n, per_e = degrees_per_metre(lat)
             if origin is not None and not self.run.has("altitude_m"):
                 alt = np.full(self.t.shape, origin.height0_m)
             return lat + dn * per_n, lon + de * per_e, alt
@@ -321,13 +292,15 @@ class _Sampler:
         return lat, lon, alt
 
 
-def _has_inputs(run: ChannelRun, pgn: int, origin) -> bool:
-    if pgn in _POSITION_PGNS:
+def has_inputs(run: ChannelRun, pgn: int, origin) -> bool:
+    """Whether ``run`` has a channel that message ``pgn`` carries (a position from
+    lat/lon, or from x/y with an ``origin``)."""
+    if pgn in POSITION_PGNS:
         return (run.has("lat_deg") and run.has("lon_deg")) or (origin is not None and run.has("x_m") and run.has("y_m"))
     return any(run.has(c) for c in MESSAGE_CHANNEL_INPUTS[pgn])
 
 
-def _machine_speed(s: "_Sampler", channel: str, prefix: str) -> dict[str, np.ndarray]:
+def _machine_speed(s: Sampler, channel: str, prefix: str) -> dict[str, np.ndarray]:
     """WBSD's or GBSD's speed, distance and direction (``prefix`` ``WheelBased`` or
     ``GroundBased``): the magnitude, the distance modulo the field's 4.2e6 m range, the
     direction field of the sign."""
@@ -339,98 +312,113 @@ def _machine_speed(s: "_Sampler", channel: str, prefix: str) -> dict[str, np.nda
     }
 
 
-def _message_signals(pgn: int, s: _Sampler, t_abs: np.ndarray, origin, engine_config: Mapping[str, float]) -> dict[str, np.ndarray]:
-    """The signals of one message (physical DBC values) at the sampler's times."""
-    n = s.t.size
-    full = lambda x: np.full(n, float(x))  # noqa: E731
-    # NMEA 2000 SID ties the messages of one 100 ms GNSS epoch together.
-    sid = np.floor(s.t / 0.1 + 1e-6) % 250
-    if pgn == 61444:
-        torque = s("engine_torque_pct")
-        return {
-            "EngTorqueMode": full(0),  # low idle governor / no request: the engine's own governor
-            "DriversDemandEngPercentTorque": torque,
-            "ActualEngPercentTorque": torque,
-            "EngSpeed": s("engine_speed_rpm"),
-            "SrcAddrssOfCtrllngDvcForEngCtrl": full(0x03),  # the CVT controls the engine speed
-            "EngStarterMode": full(0),  # start not requested
-            "EngDemandPercentTorque": torque,
-        }
+def _constant(s: Sampler, x: float) -> np.ndarray:
+    """``x`` at every sample time."""
+    return np.full(s.t.size, float(x))
+
+
+def _sid(s: Sampler) -> np.ndarray:
+    """NMEA 2000 SID: it ties the messages of one 100 ms GNSS epoch together."""
+    return np.floor(s.t / 0.1 + 1e-6) % 250
+
+
+def _engine_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """EEC1 (61444) and EC1 (65251)."""
     if pgn == 65251:
-        sig = {k: full(v) for k, v in engine_config.items()}
+        sig = {k: _constant(s, v) for k, v in engine_config.items()}
         sig["EngReferenceTorque"] = s.clean("engine_reference_torque_nm")
         return sig
-    if pgn == 65096:
-        return {
-            **_machine_speed(s, "wheel_speed_mps", "WheelBased"),
-            "KeySwitchState": full(1),  # not off
-            "OperatorDirectionReversed": full(0),
-        }
+    torque = s("engine_torque_pct")
+    return {
+        "EngTorqueMode": _constant(s, 0),  # low idle governor / no request: the engine's own governor
+        "DriversDemandEngPercentTorque": torque,
+        "ActualEngPercentTorque": torque,
+        "EngSpeed": s("engine_speed_rpm"),
+        "SrcAddrssOfCtrllngDvcForEngCtrl": _constant(s, 0x03),  # the CVT controls the engine speed
+        "EngStarterMode": _constant(s, 0),  # start not requested
+        "EngDemandPercentTorque": torque,
+    }
+
+
+def _machine_speed_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """WBSD (65096) and GBSD (65097)."""
     if pgn == 65097:
         return _machine_speed(s, "ground_speed_mps", "GroundBased")
-    if pgn == 61449:
-        # VDC2 is ISO 8855 already (channels.py): only the unit of the yaw rate changes.
-        return {
-            "YawRate": np.radians(s("yaw_rate_dps")),
-            "LateralAcceleration": s("ay_mps2"),
-            "LongitudinalAcceleration": s("ax_mps2"),
-        }
-    if pgn == 44032:
-        state = s.status("steer_state")
-        ready = np.where(state == 2, 0.0, 1.0)  # a steering fault: not ready
-        return {
-            "EstimatedCurvature": _curvature_iso11783(s("curvature_per_m")),
-            "MechanicalSystemLockout": full(0),  # not active
-            "GuidanceSteeringSystemReadiness": ready,
-            "SteeringInputPositionStatus": full(1),  # in position
-            "RequestResetCommandStatus": full(0),  # no reset required
-            "GuidanceLimitStatus": full(0),  # not limited
-            "GuidanceSystemCmdExitReasonCode": full(0),  # no reason
-        }
+    return {
+        **_machine_speed(s, "wheel_speed_mps", "WheelBased"),
+        "KeySwitchState": _constant(s, 1),  # not off
+        "OperatorDirectionReversed": _constant(s, 0),
+    }
+
+
+def _vdc2_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """VDC2 (61449): ISO 8855 already (channels.py), only the unit of the yaw rate changes."""
+    return {
+        "YawRate": np.radians(s("yaw_rate_dps")),
+        "LateralAcceleration": s("ay_mps2"),
+        "LongitudinalAcceleration": s("ax_mps2"),
+    }
+
+
+def _guidance_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """Guidance Machine Info (44032) and Guidance System Command (44288)."""
     if pgn == 44288:
         return {
             "CurvatureCmd": _curvature_iso11783(s("curvature_cmd_per_m")),
             "CurvatureCmdStatus": s.status("command_status"),
         }
-    if pgn in _POSITION_PGNS:
-        lat, lon, alt = s.position(origin)
-        sig = {"Latitude": lat, "Longitude": lon}
-        if pgn == 129029:
-            sig.update(
-                {
-                    "SID": sid,
-                    "Date": np.floor(t_abs / 86400.0),
-                    "Time": np.round(np.mod(t_abs, 86400.0), 4),
-                    "Altitude": alt,
-                    "GNSSType": full(0),  # GPS
-                    "Method": full(4),  # RTK fixed integer
-                    "Integrity": full(0),  # no integrity checking
-                    "NumberOfSVs": full(14),
-                    "HDOP": full(0.8),
-                    "PDOP": full(1.4),
-                    "GeoidalSeparation": full(47.5),
-                    "NumberOfReferenceStations": full(0),
-                }
-            )
-        return sig
-    if pgn == 129026:
-        return {
-            "SID": sid,
-            "COGReference": full(0),  # true
-            "COG": _compass_rad(s("course_deg")),
-            "SOG": np.abs(s("sog_mps")),
-        }
+    state = s.status("steer_state")
+    ready = np.where(state == 2, 0.0, 1.0)  # a steering fault: not ready
+    return {
+        "EstimatedCurvature": _curvature_iso11783(s("curvature_per_m")),
+        "MechanicalSystemLockout": _constant(s, 0),  # not active
+        "GuidanceSteeringSystemReadiness": ready,
+        "SteeringInputPositionStatus": _constant(s, 1),  # in position
+        "RequestResetCommandStatus": _constant(s, 0),  # no reset required
+        "GuidanceLimitStatus": _constant(s, 0),  # not limited
+        "GuidanceSystemCmdExitReasonCode": _constant(s, 0),  # no reason
+    }
+
+
+def _position_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """The position messages (:data:`gtrac_id.geo.POSITION_PGNS`); 129029 with its fix."""
+    lat, lon, alt = s.position(origin)
+    sig = {"Latitude": lat, "Longitude": lon}
+    if pgn == 129029:
+        full = lambda x: _constant(s, x)  # noqa: E731
+        sig.update(
+            {
+                "SID": _sid(s),
+                "Date": np.floor(t_abs / 86400.0),
+                "Time": np.round(np.mod(t_abs, 86400.0), 4),
+                "Altitude": alt,
+                "GNSSType": full(0),  # GPS
+                "Method": full(4),  # RTK fixed integer
+                "Integrity": full(0),  # no integrity checking
+                "NumberOfSVs": full(14),
+                "HDOP": full(0.8),
+                "PDOP": full(1.4),
+                "GeoidalSeparation": full(47.5),
+                "NumberOfReferenceStations": full(0),
+            }
+        )
+    return sig
+
+
+def _compass_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """COG & SOG Rapid Update (129026) and Vessel Heading (127250), reference true."""
     if pgn == 127250:
-        return {"SID": sid, "Heading": _compass_rad(s("heading_deg")), "HeadingReference": full(0)}
-    if pgn == 65296:
-        mode_default = s.status("steer_mode_cmd")
-        mode = s.status("steer_mode") if "steer_mode" in s.run.cols else mode_default
-        return {
-            "FrontAxleAngle": s("front_axle_angle_deg"),
-            "RearAxleAngle": s("rear_axle_angle_deg"),
-            "SteerMode": mode,
-            "SteerState": s.status("steer_state"),
-        }
+        return {"SID": _sid(s), "Heading": _compass_rad(s("heading_deg")), "HeadingReference": _constant(s, 0)}
+    return {
+        "SID": _sid(s),
+        "COGReference": _constant(s, 0),  # true
+        "COG": _compass_rad(s("course_deg")),
+        "SOG": np.abs(s("sog_mps")),
+    }
+
+
+def _steering_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """The proprietary AxleSteerStatus (65296) and SteerCommand (65297)."""
     if pgn == 65297:
         return {
             "FrontAxleAngleCmd": s("front_axle_angle_cmd_deg"),
@@ -438,17 +426,53 @@ def _message_signals(pgn: int, s: _Sampler, t_abs: np.ndarray, origin, engine_co
             "SteerModeCmd": s.status("steer_mode_cmd"),
             "CommandStatus": s.status("command_status"),
         }
+    mode_default = s.status("steer_mode_cmd")
+    mode = s.status("steer_mode") if "steer_mode" in s.run.cols else mode_default
+    return {
+        "FrontAxleAngle": s("front_axle_angle_deg"),
+        "RearAxleAngle": s("rear_axle_angle_deg"),
+        "SteerMode": mode,
+        "SteerState": s.status("steer_state"),
+    }
+
+
+def _drive_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config) -> dict[str, np.ndarray]:
+    """The proprietary SpeedCommand (65298) and DriveStatus (65299)."""
     if pgn == 65298:
         speed, direction = _signed(s("speed_cmd_mps"))
         return {"TargetSpeed": speed, "Direction": direction, "MaxAcceleration": s.status("max_accel_mps2")}
-    if pgn == 65299:
-        return {
-            "DriveSpeedRatio": s("drive_speed_ratio"),
-            "FrontWheelSpeed": s("front_wheel_speed_radps"),
-            "RearWheelSpeed": s("rear_wheel_speed_radps"),
-            "CurrentGear": s.status("current_gear"),  # default 126 (raw 251): a CVT, no gear
-        }
-    raise KeyError(f"no channel encoder for PGN {pgn}")
+    return {
+        "DriveSpeedRatio": s("drive_speed_ratio"),
+        "FrontWheelSpeed": s("front_wheel_speed_radps"),
+        "RearWheelSpeed": s("rear_wheel_speed_radps"),
+        "CurrentGear": s.status("current_gear"),  # default 126 (raw 251): a CVT, no gear
+    }
+
+
+#: PGN -> the function that makes its message's signals.
+_SIGNALS_OF = {
+    61444: _engine_signals, 65251: _engine_signals,
+    65096: _machine_speed_signals, 65097: _machine_speed_signals,
+    61449: _vdc2_signals,
+    44032: _guidance_signals, 44288: _guidance_signals,
+    **{p: _position_signals for p in POSITION_PGNS},
+    129026: _compass_signals, 127250: _compass_signals,
+    65296: _steering_signals, 65297: _steering_signals,
+    65298: _drive_signals, 65299: _drive_signals,
+}
+
+
+def sampled_signals(pgn: int, s: Sampler, t_abs: np.ndarray, origin, engine_config: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """The signals of one message (physical DBC values) at the sampler's times.
+
+    ``t_abs`` (float64, shape (n,)): the sample times as epoch seconds (129029's date and
+    time); ``origin``: the reference of ``x_m``/``y_m`` (a LocalFrame) or None;
+    ``engine_config``: EC1's fields besides the reference torque.
+    """
+    make = _SIGNALS_OF.get(pgn)
+    if make is None:
+        raise KeyError(f"no channel encoder for PGN {pgn}")
+    return make(pgn, s, t_abs, origin, engine_config)
 
 
 #: EC1 fields besides the reference torque (a Lintrac 130 class engine: idle 800 rpm,
@@ -496,10 +520,6 @@ def message_signals(
     t = np.asarray(time_s, np.float64)
     if noise is not None and rng is None:
         raise ValueError("message_signals: noise needs an rng")
-    sampler = _Sampler(run, t, noise, rng)
+    sampler = Sampler(run, t, noise, rng)
     config = DEFAULT_ENGINE_CONFIG if engine_config is None else engine_config
-    return _message_signals(pgn, sampler, float(start_s) + t, origin, config)
-
-
-#: The former private name (kept for code that used it).
-_Run = ChannelRun
+    return sampled_signals(pgn, sampler, float(start_s) + t, origin, config)

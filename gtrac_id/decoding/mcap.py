@@ -48,6 +48,7 @@ import numpy as np
 
 from gtrac_id.bus.channels import MESSAGE_CHANNELS
 from gtrac_id.decoding.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
+from gtrac_id.geo import POSITION_PGNS as _POSITION_PGNS
 
 __all__ = ["GROUP_TOPICS", "LOCATION_TOPIC", "RAW_TOPIC", "LOCATION_FIX_SCHEMA", "group_schema", "cdr_frames",
            "decode_to_mcap"]
@@ -73,7 +74,6 @@ GROUP_TOPICS: dict[int, str] = {
 }
 LOCATION_TOPIC = "/gtrac/gnss/fix"
 RAW_TOPIC = "/can/raw"
-_POSITION_PGNS = (129029, 129025, 65267)
 _ALTITUDE_PGN = 129029
 _EPOCH_GAP_S = 0.05  # preferred_fixes' epoch: fixes this close may be one epoch
 

@@ -300,6 +300,8 @@ def simulate(
     result: dict[str, np.ndarray] = {"t": grid}
     for i, name in enumerate(OUTPUT_NAMES):
         result[name] = outputs[:, i].copy()
+    # The compass channels (gtrac_id.bus.channels.ANGLE_CHANNELS, not imported: an FMU
+    # carries model/ and errors.py only).
     for name in ("heading_deg", "course_deg"):
         result[name] = np.mod(result[name], 360.0)
     for i, name in enumerate(INPUT_NAMES):
