@@ -1,5 +1,5 @@
-"""argparse types of the subcommands' numeric options: a bad value is one line
-(``error: argument --max-iter: expected a whole number >= 1, not '-1'``) and
+"""argparse types of the numeric options of the subcommands (and of the runner's ``--jobs``):
+a bad value is one line (``error: argument --max-iter: expected a whole number >= 1, not '-1'``) and
 exit status 2 before any work, never an error of the library it would reach."""
 
 from __future__ import annotations

@@ -52,7 +52,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Iterable, Iterator
 
-from gtrac_id.errors import GtracError, UsageError
+from gtrac_id.errors import GtracError, UsageError, os_error_line
 
 __all__ = [
     "TEMP_SUFFIX",
@@ -456,25 +456,4 @@ def replace_atomically(path: str | os.PathLike, data: bytes | str, *, encoding: 
         while view:
             view = view[os.write(out.fd, view):]
     return out.path
-
-
-def os_error_line(exc: OSError) -> str:
-    """An OSError as ``<file>: <reason>`` (``out/m.json: No space left on device``).
-
-    pyarrow's errors carry no errno; its ``[errno N]`` detail gives the reason then.
-    """
-    import re
-
-    reason = exc.strerror
-    m = re.search(r"\[errno (\d+)\]", f"{reason or ''} {exc}", re.I)
-    if m:  # pyarrow: "Error writing bytes to file. Detail: [errno 28] No space left on device"
-        reason = os.strerror(int(m.group(1)))
-    elif not reason:
-        text = str(exc)
-        reason = text.splitlines()[0] if text else type(exc).__name__
-    name = exc.filename
-    if name is None:
-        return reason
-    extra = f" -> {exc.filename2}" if getattr(exc, "filename2", None) else ""
-    return f"{os.fsdecode(name) if not isinstance(name, int) else name}{extra}: {reason}"
 

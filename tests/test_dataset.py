@@ -140,7 +140,7 @@ def test_dataset_option_errors(fleet, tmp_path, capsys):
 # -- parquet conventions ------------------------------------------------------------------
 
 def _unit_of(name: str) -> str:
-    """Units read off the channel names (design.md: units in the name)."""
+    """Units read off the channel names (docs/formats.md, 'Canonical channels': units in the name)."""
     for suffix, unit in (("_mps2", "m/s^2"), ("_radps", "rad/s"), ("_per_m", "1/m"), ("_dps", "deg/s"),
                          ("_mps", "m/s"), ("_deg", "deg"), ("_rpm", "rpm"), ("_pct", "%"), ("_nm", "N m"),
                          ("_m", "m"), ("_s", "s")):

@@ -181,7 +181,7 @@ def test_circular_mean_across_north_and_first_crossing():
 
 
 def test_table1_percent_differences_worked_example():
-    # The study's real means (can-interface.md) beside twin means; % = 100 (twin - real) / |real|.
+    # The study's real means (Table 1 of the validation study) beside twin means; % = 100 (twin - real) / |real|.
     real = {"10/10": (10.77, 9.92), "20/0": (19.65, 0.183), "35/0": (32.48, 0.15), "20/-6": (19.92, -5.76),
             "35/-12": (32.30, -11.82)}
     twin = {"10/10": (10.67, 9.85), "20/0": (19.84, 0.476), "35/0": (34.90, 0.0), "20/-6": (20.11, -5.67),

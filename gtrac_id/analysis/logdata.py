@@ -3,11 +3,12 @@
 The analysis needs both the canonical channels (axle angles, positions, speeds) and raw
 signals that are not canonical (MaxAcceleration, CommandStatus of the
 automation computer's commands).  :func:`read_log_data` decodes the log once, at its
-native rate, streaming, through the same :class:`~gtrac_id.can.stream.LogDecoder` and
-channel conversions (:func:`gtrac_id.bus.channels.channels_of_message`) as ``gtrac-id
-decode``, and keeps each message's samples apart (so that, e.g., 129025 and 129029
-positions are not mixed).  ``x_m``/``y_m`` are east and north of the log's first valid
-fix, as in decode.
+native rate, streaming, through ``gtrac-id decode``'s own pipeline
+(:meth:`gtrac_id.decoding.pipeline.ChannelStream.iter_messages`: the same decoder,
+channel conversions and local frame), and keeps each message's samples apart (so that,
+e.g., 129025 and 129029 positions are not mixed).  ``x_m``/``y_m`` are east
+and north in decode's local frame (the one rule of docs/analysis.md), converted over
+each whole series so that the figures do not depend on the chunking.
 
 Only the signals of :data:`ANALYSIS_SIGNALS` are kept, whole (the metrics' moving means,
 unwrapped headings and integrated yaw rates run over the whole log, so their figures
@@ -27,8 +28,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from gtrac_id.geo import POSITION_PGNS, LocalFrame, geodetic_to_enu
-from gtrac_id.errors import UnreadableLogError
+from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, shared_database
+from gtrac_id.geo import POSITION_PGNS, LocalFrame
 
 __all__ = [
     "ANALYSIS_SIGNALS",
@@ -59,6 +60,7 @@ ANALYSIS_SIGNALS: dict[int, tuple[str, ...]] = {
     129025: ("lat_deg", "lon_deg", "x_m", "y_m"),
     65267: ("lat_deg", "lon_deg", "x_m", "y_m"),
 }
+_XY = ("x_m", "y_m")
 _ANALYSIS = object()  # read_log_data's default: ANALYSIS_SIGNALS (None means everything)
 _PAGE = mmap.PAGESIZE
 _MAPPED_MIN_BYTES = 1 << 20  # smaller series are copied to the heap once read (see _Column)
@@ -77,7 +79,7 @@ class LogData:
         names; ``x_m``/``y_m`` beside positions); arrays of shape (n,), float64.  Without
         a selection: every signal and channel, and ``source_address``.
     frame : LocalFrame or None
-        The reference of ``x_m``/``y_m`` (the first valid fix), None without positions.
+        The reference of ``x_m``/``y_m`` (decode's local frame), None without positions.
     time_span_s : tuple of float
         First and last frame time of the log, s.
     selection : dict of int to tuple of str, or None
@@ -237,8 +239,8 @@ def read_log_data(path: str | Path, *, channel: str | None = None,
                   chunk_frames: int | None = None) -> LogData:
     """Decode a log once, at its native rate, streaming, keeping each message's samples.
 
-    The log is decoded chunk by chunk (:class:`~gtrac_id.can.stream.LogDecoder`, the
-    decode's own), and of each chunk only the selected signals are kept, copied out of
+    The log is decoded chunk by chunk (:class:`~gtrac_id.decoding.pipeline.ChannelStream`,
+    the decode's own), and of each chunk only the selected signals are kept, copied out of
     the decoder's buffers: memory grows with the log's length only by those series
     (float64 ``time_s`` and values; for :data:`ANALYSIS_SIGNALS` on the reference bus,
     about 6.8 kB per second of log, 24.5 MB per hour), not by every decoded sample.
@@ -266,18 +268,13 @@ def read_log_data(path: str | Path, *, channel: str | None = None,
     UnreadableLogError, LogFormatError
         Missing file, unknown format, or no readable CAN frame (one line naming the file).
     """
-    from gtrac_id.fleet.tasks import shared_database
-    from gtrac_id.can.io import read_log
-    from gtrac_id.can.stream import LogDecoder
-    from gtrac_id.bus.channels import channels_of_message
-
     path = Path(path)
     selection = _selection(ANALYSIS_SIGNALS if signals is _ANALYSIS else signals)
-    decoder = LogDecoder(shared_database())
-    parts: dict[int, dict[str, _Column]] = {}
     sizing = {} if chunk_frames is None else {"chunk_frames": chunk_frames}
-    for chunk in read_log(path, channel=channel, **sizing):
-        for ms in decoder.feed(chunk):
+    stream = ChannelStream(path, DecodeOptions(channel=channel, **sizing), shared_database())
+    parts: dict[int, dict[str, _Column]] = {}
+    for messages in stream.iter_messages():
+        for ms, chans in messages:
             want = None if selection is None else selection.get(ms.pgn)
             if selection is not None and want is None:
                 continue
@@ -285,22 +282,19 @@ def read_log_data(path: str | Path, *, channel: str | None = None,
             if selection is None:
                 item["source_address"] = ms.source_address
             item.update(ms.signals)
-            item.update(channels_of_message(ms.pgn, ms.signals))
+            item.update((k, v) for k, v in chans.items() if k not in _XY)  # x_m/y_m: below, whole
             keys = [k for k in item if want is None or k == "time_s" or k in want]
             _append(parts, ms.pgn, {k: item[k] for k in keys})
-    if decoder.counts.frames == 0:
-        raise UnreadableLogError("no readable CAN frame in this file", path)
     messages = {pgn: _assemble(cols) for pgn, cols in parts.items()}
     parts.clear()
-    frame = _first_fix_frame(messages)
-    if frame is not None:
+    if stream.frame is not None:  # decode's frame, over each whole series (the same figures however chunked)
         for pgn in POSITION_PGNS:
             m = messages.get(pgn)
             if m is not None and "lat_deg" in m and "lon_deg" in m:
-                m["x_m"], m["y_m"], _ = geodetic_to_enu(m["lat_deg"], m["lon_deg"], frame)
+                m["x_m"], m["y_m"], _ = stream.frame.to_enu(m["lat_deg"], m["lon_deg"])
                 m["x_m"].flags.writeable = m["y_m"].flags.writeable = False
-    span = (float(decoder.first_s), float(decoder.last_s))
-    return LogData(path=path, messages=messages, frame=frame, time_span_s=span, selection=selection)
+    span = (float(stream.decoder.first_s), float(stream.decoder.last_s))
+    return LogData(path=path, messages=messages, frame=stream.frame, time_span_s=span, selection=selection)
 
 
 def _selection(signals: Mapping[int, Sequence[str]] | None) -> dict[int, tuple[str, ...]] | None:
@@ -393,26 +387,6 @@ def _assemble(cols: dict[str, _Column]) -> dict[str, np.ndarray]:
         out[k] = v if order is None else v[order]
         out[k].flags.writeable = False
     return out
-
-
-def _first_fix_frame(messages: dict[int, dict[str, np.ndarray]]) -> LocalFrame | None:
-    """The local frame about the log's first valid fix in time, at the first 129029
-    altitude (as decode's x_m/y_m: distances on the ellipsoid at the tractor's height)."""
-    height = 0.0
-    gnss = messages.get(129029)
-    if gnss is not None and "Altitude" in gnss:
-        ok = np.flatnonzero(np.isfinite(gnss["Altitude"]))
-        if ok.size:
-            height = float(gnss["Altitude"][ok[0]])
-    best = None
-    for pgn in POSITION_PGNS:
-        m = messages.get(pgn)
-        if m is None or "lat_deg" not in m or "lon_deg" not in m:
-            continue
-        ok = np.flatnonzero(np.isfinite(m["lat_deg"]) & np.isfinite(m["lon_deg"]))
-        if ok.size and (best is None or m["time_s"][ok[0]] < best[0]):
-            best = (m["time_s"][ok[0]], m["lat_deg"][ok[0]], m["lon_deg"][ok[0]])
-    return None if best is None else LocalFrame(float(best[1]), float(best[2]), height)
 
 
 def _hold(t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray) -> np.ndarray:

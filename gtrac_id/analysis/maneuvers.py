@@ -1,7 +1,8 @@
 """Finding the tests in a log, from the automation computer's commands.
 
 A log (or a stretch of it) holds one of the validation campaign's tests
-(../shared/can-interface.md, 'The tests on this bus'):
+(docs/commands/metrics.md; the commands are those of the automation computer on the
+G-trac bus, docs/formats.md):
 
 ``turn``
     Constant axle angle commands (at least one axle steered) and a constant non-zero

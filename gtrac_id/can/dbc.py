@@ -450,7 +450,8 @@ def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, Mes
 
 # -- loading with the cache ---------------------------------------------------------
 
-def _read_bytes(path) -> bytes:
+def read_dbc_bytes(path) -> bytes:
+    """A DBC file's bytes (DbcError naming the file when it cannot be read)."""
     try:
         return path.read_bytes()
     except FileNotFoundError as exc:
@@ -468,10 +469,10 @@ def load_database(extra_dbc_paths: Iterable[str | os.PathLike] = (), *, use_cach
     cantools.
     """
     project = project_dbc_path()
-    files: list[tuple[str, bytes]] = [(str(project), _read_bytes(project))]
+    files: list[tuple[str, bytes]] = [(str(project), read_dbc_bytes(project))]
     for p in extra_dbc_paths:
         p = Path(p)
-        files.append((str(p), _read_bytes(p)))
+        files.append((str(p), read_dbc_bytes(p)))
 
     h = blake2b(digest_size=16)
     h.update(f"gtrac-id {__version__} schema {_CACHE_SCHEMA}\0".encode())

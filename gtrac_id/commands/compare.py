@@ -18,7 +18,7 @@ __all__ = ["build_parser", "run", "format_comparison", "format_alignment"]
 
 def _track(text: str) -> str:
     from gtrac_id.analysis.metrics import parse_track
-    from gtrac_id.commands._types import checked_by
+    from gtrac_id.argtypes import checked_by
 
     return checked_by(parse_track, "--track-m")(text)
 

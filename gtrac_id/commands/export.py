@@ -31,7 +31,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("params", type=Path, metavar="PARAMS", help="the parameters file (.json, .yaml or .yml)")
     p.add_argument("--to", required=True, choices=TARGETS, help="the target format")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT", help="the file to write")
-    from gtrac_id.commands._types import number
+    from gtrac_id.argtypes import number
 
     p.add_argument("--track-m", type=number(above=0.0), default=TractorGeometry.track_m, metavar="M",
                    help=f"urdf/sdf: track width, centre to centre of the tyres (default {TractorGeometry.track_m:g} m, "

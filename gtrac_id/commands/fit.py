@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from gtrac_id.commands._types import integer
+from gtrac_id.argtypes import integer
 from gtrac_id.errors import UsageError
 from gtrac_id.fleet.runner import add_runner_arguments, runner_from_args
 

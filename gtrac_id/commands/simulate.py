@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from gtrac_id.commands._types import integer, number
+from gtrac_id.argtypes import integer, number
 from gtrac_id.errors import UsageError
 
 

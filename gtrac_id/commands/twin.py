@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from gtrac_id.commands._types import integer, number
+from gtrac_id.argtypes import integer, number
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:

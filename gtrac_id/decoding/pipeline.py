@@ -22,7 +22,8 @@ from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FrameChunk
 from gtrac_id.can.io import detect_format, read_log
 from gtrac_id.can.stream import LogDecoder, MessageSamples
 from gtrac_id.bus.channels import CANONICAL_CHANNELS, channels_of_message, resample, resample_chunks
-from gtrac_id.errors import GtracError, UnreadableLogError
+from gtrac_id.errors import GtracError, UnreadableLogError, UsageError
+from gtrac_id.outputs import AtomicOutput
 from gtrac_id.decoding.rows import (
     CHANNEL_INDEX,
     ChannelRows,
@@ -31,7 +32,11 @@ from gtrac_id.decoding.rows import (
     arrow_schema,
     empty_columns,
 )
-from gtrac_id.decoding.table_writer import MatrixPool, TableWriter
+from gtrac_id.decoding.buffers import MatrixPool
+from gtrac_id.decoding.table_writer import TableWriter
+from gtrac_id.decoding.writer_process import ProcessTableWriter, SharedChunkBuffers, process_writer_available
+
+# pyarrow and pandas are imported where used (50 ms and 0.2 s; a summary-only decode needs neither).
 
 #: NMEA 2000 GNSS Position Data: full resolution and the altitude.
 GNSS_POSITION_PGN = 129029
@@ -47,6 +52,7 @@ __all__ = [
     "decode_to_file",
     "parse_source_option",
     "resampled_tables",
+    "shared_database",
     "table_output",
 ]
 
@@ -55,10 +61,23 @@ __all__ = [
 RELATIVE_CLOCK_FORMATS = frozenset({"asc", "trc"})
 
 
+_DATABASES: dict[tuple, Database] = {}
+
+
+def shared_database(dbc: Sequence[Path] = ()) -> Database:
+    """The database of the project DBC and these DBC files, loaded once per process.
+
+    One object for every log a process decodes: a fresh one per log costs its load, and
+    caches keyed by its message layouts (the decoder's) would grow with every log.
+    """
+    key = tuple(str(p) for p in dbc)
+    if key not in _DATABASES:
+        _DATABASES[key] = load_database(dbc)
+    return _DATABASES[key]
+
+
 def parse_source_option(text: str) -> tuple[int, int]:
     """Parse ``--source PGN=SA`` (decimal or 0x-hex) into (pgn, source address)."""
-    from gtrac_id.errors import UsageError
-
     try:
         pgn_text, sa_text = text.split("=", 1)
         pgn, sa = int(pgn_text, 0), int(sa_text, 0)
@@ -119,6 +138,7 @@ class ChannelStream:
         self.summary: dict | None = None
         self.extra: dict[str, list] = {}
         self.pool = pool or MatrixPool()
+        self._channels: dict[int, dict[str, np.ndarray]] = {}  # the last chunk's, by id of its message
 
     def __iter__(self) -> Iterator[ChannelRows]:
         for parts in self.iter_parts():
@@ -141,13 +161,26 @@ class ChannelStream:
             yield chunk, messages, self._parts(messages, len(chunk))
         self.summary = self._summary()
 
+    def iter_messages(self) -> Iterator[list[tuple[MessageSamples, dict[str, np.ndarray]]]]:
+        """Every chunk's decoded samples per message, each with the canonical channels it
+        carries (``x_m``/``y_m`` beside positions, in the stream's local frame: see
+        :meth:`_add_xy`; none before the frame is set), for readers that keep raw signals
+        beside the channels (:func:`gtrac_id.analysis.logdata.read_log_data`); for a
+        stream without ``options.sources`` (whose PGNs' channels here would lack
+        ``x_m``/``y_m``).  The summary is set at the end."""
+        for _, messages, _ in self.iter_chunks():
+            channels = self._channels
+            yield [(ms, channels.get(id(ms), {})) for ms in messages]
+
     def _parts(self, messages: list[MessageSamples], n_frames: int) -> RowParts | None:
         parts = []
         heights: list[tuple[np.ndarray, np.ndarray]] = []  # 129029 altitudes, for the frame's height
+        self._channels = {}
         for ms in messages:
             chans = channels_of_message(ms.pgn, ms.signals, ms.layout)
             if not chans:
                 continue
+            self._channels[id(ms)] = chans  # (x_m/y_m added below, in place, unless filtered)
             for key, value in ms.extra.items():
                 self.extra.setdefault(key, []).append(value)
             t, sa, fi = ms.time_s, ms.source_address, ms.frame_index
@@ -174,10 +207,15 @@ class ChannelStream:
     def _add_xy(self, parts: list, heights: list | None = None) -> None:
         """Add x_m/y_m to the parts that carry positions (in place).
 
-        The frame's height is 129029's altitude at its first valid fix in the chunk that
-        sets the frame (0 where the log has no 129029 there): east and north are
-        computed at that height, since on the ellipsoid surface every distance of a
-        tractor at 500 m would come out 8e-5 short.
+        The local-frame rule of gtrac-id, the one every reader of a log shares (decode,
+        its cache, the analysis' :func:`~gtrac_id.analysis.logdata.read_log_data`; see
+        docs/analysis.md): unless ``options.frame`` gives it, the frame is set by the
+        first chunk that holds a valid fix (finite latitude and longitude, any position
+        message), about that chunk's earliest such fix in time, at the height of that
+        chunk's earliest finite 129029 altitude (0 where the chunk has none): east and
+        north are computed at that height, since on the ellipsoid surface every distance
+        of a tractor at 500 m would come out 8e-5 short.  Before the frame is set,
+        positions have no x_m/y_m (NaN in the table).
         """
         with_pos = [p[4] for p in parts if "lat_deg" in p[4]]
         if not with_pos:
@@ -346,8 +384,6 @@ def table_output(out: str | Path, kind: str | None = None) -> tuple[Path, str]:
     out = Path(out)
     suffix = out.suffix.lower() or (kind or "")
     if suffix not in (".parquet", ".csv"):
-        from gtrac_id.errors import UsageError
-
         raise UsageError(f"output must end in .parquet or .csv, not {out.suffix or 'nothing'}", out)
     return out, suffix
 
@@ -397,9 +433,6 @@ def decode_to_file(
         per channel; ``nodes``; ``messages`` (bus health per PGN and source address);
         ``transport`` (sessions completed, aborted, incomplete); ``time_span_s``.
     """
-    from gtrac_id.outputs import AtomicOutput
-    from gtrac_id.decoding.writer_process import ProcessTableWriter, SharedChunkBuffers, process_writer_available
-
     if writer not in ("auto", "process", "thread"):
         raise ValueError(f"writer must be 'auto', 'process' or 'thread', not {writer!r}")
     out, kind = table_output(out, kind)

@@ -10,16 +10,13 @@ memory is touched once (fresh pages cost more than the fill) and stays flat.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gtrac_id import kernels
 from gtrac_id.bus.channels import CANONICAL_CHANNELS
 
-if TYPE_CHECKING:
-    from gtrac_id.decoding.table_writer import MatrixPool
+from gtrac_id.decoding.buffers import MatrixPool
 
 __all__ = [
     "ChannelRows",
@@ -330,27 +327,13 @@ _PANDAS_VERSION: list[str] = []
 
 
 def _installed_pandas_version() -> str:
-    """The installed pandas's version, without importing pandas (0.2 s) or
-    importlib.metadata (20 ms and a scan of site-packages, in the decode's writer
-    start-up): from the name of the ``pandas-X.Y.Z.dist-info`` folder beside the package;
-    "2.0.0" (the layout of pandas 2) where pandas is absent."""
-    import importlib.util
+    """The installed pandas's version, from its metadata (without importing pandas: 0.2 s);
+    "2.0.0" (the layout of pandas 2) where pandas is absent or its metadata unreadable."""
+    from importlib.metadata import version  # here: 19 ms of the decode's start-up otherwise
 
     try:
-        spec = importlib.util.find_spec("pandas")
-    except (ImportError, ValueError):
-        spec = None
-    if spec is None or not spec.submodule_search_locations:
-        return "2.0.0"
-    site = Path(list(spec.submodule_search_locations)[0]).parent
-    found = sorted(site.glob("pandas-*.dist-info"))
-    if len(found) == 1:
-        return found[0].name[len("pandas-"):-len(".dist-info")]
-    try:  # several or none (an unusual install): ask the metadata
-        from importlib.metadata import version
-
         return version("pandas")
-    except Exception:  # noqa: BLE001 - unreadable metadata: the layout of pandas 2
+    except Exception:  # noqa: BLE001 - not installed, or unreadable metadata
         return "2.0.0"
 
 

@@ -38,9 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gtrac_id import errors
 from gtrac_id.bus.channels import CANONICAL_CHANNELS
-from gtrac_id.errors import GtracError
+from gtrac_id.errors import GtracError, RemoteFailure
 from gtrac_id.decoding.rows import CHANNEL_INDEX, ChannelRows, RowParts
 from gtrac_id.decoding.table_writer import MatrixPool, TableSink
 
@@ -184,38 +183,16 @@ def parts_of_rows(rows: ChannelRows) -> list:
 
 
 def _describe(exc: BaseException) -> bytes:
-    """An exception of the child in a form that crosses processes (our own errors pickle
-    without their path, others may not pickle at all), as gtrac_id.fleet.runner carries a
-    worker's: the nearest class of gtrac_id.errors, message, path, traceback."""
-    import traceback
+    """An exception of the child in a form that crosses processes (:class:`RemoteFailure`)."""
+    return pickle.dumps(RemoteFailure.capture(exc))
 
-    from gtrac_id.fleet.runner import _errors_class_name
 
-    gtrac = _errors_class_name(exc) if isinstance(exc, GtracError) else ""
-    is_os = isinstance(exc, OSError)  # pyarrow's I/O errors are OSErrors without an errno
-    errno = exc.errno if is_os else None
-    strerror = exc.strerror if is_os else None
-    filename = exc.filename if is_os else None
-    message = exc.message if isinstance(exc, GtracError) else str(exc)
-    path = exc.path if isinstance(exc, GtracError) else None
-    return pickle.dumps((type(exc).__name__, gtrac, message, path, errno, strerror, filename,
-                         traceback.format_exc(), is_os))
+def _internal(failure: RemoteFailure) -> BaseException:  # a bug of the writer process
+    return RuntimeError(f"{failure.type_name} in the writer process: {failure.text}")
 
 
 def _rebuild(payload: bytes) -> BaseException:
-    from gtrac_id.fleet.runner import _RemoteTraceback
-
-    name, gtrac, message, path, errno, strerror, filename, tb, is_os = pickle.loads(payload)
-    if gtrac:
-        exc: BaseException = getattr(errors, gtrac)(message, path)
-    elif errno is not None:
-        exc = OSError(errno, strerror, filename)
-    elif is_os:
-        exc = OSError(message)
-    else:
-        exc = RuntimeError(f"{name} in the writer process: {message}")
-    exc.__cause__ = _RemoteTraceback(tb)  # the child's traceback, shown by --debug
-    return exc
+    return pickle.loads(payload).exception(_internal)  # the child's traceback its cause (--debug)
 
 
 def _read_exactly(fd: int, n: int) -> bytes:

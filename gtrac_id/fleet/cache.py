@@ -11,8 +11,9 @@ Each entry is keyed by a SHA-256 of
   (hardware SHA; blake2b 0.76 GB/s, xxh3 3.7 GB/s would need a dependency), some twenty
   times the decode's own speed, so a hit costs a read of the file and a miss 5 % more;
 * the **tool**: gtrac-id's version and a hash of the source of every module on the
-  decode path (``gtrac_id/can/``, channels, decoding, rows, cache, analysis/geo and
-  logdata), so an edited checkout never reads entries of the old code, and the numpy and
+  decode path (``gtrac_id/can/``, ``gtrac_id/decoding/``, ``bus/channels.py``,
+  ``fleet/cache.py``, ``geo.py``, ``kernels.py``, ``analysis/logdata.py``), so an edited
+  checkout never reads entries of the old code, and the numpy and
   pyarrow versions (pyarrow names itself in every parquet file);
 * the **DBC**: the bytes of the project DBC and of every ``--dbc`` file, in order;
 * the **options that change the output**: ``--channel``, ``--source``, a user origin of
@@ -45,7 +46,17 @@ from typing import Any
 
 import numpy as np
 
+import gtrac_id
+from gtrac_id.analysis.logdata import LogData, read_log_data
+from gtrac_id.can.dbc import project_dbc_path, read_dbc_bytes
+from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file, resampled_tables, table_output
+from gtrac_id.decoding.rows import arrow_from_numpy, numpy_of, rows_from_arrow
+from gtrac_id.decoding.table_writer import TableWriter
 from gtrac_id.errors import UnreadableLogError
+from gtrac_id.geo import LocalFrame
+from gtrac_id.outputs import AtomicOutput, check_not_input, make_folder, replace_atomically
+
+# pyarrow is imported where used: 50 ms of the start of a command that never opens the cache.
 
 __all__ = [
     "CACHE_SCHEMA",
@@ -64,9 +75,9 @@ CACHE_COMPRESSION = "lz4"
 _HASH_BLOCK = 1 << 20
 _TAG = "Signature: 8a477f597d28d172789f06886806bc55\n# gtrac-id decode cache (--cache); safe to delete.\n"
 
-# The modules whose code decides what a decoded table holds.
-_CODE_DIRS = ("can",)
-_CODE_FILES = ("channels.py", "decoding.py", "rows.py", "cache.py", "analysis/geo.py", "analysis/logdata.py")
+# The modules whose code decides what a decoded table holds (below gtrac_id/).
+_CODE_DIRS = ("can", "decoding")
+_CODE_FILES = ("bus/channels.py", "fleet/cache.py", "geo.py", "kernels.py", "analysis/logdata.py")
 
 
 def content_hash(path: str | Path) -> str:
@@ -92,12 +103,11 @@ def code_fingerprint() -> str:
     """A hash of gtrac-id's version, the decode path's source files and numpy/pyarrow versions."""
     import pyarrow
 
-    from gtrac_id import __version__
 
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parent.parent  # gtrac_id/
     files = sorted(f for d in _CODE_DIRS for f in (root / d).rglob("*.py"))
     files += [root / f for f in _CODE_FILES]
-    h = hashlib.sha256(f"gtrac-id {__version__} numpy {np.__version__} pyarrow {pyarrow.__version__}\0".encode())
+    h = hashlib.sha256(f"gtrac-id {gtrac_id.__version__} numpy {np.__version__} pyarrow {pyarrow.__version__}\0".encode())
     for f in files:
         h.update(f.relative_to(root).as_posix().encode() + b"\0")
         try:
@@ -116,11 +126,9 @@ def dbc_fingerprint(extra_dbc: Any = ()) -> str:
     DbcError
         A DBC file cannot be read (as loading it would).
     """
-    from gtrac_id.can.dbc import _read_bytes, project_dbc_path
-
     h = hashlib.sha256()
     for p in (project_dbc_path(), *map(Path, extra_dbc)):
-        h.update(hashlib.sha256(_read_bytes(p)).digest())
+        h.update(hashlib.sha256(read_dbc_bytes(p)).digest())
     return h.hexdigest()
 
 
@@ -135,7 +143,6 @@ def _options_doc(options: Any) -> dict:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    from gtrac_id.outputs import replace_atomically
 
     replace_atomically(path, data)
 
@@ -153,7 +160,6 @@ class DecodeCache:
     hits, misses : int
         Look-ups of this object that found an entry, or decoded.
     """
-
     def __init__(self, root: str | Path) -> None:
         self.root = Path(os.path.abspath(root))
         self.hits = 0
@@ -182,8 +188,6 @@ class DecodeCache:
 
     def channels_key(self, path: str | Path, options: Any = None) -> str:
         """The key of a log's channel table and summary under ``options`` (DecodeOptions)."""
-        from gtrac_id.decoding.pipeline import DecodeOptions
-
         options = options or DecodeOptions()
         path = self._check(path)
         return self._key("channels", path, {"dbc": dbc_fingerprint(options.dbc), **_options_doc(options)})
@@ -206,7 +210,6 @@ class DecodeCache:
         return path
 
     def _prepare(self, folder: Path) -> None:
-        from gtrac_id.outputs import make_folder
 
         make_folder(folder)  # a --cache that names a file: 'DIR: Not a directory
         tag = self.root / "CACHEDIR.TAG"
@@ -251,8 +254,6 @@ class DecodeCache:
         summary : dict
             The decode summary, ``log`` set to ``path``.
         """
-        from gtrac_id.decoding.pipeline import decode_to_file
-
         path = self._check(path)
         key = self.channels_key(path, options)
         table, meta = self._entry("channels", key, ".parquet"), self._entry("channels", key, ".json")
@@ -270,8 +271,6 @@ class DecodeCache:
     def summary(self, path: str | Path, options: Any = None, database: Any = None) -> dict:
         """A log's decode summary (what ``gtrac-id decode --summary-json`` writes), from the
         cache or by a decode that assembles no rows (and then cached)."""
-        from gtrac_id.decoding.pipeline import ChannelStream
-
         path = self._check(path)
         key = self.channels_key(path, options)
         meta = self._entry("channels", key, ".json")
@@ -298,8 +297,6 @@ class DecodeCache:
         dict
             The summary.
         """
-        from gtrac_id.outputs import check_not_input
-
         check_not_input(out, (path,))
         table, summary = self.channels(path, options, database)
         write_from_table(table, out, rate_hz=rate_hz, compression=compression, kind=kind, inputs=(path,))
@@ -309,8 +306,6 @@ class DecodeCache:
     def log_data(self, path: str | Path, channel: str | None = None):
         """A log's :class:`~gtrac_id.analysis.logdata.LogData`, from the cache or by
         :func:`~gtrac_id.analysis.logdata.read_log_data` (then cached)."""
-        from gtrac_id.analysis.logdata import read_log_data
-
         path = self._check(path)
         key = self.logdata_key(path, channel)
         entry = self._entry("logdata", key, ".parquet")
@@ -344,10 +339,6 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     """
     import pyarrow.parquet as pq
 
-    from gtrac_id.decoding.pipeline import resampled_tables, table_output
-    from gtrac_id.outputs import AtomicOutput
-    from gtrac_id.decoding.rows import rows_from_arrow
-    from gtrac_id.decoding.table_writer import TableWriter
 
     out, kind = table_output(out, kind)
     with AtomicOutput(out, inputs=inputs) as target:  # whole or not at all (gtrac_id.outputs)
@@ -404,7 +395,6 @@ def _list_column(values: list) -> Any:
     """
     import pyarrow as pa
 
-    from gtrac_id.decoding.rows import arrow_from_numpy
 
     lengths = np.array([0 if v is None else len(v) for v in values], np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
@@ -419,7 +409,6 @@ def _write_log_data(data: Any, path: Path) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from gtrac_id.decoding.rows import arrow_from_numpy
 
     pgns = list(data.messages)
     names: list[str] = []
@@ -436,7 +425,6 @@ def _write_log_data(data: Any, path: Path) -> None:
     }
     table = pa.Table.from_arrays(list(cols.values()), names=list(cols))
     table = table.replace_schema_metadata({b"schema": _LOGDATA_SCHEMA, b"logdata": json.dumps(meta).encode()})
-    from gtrac_id.outputs import AtomicOutput
 
     with AtomicOutput(path) as target:
         pq.write_table(table, target.native_path, compression=CACHE_COMPRESSION)
@@ -445,9 +433,6 @@ def _write_log_data(data: Any, path: Path) -> None:
 def _read_log_data(entry: Path, log: Path):
     import pyarrow.parquet as pq
 
-    from gtrac_id.geo import LocalFrame
-    from gtrac_id.analysis.logdata import LogData
-    from gtrac_id.decoding.rows import numpy_of
 
     table = pq.ParquetFile(entry).read()  # not pq.read_table: pyarrow.dataset imports pandas
     md = table.schema.metadata or {}

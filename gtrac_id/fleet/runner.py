@@ -48,8 +48,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from gtrac_id import errors
-from gtrac_id.errors import GtracError, UsageError
+from gtrac_id.errors import GtracError, RemoteFailure, UsageError
 
 __all__ = [
     "LOCAL_DASK",
@@ -102,75 +101,23 @@ class LogFailure:
     error: GtracError | OSError
 
 
-class _RemoteTraceback(Exception):
-    """The traceback of a worker, as the cause of the error raised here."""
-
-    def __init__(self, text: str) -> None:
-        super().__init__(text)
-        self.text = text
-
-    def __str__(self) -> str:
-        return f'\n"""\n{self.text}"""'
-
-
-@dataclass(frozen=True)
-class _Failed:
-    """An exception of a worker in a form that crosses processes: exceptions of our own
-    tree pickle without their ``path`` (``args`` holds only the message)."""
-
-    error_class: str  # a class of gtrac_id.errors, or "" for any other exception
-    message: str
-    path: str | None
-    traceback: str
-    #: An OSError (a full disk, a folder that cannot be made): (errno, strerror, filename).
-    os_error: tuple | None = None
-
-
-def _errors_class_name(exc: GtracError) -> str:
-    """The nearest class of gtrac_id.errors in the exception's MRO (others live in modules
-    a caller may not import)."""
-    for cls in type(exc).__mro__:
-        if getattr(errors, cls.__name__, None) is cls:
-            return cls.__name__
-    return "GtracError"
-
-
 def _call(func: Callable[[Any], Any], path: Any) -> Any:
-    """Run one log's work in a worker; exceptions come back as :class:`_Failed`."""
+    """Run one log's work in a worker; exceptions come back as a :class:`RemoteFailure`."""
     try:
         return func(path)
-    except GtracError as exc:
-        import traceback  # here: 3 ms of every command's start otherwise
-
-        return _Failed(_errors_class_name(exc), exc.message, exc.path, traceback.format_exc())
-    except OSError as exc:  # not a bug: one line naming the file, exit status 1
-        import traceback
-
-        from gtrac_id.outputs import os_error_line
-
-        return _Failed("", os_error_line(exc), None, traceback.format_exc(),
-                       (exc.errno, exc.strerror or os_error_line(exc).rpartition(": ")[2],
-                        None if exc.filename is None else os.fsdecode(exc.filename)))
     except Exception as exc:  # noqa: BLE001 - any bug of one log is reported with its name
-        import traceback
-
-        return _Failed("", f"{type(exc).__name__}: {exc}", None, traceback.format_exc())
+        return RemoteFailure.capture(exc)
 
 
-def _rebuild(failed: _Failed, item: Any) -> GtracError | OSError:
+def _rebuild(failure: RemoteFailure, item: Any) -> GtracError | OSError:
+    """The error a worker's failure is raised as here, naming the item's log."""
     path = _log_of(item)
-    if failed.os_error is not None:
-        errno, strerror, filename = failed.os_error
-        err: GtracError | OSError = OSError(errno, strerror, filename if filename is not None else str(path))
-        err.__cause__ = _RemoteTraceback(failed.traceback)
-        return err
-    if failed.error_class:
-        cls = getattr(errors, failed.error_class)
-        err = cls(failed.message, failed.path if failed.path is not None else str(path))
-    else:
-        err = LogTaskError(f"internal error: {failed.message} (run with --jobs 1 --debug for the traceback)", path)
-    err.__cause__ = _RemoteTraceback(failed.traceback)
-    return err
+
+    def internal(f: RemoteFailure) -> GtracError:  # a bug of the worker
+        return LogTaskError(f"internal error: {f.type_name}: {f.text} (run with --jobs 1 --debug for the traceback)",
+                            path)
+
+    return failure.exception(internal, path)
 
 
 def _died(exc: BaseException, item: Any) -> GtracError:
@@ -319,7 +266,7 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
                 except BrokenProcessPool as exc:
                     failures[i] = _died(exc, paths[i])
                 else:
-                    if isinstance(value, _Failed):
+                    if isinstance(value, RemoteFailure):
                         failures[i] = _rebuild(value, paths[i])
                     else:
                         results[i] = value
@@ -402,7 +349,7 @@ def _dask(call: Callable, paths: Sequence[Any], order: list[int], scheduler: Any
                     progress.advance(sizes[i])
             else:
                 for i, value in zip(batch, values):
-                    if isinstance(value, _Failed):
+                    if isinstance(value, RemoteFailure):
                         failures[i] = _rebuild(value, paths[i])
                     else:
                         results[i] = value
@@ -536,7 +483,7 @@ class Runner:
 
 
 def _positive_int(text: str) -> int:
-    from gtrac_id.commands._types import integer
+    from gtrac_id.argtypes import integer
 
     return integer(1, 4096)(text)
 

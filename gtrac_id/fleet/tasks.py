@@ -11,28 +11,13 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
-from gtrac_id.errors import GtracError
+from gtrac_id.analysis.metrics import log_metrics
+from gtrac_id.decoding.mcap import decode_to_mcap
+from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file, shared_database
+from gtrac_id.errors import GtracError, UsageError
 
 __all__ = ["decode_log", "metrics_entry", "log_labels", "shared_database"]
 
-_DATABASES: dict[tuple, Any] = {}
-
-
-def shared_database(dbc: Sequence[Path] = ()):
-    """The database of the project DBC and these DBC files, loaded once per process.
-
-    One object for every log a process decodes: a fresh one per log costs its load, and
-    caches keyed by its message layouts (the decoder's) would grow with every log.
-    """
-    from gtrac_id.can.dbc import load_database
-
-    key = tuple(str(p) for p in dbc)
-    if key not in _DATABASES:
-        _DATABASES[key] = load_database(dbc)
-    return _DATABASES[key]
-
-
-_database = shared_database
 
 
 def _at(base: str | None, path: Any) -> Any:
@@ -99,10 +84,9 @@ def decode_log(item: tuple[str | Path, Path | None], *, rate_hz: float | None = 
 
 def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compression: str, cache: Any,
                 kind: str | None = None) -> dict:
-    from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file
 
     options = options or DecodeOptions()
-    database = _database(options.dbc)
+    database = shared_database(options.dbc)
     if out is None:
         if cache is not None:
             return cache.summary(log, options, database)
@@ -112,8 +96,6 @@ def _decode_log(log: Path, out: Any, rate_hz: float | None, options: Any, compre
         return stream.summary
     out = Path(out)
     if (out.suffix.lower() or kind) == ".mcap":
-        from gtrac_id.errors import UsageError
-        from gtrac_id.decoding.mcap import decode_to_mcap
 
         if rate_hz is not None:
             raise UsageError("MCAP holds the native-rate samples: --rate HZ is for parquet and CSV", out)
@@ -130,8 +112,6 @@ def metrics_entry(log: str, *, manifest: Any = None, params: Any = None, track_m
     """One log's ``gtrac-id/metrics/1`` entry (:func:`gtrac_id.analysis.metrics.log_metrics`),
     its samples from the decode cache when one is given; ``log`` as given (``base``: see
     :func:`decode_log`)."""
-    from gtrac_id.analysis.metrics import log_metrics
-
     here = _at(base, log)
     data = cache.log_data(here) if cache is not None else None
     entry = log_metrics(here, manifest=manifest, params=params, track_m=track_m, data=data)

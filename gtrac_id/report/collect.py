@@ -142,7 +142,7 @@ def _measure(path: str, kind: str | None, man: Manifest | None, params: Any, dat
              simulated_from: str | None = None, cache: Any = None) -> LogRecord:
     # ``cache``: a gtrac_id.fleet.cache.DecodeCache that holds (or keeps) both decodes of the log.
     if database is None:
-        from gtrac_id.fleet.tasks import shared_database
+        from gtrac_id.decoding.pipeline import shared_database
 
         database = shared_database()  # once per process (a pool's or Dask's worker)
     data = read_log_data(path) if cache is None else cache.log_data(path)

@@ -173,10 +173,6 @@ def summary_section(coll: Collection, user_tolerances: dict[str, float]) -> Sect
     return Section("summary", "Summary", blocks)
 
 
-def _is_turn_pair(p: Pair) -> bool:
-    return p.test == "turn"
-
-
 def table1_section(coll: Collection) -> Section:
     """Table 1 of the validation study: setpoints, real and twin means, differences per axle."""
     rows, classes = [], []

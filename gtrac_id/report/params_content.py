@@ -1,6 +1,6 @@
 """The params section: fitted parameters with uncertainty, correlation, identifiability, residuals.
 
-Reads the ``gtrac-id/params/1`` file (design.md, 'Parameters file'): ``parameters``
+Reads the ``gtrac-id/params/1`` file (docs/formats.md, 'The parameters file'): ``parameters``
 (value, std, unit, fixed), ``correlation`` (``names``, ``matrix``) and ``fit`` (``logs``,
 ``rmse``, ``solver``, ``iterations``, ``seconds``).  Optional blocks inside ``fit`` are
 shown when present:
