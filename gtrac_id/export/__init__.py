@@ -22,9 +22,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from gtrac_id.errors import UsageError
+from gtrac_id.export.document import document_format, params_file_document, twin_document, write_document
+from gtrac_id.export.fmu import write_fmu
 from gtrac_id.export.geometry import TractorGeometry
+from gtrac_id.export.sdf import write_sdf
 from gtrac_id.export.source import check_required, load_source, required_parameters
+from gtrac_id.export.urdf import write_urdf
 from gtrac_id.model.params import ParamsFile
+from gtrac_id.outputs import check_not_input
 
 __all__ = ["TARGETS", "TractorGeometry", "export_params"]
 
@@ -77,32 +82,17 @@ def export_params(
     """
     if to not in TARGETS:
         raise UsageError(f"unknown export target {to!r} (expected {', '.join(TARGETS)})")
-    from gtrac_id.outputs import check_not_input
-
     out = Path(out)
     if isinstance(params_path_or_file, (str, Path)):
         check_not_input(out, (params_path_or_file,))  # never over the file exported: one line
     pf, source = load_source(params_path_or_file)
     check_required(pf, required_parameters(to, pf), to, source, allow_defaults)
     if to in ("json", "yaml", "twin"):
-        from gtrac_id.export.document import (
-            document_format,
-            params_file_document,
-            twin_document,
-            write_document,
-        )
-
         fmt = document_format(out, to)
         doc = twin_document(pf) if to == "twin" else params_file_document(pf)
         return write_document(doc, out, fmt)
     if to == "urdf":
-        from gtrac_id.export.urdf import write_urdf
-
         return write_urdf(pf, out, geometry, source)
     if to == "sdf":
-        from gtrac_id.export.sdf import write_sdf
-
         return write_sdf(pf, out, geometry, source)
-    from gtrac_id.export.fmu import write_fmu
-
     return write_fmu(pf, out, source)

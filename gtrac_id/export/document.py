@@ -18,8 +18,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from gtrac_id.errors import ParamsError, UsageError
 from gtrac_id.model.params import PARAM_INFO, SCHEMA, ParamsFile, params_document
+from gtrac_id.outputs import replace_atomically
 
 __all__ = ["YAML_SUFFIXES", "document_format", "params_file_document", "twin_document", "write_document"]
 
@@ -114,15 +117,12 @@ def write_document(doc: dict[str, Any], out: Path, fmt: str) -> Path:
         if section in doc:
             _check_plain(doc[section], section, out)
     if fmt == "yaml":
-        import yaml
-
         # safe_dump writes floats with repr (every digit) and keeps the order; non-ASCII
         # is escaped, because PyYAML's allow_unicode writes NEL and U+2028 raw, which
         # YAML then reads back as line breaks (the round trip would not be exact).
         text = yaml.safe_dump(doc, sort_keys=False, allow_unicode=False)
     else:
         text = json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
-    from gtrac_id.outputs import replace_atomically
 
     return replace_atomically(out, text)  # whole or not at all; never over the source (gtrac_id.outputs)
 

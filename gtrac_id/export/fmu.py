@@ -29,9 +29,11 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from gtrac_id import __version__
 from gtrac_id.errors import GtracError, UsageError
 from gtrac_id.export.document import twin_document
 from gtrac_id.model.params import PARAM_INFO, ParamsFile
+from gtrac_id.outputs import AtomicOutput, check_not_input
 
 __all__ = ["FMU_MODEL_IDENTIFIER", "variable_unit", "write_fmu"]
 
@@ -61,9 +63,7 @@ def variable_unit(name: str) -> str | None:
 
 def _model_sources(dest: Path) -> None:
     """Copy the model's source (``gtrac_id/__init__.py``, ``errors.py``, ``model/*.py``) under ``dest``."""
-    import gtrac_id
-
-    package = Path(gtrac_id.__file__).parent
+    package = Path(__file__).parent.parent  # gtrac_id/
     (dest / "gtrac_id" / "model").mkdir(parents=True)
     for name in ("__init__.py", "errors.py"):
         shutil.copy2(package / name, dest / "gtrac_id" / name)
@@ -109,8 +109,6 @@ def _complete_description(xml_bytes: bytes, note: str, starts: dict[str, float])
 def _rewrite_description(fmu: Path, out: Path, note: str, starts: dict[str, float], inputs: Any = ()) -> None:
     """Copy the built ``fmu`` to ``out`` with its modelDescription.xml completed, whole or
     not at all (:mod:`gtrac_id.outputs`)."""
-    from gtrac_id.outputs import AtomicOutput
-
     with AtomicOutput(out, inputs=inputs) as target:
         with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target.open("wb"), "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
@@ -141,9 +139,8 @@ def write_fmu(pf: ParamsFile, out: Path, source: Path | None = None) -> Path:
         raise GtracError("--to fmu needs pythonfmu (pip install pythonfmu)") from None
     if not FmuBuilder.has_binary():
         raise GtracError("pythonfmu has no FMU binary for this platform (it ships linux64 and win64)")
-    from gtrac_id import __version__
-    from gtrac_id.export import fmu_slave
-    from gtrac_id.outputs import check_not_input
+    # The slave imports pythonfmu at its top: imported here, once pythonfmu is known there.
+    import gtrac_id.export.fmu_slave as fmu_slave
 
     check_not_input(out, (source,) if source is not None else ())
     saved_path = list(sys.path)

@@ -14,8 +14,11 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
+
 from gtrac_id.errors import ParamsError
 from gtrac_id.model.params import PARAM_NAMES, ParamsFile, parse_params_document, read_params_document
+from gtrac_id.model.vehicle import ModelOptions, model_function
 
 __all__ = [
     "GEOMETRY_PARAMETERS",
@@ -88,10 +91,6 @@ def model_parameters(model: str, transmission: str) -> tuple[str, ...]:
     right when the model changes: the kinematic level does not use the tyre parameters,
     the stepped box does not use ``cvt_ratio_rate_per_s``, and so on.
     """
-    import casadi as ca
-
-    from gtrac_id.model.vehicle import ModelOptions, model_function
-
     f = model_function(model, ModelOptions(transmission=transmission))
     x = ca.SX.sym("x", f.size1_in(0))
     u = ca.SX.sym("u", f.size1_in(1))

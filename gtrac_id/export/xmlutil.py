@@ -8,6 +8,7 @@ from pathlib import Path
 from gtrac_id import __version__
 from gtrac_id.export.source import GEOMETRY_PARAMETERS, parameter_origin
 from gtrac_id.model.params import PARAM_INFO, ParamsFile
+from gtrac_id.outputs import replace_atomically
 
 __all__ = ["comment", "header_lines", "num", "vec", "write_xml"]
 
@@ -62,6 +63,5 @@ def write_xml(root: ET.Element, out: Path, header: list[str]) -> Path:
     ET.indent(root, space="  ")
     body = ET.tostring(root, encoding="unicode")
     text = "\n".join("  " + line.replace("--", "- -") for line in header)
-    from gtrac_id.outputs import replace_atomically
 
     return replace_atomically(out, f'<?xml version="1.0" encoding="utf-8"?>\n<!--\n{text}\n-->\n{body}\n')

@@ -15,12 +15,13 @@ import tempfile
 
 from functools import cache, lru_cache
 from typing import Any
+import shutil
 
 import casadi as ca
 import numpy as np
 
 from gtrac_id.errors import UsageError
-from gtrac_id.model import powertrain as pt
+import gtrac_id.model.powertrain as pt
 from gtrac_id.model.params import Params
 from gtrac_id.model.vehicle import (
     DEFAULT_OPTIONS,
@@ -81,8 +82,6 @@ def _cvodes(level: int, dt: float, n_steps: int, options: ModelOptions, tol: flo
 
 
 def _jit_default() -> bool:
-    import shutil
-
     return shutil.which("gcc") is not None or shutil.which("cc") is not None
 
 

@@ -322,7 +322,7 @@ def read_params_document(path: Path) -> Any:
     except OSError as exc:
         raise ParamsError(f"cannot read: {exc.strerror or exc}", path) from None
     if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
+        import yaml  # deferred: an FMU carries model/ and errors.py, and may have no PyYAML
 
         try:
             return yaml.safe_load(text)
@@ -493,12 +493,12 @@ def save_params(path: str | Path, params: Params, **kwargs: Any) -> Path:
     path = Path(path)
     doc = params_document(params, **kwargs)
     if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
+        import yaml  # deferred: an FMU carries model/ and errors.py, and may have no PyYAML
 
         text = yaml.safe_dump(doc, sort_keys=False)
     else:
         text = json.dumps(doc, indent=2) + "\n"
-    from gtrac_id.outputs import replace_atomically
+    from gtrac_id.outputs import replace_atomically  # deferred: not in an FMU (model/ and errors.py only)
 
     return replace_atomically(path, text)  # whole or not at all (gtrac_id.outputs)
 

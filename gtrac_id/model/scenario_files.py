@@ -11,16 +11,17 @@ import yaml
 
 from gtrac_id.errors import UsageError
 from gtrac_id.model.scenario_types import (
-    _setpoints_from_dict,
     SCHEMA,
+    SEGMENT_FILE_TO_ATTR,
+    SEGMENT_KEYS,
+    SEGMENT_OPTIONAL,
+    SEGMENT_REQUIRED,
     Scenario,
     Segment,
-    _FILE_TO_ATTR,
-    _OPTIONAL,
-    _REQUIRED,
-    _SEGMENT_KEYS,
     commands,
+    setpoints_from_dict,
 )
+from gtrac_id.outputs import replace_atomically
 
 
 # --- files -------------------------------------------------------------------------------
@@ -30,14 +31,14 @@ def _segment_from_dict(data: Any, where: str) -> Segment:
     if not isinstance(data, Mapping):
         raise UsageError(f"{where}: {data!r} is not a mapping")
     for key in data:
-        if key not in _SEGMENT_KEYS:
-            raise UsageError(f"{where}.{key}: unknown field; known: {', '.join(_SEGMENT_KEYS)}")
+        if key not in SEGMENT_KEYS:
+            raise UsageError(f"{where}.{key}: unknown field; known: {', '.join(SEGMENT_KEYS)}")
     for key in ("channel", "type", "start_s", "end_s"):
         if key not in data:
             raise UsageError(f"{where}.{key}: is required")
     kind = data["type"]
-    if kind in _REQUIRED:
-        for key in _REQUIRED[kind]:
+    if kind in SEGMENT_REQUIRED:
+        for key in SEGMENT_REQUIRED[kind]:
             if key not in data:
                 raise UsageError(f"{where}.{key}: is required by a {kind} segment")
     for key in ("channel", "type"):
@@ -46,7 +47,7 @@ def _segment_from_dict(data: Any, where: str) -> Segment:
     seg = object.__new__(Segment)
     for name in ("channel", "type", "start_s", "end_s"):
         object.__setattr__(seg, name, data[name])
-    for key, attr in _FILE_TO_ATTR.items():
+    for key, attr in SEGMENT_FILE_TO_ATTR.items():
         object.__setattr__(seg, attr, data.get(key))
     seg._validate(where)
     return seg
@@ -71,7 +72,7 @@ def scenario_from_dict(data: Any) -> Scenario:
     description = data.get("description", "")
     if description is None:
         description = ""
-    setpoints = _setpoints_from_dict(data.get("setpoints") or {})
+    setpoints = setpoints_from_dict(data.get("setpoints") or {})
     return Scenario(
         name=data["name"],
         description=description,
@@ -88,10 +89,10 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     for seg in scenario.segments:
         d: dict[str, Any] = {"channel": seg.channel, "type": seg.type,
                              "start_s": seg.start_s, "end_s": seg.end_s}
-        takes = _REQUIRED[seg.type] + _OPTIONAL[seg.type]
-        for key, attr in _FILE_TO_ATTR.items():  # in the file's order: value, from, to, ...
+        takes = SEGMENT_REQUIRED[seg.type] + SEGMENT_OPTIONAL[seg.type]
+        for key, attr in SEGMENT_FILE_TO_ATTR.items():  # in the file's order: value, from, to, ...
             value = getattr(seg, attr)
-            if key in takes and (value is not None or key in _REQUIRED[seg.type]):
+            if key in takes and (value is not None or key in SEGMENT_REQUIRED[seg.type]):
                 d[key] = value
         segments.append(d)
     return {
@@ -156,6 +157,5 @@ def dump_scenario(scenario: Scenario, path: str | Path) -> None:
         text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
     else:
         raise UsageError(f"a scenario file ends in .yaml, .yml or .json, not {suffix!r}", path)
-    from gtrac_id.outputs import replace_atomically
 
     replace_atomically(path, text)

@@ -39,13 +39,14 @@ _ALIASES = {"front": FRONT, "rear": REAR, "speed": SPEED, "max_accel": MAX_ACCEL
 SEGMENT_TYPES = ("hold", "ramp", "step", "chirp")
 KINDS = ("turn", "min_turn_radius", "acceleration", "identification", "other")
 
-# What each segment type takes, as the file's keys; the rest are errors.
-_REQUIRED = {"hold": ("value",), "ramp": ("to",), "step": ("value",),
+#: What each segment type takes, as the scenario file's keys (required, optional); the
+#: rest are errors.  SEGMENT_FILE_TO_ATTR: file key -> Segment attribute.
+SEGMENT_REQUIRED = {"hold": ("value",), "ramp": ("to",), "step": ("value",),
              "chirp": ("amplitude", "f0_hz", "f1_hz")}
-_OPTIONAL = {"hold": (), "ramp": ("from",), "step": (), "chirp": ("value",)}
-_FILE_TO_ATTR = {"value": "value", "from": "from_value", "to": "to_value",
+SEGMENT_OPTIONAL = {"hold": (), "ramp": ("from",), "step": (), "chirp": ("value",)}
+SEGMENT_FILE_TO_ATTR = {"value": "value", "from": "from_value", "to": "to_value",
                  "amplitude": "amplitude", "f0_hz": "f0_hz", "f1_hz": "f1_hz"}
-_SEGMENT_KEYS = ("channel", "type", "start_s", "end_s", *_FILE_TO_ATTR)
+SEGMENT_KEYS = ("channel", "type", "start_s", "end_s", *SEGMENT_FILE_TO_ATTR)
 
 # Encodable ranges of the command messages (can-interface.md): TargetSpeed 0.001 m/s per
 # bit up to the last valid two-byte value 0xFAFF; MaxAcceleration 0.02 m/s^2 per bit up to
@@ -130,17 +131,17 @@ class Segment:
         set_("start_s", start)
         set_("end_s", end)
         no_limit_ok = channel == MAX_ACCEL and self.type in ("hold", "step")
-        given = {k for k, a in _FILE_TO_ATTR.items() if getattr(self, a) is not None}
-        for key in given - set(_REQUIRED[self.type]) - set(_OPTIONAL[self.type]):
+        given = {k for k, a in SEGMENT_FILE_TO_ATTR.items() if getattr(self, a) is not None}
+        for key in given - set(SEGMENT_REQUIRED[self.type]) - set(SEGMENT_OPTIONAL[self.type]):
             raise UsageError(f"{where}.{key}: not used by a {self.type} segment (it takes "
-                             f"{', '.join(_REQUIRED[self.type] + _OPTIONAL[self.type])})")
-        for key in _REQUIRED[self.type]:
-            attr = _FILE_TO_ATTR[key]
+                             f"{', '.join(SEGMENT_REQUIRED[self.type] + SEGMENT_OPTIONAL[self.type])})")
+        for key in SEGMENT_REQUIRED[self.type]:
+            attr = SEGMENT_FILE_TO_ATTR[key]
             none_ok = key == "value" and no_limit_ok
             set_(attr, _number(getattr(self, attr), f"{where}.{key}", allow_none=none_ok,
                                nan_is_none=none_ok))
-        for key in _OPTIONAL[self.type]:
-            attr = _FILE_TO_ATTR[key]
+        for key in SEGMENT_OPTIONAL[self.type]:
+            attr = SEGMENT_FILE_TO_ATTR[key]
             set_(attr, _number(getattr(self, attr), f"{where}.{key}", allow_none=True))
         if self.type == "chirp":
             for key in ("f0_hz", "f1_hz"):
@@ -155,7 +156,7 @@ class Segment:
                                  f"steer) or 1 (intended to steer), not {self.value!r}")
         if channel == MAX_ACCEL:
             for key in ("value", "from", "to"):
-                v = getattr(self, _FILE_TO_ATTR[key])
+                v = getattr(self, SEGMENT_FILE_TO_ATTR[key])
                 if v is not None and not 0.0 <= v <= _ACCEL_LIMIT_MPS2:
                     raise UsageError(f"{where}.{key}: max_accel_mps2 {v!r} is outside 0.."
                                      f"{_ACCEL_LIMIT_MPS2:g} (null: no limit)")
@@ -209,7 +210,7 @@ class Scenario:
         if sp is None:
             sp = Setpoints()
         elif isinstance(sp, Mapping):
-            sp = _setpoints_from_dict(sp)
+            sp = setpoints_from_dict(sp)
         elif not isinstance(sp, Setpoints):
             raise UsageError(f"setpoints: {sp!r} is not a mapping of front_deg, rear_deg, "
                              f"speed_mps")
@@ -403,7 +404,8 @@ def setpoint_window(scenario: Scenario, dt_s: float = 0.02) -> tuple[float, floa
     return float(t[starts[k]]), float(t[ends[k]])
 
 
-def _setpoints_from_dict(data: Any) -> Setpoints:
+def setpoints_from_dict(data: Any) -> Setpoints:
+    """The ``setpoints`` mapping of a scenario file (front_deg, rear_deg, speed_mps) as :class:`Setpoints`."""
     if not isinstance(data, Mapping):
         raise UsageError(f"setpoints: {data!r} is not a mapping of front_deg, rear_deg, "
                          f"speed_mps")

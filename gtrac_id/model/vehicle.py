@@ -56,7 +56,7 @@ from typing import Any
 import casadi as ca
 
 from gtrac_id.errors import UsageError
-from gtrac_id.model import powertrain as pt
+import gtrac_id.model.powertrain as pt
 from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES, TRANSMISSIONS
 from gtrac_id.model.smooth import softplus
 from gtrac_id.model.steering import steer_rate
