@@ -15,6 +15,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from gtrac_id.errors import UsageError
+
 __all__ = [
     "LocalFrame",
     "local_frame",
@@ -236,8 +238,6 @@ def parse_origin(text: str) -> LocalFrame:
     UsageError
         When the text is not two or three numbers or the latitude/longitude are out of range.
     """
-    from gtrac_id.errors import UsageError
-
     parts = [p.strip() for p in str(text).split(",")]
     try:
         values = [float(p) for p in parts]

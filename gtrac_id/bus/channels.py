@@ -19,6 +19,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from gtrac_id.errors import UsageError
+
 __all__ = [
     "CANONICAL_CHANNELS",
     "ANGLE_CHANNELS",
@@ -365,8 +367,6 @@ def _grid_plan(samples: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float
     t0, t1 = min(starts), max(ends)
     points = np.floor((t1 - t0) * rate_hz + 1e-9) + 1
     if not points <= MAX_GRID_POINTS:
-        from gtrac_id.errors import UsageError
-
         raise UsageError(f"--rate {rate_hz:g} Hz: the samples span {t1 - t0:.6g} s, a grid of {points:.3g} points "
                          f"(at most {MAX_GRID_POINTS:.0e}); a lower rate, or the log's clock jumps")
     prepared = {name: _gap_free(np.asarray(t, np.float64), np.asarray(v, np.float64), name in ANGLE_CHANNELS)

@@ -63,6 +63,7 @@ except ImportError:  # another Python
 
 from gtrac_id import __version__
 from gtrac_id.errors import DbcError
+from gtrac_id.outputs import replace_atomically
 
 __all__ = [
     "MISSING_RULES",
@@ -495,8 +496,6 @@ def load_database(extra_dbc_paths: Iterable[str | os.PathLike] = (), *, use_cach
 
     if use_cache:
         try:
-            from gtrac_id.outputs import replace_atomically
-
             replace_atomically(cache_file, db.to_json())
         except OSError:
             pass

@@ -16,7 +16,20 @@ from typing import Mapping
 
 import numpy as np
 
+from gtrac_id.bus.encode_channels import DEFAULT_START_S, MESSAGE_OFFSETS_S, ChannelNoise, encode_run, sample_times
+from gtrac_id.can.dbc import load_database
+from gtrac_id.can.decode import decode_message
+from gtrac_id.can.encode import BUS_SCHEDULE, encode_message
+from gtrac_id.can.io import read_log, write_log
+from gtrac_id.can.stream import LogDecoder
+from gtrac_id.errors import UnreadableLogError, UsageError
 from gtrac_id.geo import LocalFrame
+from gtrac_id.model.integrate import initial_state, limit_acceleration, simulate
+from gtrac_id.model.params import Params
+from gtrac_id.model.powertrain import DEFAULT_ENGINE, ENGINE_REFERENCE_TORQUE_NM, GEAR_RATIOS, gear_of_ratio
+from gtrac_id.model.scenarios import commands
+from gtrac_id.model.vehicle import ModelOptions
+from gtrac_id.outputs import check_not_input
 
 __all__ = [
     "DEFAULT_ORIGIN",
@@ -77,9 +90,6 @@ def simulate_scenario(
     dict of str to ndarray, each shape (m,)
         The run of canonical channels on the step grid (see :func:`scenario_run`).
     """
-    from gtrac_id.model import Params, simulate
-    from gtrac_id.model.scenarios import commands
-
     params = params or Params()
     cmd = bus_quantised_commands(commands(scenario))
     t_u, u = applied_commands(cmd, command_period_s)
@@ -90,9 +100,6 @@ def simulate_scenario(
 def model_options(transmission: str = "cvt", engine=None):
     """The :class:`~gtrac_id.model.ModelOptions` of a transmission and an engine map
     (None: the built-in engine)."""
-    from gtrac_id.model import ModelOptions
-    from gtrac_id.model.powertrain import DEFAULT_ENGINE
-
     return ModelOptions(transmission=transmission, engine=engine or DEFAULT_ENGINE)
 
 
@@ -115,10 +122,6 @@ def bus_quantised_commands(cmd: Mapping[str, np.ndarray]) -> dict[str, np.ndarra
     dict of str to ndarray
         The same keys; the four commanded values as the DBC's encoding rounds them.
     """
-    from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.decode import decode_message
-    from gtrac_id.can.encode import encode_message
-
     db = load_database()
     out = dict(cmd)
     n = np.asarray(cmd["time_s"]).size
@@ -162,9 +165,6 @@ def applied_commands(cmd: Mapping[str, np.ndarray], period_s: float | None = Non
         Front and rear axle angle commands (deg) and the ramped speed setpoint (m/s),
         held from each time to the next.
     """
-    from gtrac_id.bus.encode_channels import sample_times
-    from gtrac_id.model.integrate import limit_acceleration
-
     t_cmd = np.asarray(cmd["time_s"], np.float64)
     t0, t1 = float(t_cmd[0]), float(t_cmd[-1])
     t_steer = sample_times(65297, t0, t1, period_s=period_s)
@@ -215,8 +215,6 @@ def scenario_run(sim: Mapping[str, np.ndarray], cmd: Mapping[str, np.ndarray], p
         automation computer sent them (before the speed controller's ramp); the status
         fields ``steer_mode_cmd``, ``command_status`` and ``max_accel_mps2``.
     """
-    from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
-
     t = np.asarray(sim["t"], np.float64)
     t0 = t[0]
     t_cmd = np.asarray(cmd["time_s"], np.float64) + t0
@@ -239,8 +237,6 @@ def scenario_run(sim: Mapping[str, np.ndarray], cmd: Mapping[str, np.ndarray], p
     for name in ("steer_mode_cmd", "command_status", "max_accel_mps2"):
         run[name] = _hold(t_cmd, np.asarray(cmd[name], np.float64), t)
     if transmission == "stepped":
-        from gtrac_id.model.powertrain import GEAR_RATIOS, gear_of_ratio
-
         run["current_gear"] = np.asarray(gear_of_ratio(run["drive_speed_ratio"], GEAR_RATIOS), np.float64)
     return run
 
@@ -271,10 +267,6 @@ def write_scenario_log(
     dict
         ``frames`` written, ``duration_s``, ``model``, ``scenario``.
     """
-    from gtrac_id.can.dbc import load_database
-    from gtrac_id.bus.encode_channels import DEFAULT_START_S, MESSAGE_OFFSETS_S, ChannelNoise, encode_run
-    from gtrac_id.can.io import write_log
-
     run = simulate_scenario(scenario, params, model=model, transmission=transmission, engine=engine,
                             command_period_s=command_period_s)
     start_s = DEFAULT_START_S if start_s is None else start_s
@@ -307,11 +299,6 @@ def _log_samples(path: Path, pgns: tuple[int, ...],
     ``timing``, if given, receives per PGN of the bus schedule the sample times (epoch s)
     sent from that message's scheduled source address, as a list of arrays.
     """
-    from gtrac_id.can.dbc import load_database
-    from gtrac_id.can.encode import BUS_SCHEDULE
-    from gtrac_id.can.io import read_log
-    from gtrac_id.can.stream import LogDecoder
-
     decoder = LogDecoder(load_database())
     parts: dict[int, list] = {p: [] for p in pgns}
     for chunk in read_log(path):
@@ -331,8 +318,6 @@ def _log_samples(path: Path, pgns: tuple[int, ...],
                 m = {k: v[order] for k, v in m.items()}
             out[pgn] = m
     if decoder.counts.frames == 0:
-        from gtrac_id.errors import UnreadableLogError
-
         raise UnreadableLogError("no readable CAN frame in this file", path)
     return out
 
@@ -442,8 +427,6 @@ def replay_inputs(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, fl
         :func:`message_phase` (epoch s, s), what
         :func:`gtrac_id.bus.encode_channels.encode_run` takes as ``phases``.
     """
-    from gtrac_id.can.encode import BUS_SCHEDULE
-
     cmd, start, phases, _ = _replay_inputs(Path(path))
     return cmd, start, phases
 
@@ -452,8 +435,6 @@ def _replay_inputs(path: Path) -> tuple[dict[str, np.ndarray], dict[str, float],
                                         dict[str, np.ndarray]]:
     """:func:`replay_inputs` and the GTRAC_SpeedCommand frames themselves (``time_abs_s``,
     ``speed_cmd_mps`` signed, ``max_accel_mps2``), each at its own logged time."""
-    from gtrac_id.can.encode import BUS_SCHEDULE
-
     timing: dict[int, list] = {}
     speed_frames: dict[str, np.ndarray] = {}
     cmd, start = _replay_commands(path, timing, speed_frames)
@@ -499,8 +480,6 @@ def replay_commands(path: str | Path, *, speed_frames: bool = False):
 def _replay_commands(path: Path, timing: dict[int, list] | None = None,
                      speed_frames: dict[str, np.ndarray] | None = None
                      ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    from gtrac_id.errors import UsageError
-
     s = _log_samples(path, (65297, 65298, 65296, 65097, 129026, 127250, 129025, 129029, 61444), timing)
     if 65297 not in s or 65298 not in s:
         raise UsageError("the log has no GTRAC_SteerCommand and GTRAC_SpeedCommand to replay", path)
@@ -640,14 +619,6 @@ def write_replay_log(
     from the first command after it.  The twin's own bus has every message through the
     gap.  Each twin command frame carries the command of the real frame nearest to it.
     """
-    from gtrac_id.can.dbc import load_database
-    from gtrac_id.bus.encode_channels import ChannelNoise, encode_run
-    from gtrac_id.can.io import write_log
-    from gtrac_id.model import Params, initial_state, simulate
-    from gtrac_id.model.integrate import limit_acceleration
-
-    from gtrac_id.outputs import check_not_input
-
     check_not_input(out, (log,))  # never over the log replayed: one line, before the work
     params = params or Params()
     cmd, start, phases, speed_frames = _replay_inputs(Path(log))

@@ -13,8 +13,16 @@ logs are published: the manifest and the README say so.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from pathlib import Path
+
+import yaml
+
+from gtrac_id.model.params import Params, save_params
+from gtrac_id.model.scenarios import list_scenarios
+from gtrac_id.outputs import replace_atomically
+from gtrac_id.sim.logs import write_scenario_log
 
 __all__ = ["REAL_PARAMS", "REAL_FORMATS", "write_suite"]
 
@@ -47,12 +55,6 @@ def _yaw_inertia(params) -> float:
 
 def write_suite(folder: str | Path, *, model: str = "dynamic-linear", seed: int = 2026) -> Path:
     """Write the suite into ``folder``; return the manifest's path."""
-    import yaml
-
-    from gtrac_id.model import Params, save_params
-    from gtrac_id.model.scenarios import list_scenarios
-    from gtrac_id.sim.logs import write_scenario_log
-
     folder = Path(folder)
     default = Params()
     real = dataclasses.replace(default, **REAL_PARAMS, yaw_inertia_kgm2=_yaw_inertia(default))
@@ -81,16 +83,12 @@ def write_suite(folder: str | Path, *, model: str = "dynamic-linear", seed: int 
         "logs": entries,
     }
     path = folder / "manifest.yaml"
-    from gtrac_id.outputs import replace_atomically
-
     replace_atomically(path, yaml.safe_dump(manifest, sort_keys=False))
     return path
 
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m gtrac_id.sim.samples [FOLDER]``: write the sample suite (default ``logs``)."""
-    import argparse
-
     parser = argparse.ArgumentParser(prog="python -m gtrac_id.sim.samples",
                                      description="Write the sample log suite: every scenario as the twin and as a "
                                                  "synthetic 'real' tractor, with its manifest.")

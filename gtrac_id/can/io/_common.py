@@ -17,6 +17,8 @@ import numpy as np
 
 from gtrac_id.can.frames import FLAG_EXTENDED, FrameChunk
 from gtrac_id.errors import UnreadableLogError
+from gtrac_id.can.frames import FLAG_ERROR, FLAG_FD, FLAG_REMOTE
+from gtrac_id.outputs import AtomicOutput
 
 __all__ = [
     "GZIP_MAGIC",
@@ -469,8 +471,6 @@ def open_output(path, text: bool = False, inputs=()) -> Iterator:
     """Write an output file whole or not at all: a file object on a temporary file beside
     ``path``, renamed onto it when the block ends normally and removed when it raises
     (:mod:`gtrac_id.outputs`).  A ``.gz`` name writes gzip.  Text mode uses LF newlines."""
-    from gtrac_id.outputs import AtomicOutput
-
     p = Path(path)
     with AtomicOutput(p, inputs=inputs) as target:
         f = _output_stream(target.open("wb"), p, text)
@@ -580,8 +580,6 @@ def chunk_messages(chunks, channel_offset: int = 1):
     """python-can Messages from FrameChunks (for python-can's writers)."""
     import can
 
-    from gtrac_id.can.frames import FLAG_ERROR, FLAG_FD, FLAG_REMOTE
-
     for c in chunks:
         names = [channel_for_python_can(nm, channel_offset) for nm in c.channels] + [None]
         ts = c.timestamp_s.tolist()
@@ -615,8 +613,6 @@ def write_with_python_can(writer_cls, path, chunks, channel_offset: int = 1,
     import locale
 
     from can.io.generic import TextIOMessageWriter
-
-    from gtrac_id.outputs import AtomicOutput
 
     total = 0
     p = Path(path)

@@ -46,6 +46,7 @@ from gtrac_id.can.frames import (
     concat_chunks,
 )
 from gtrac_id.can.io._common import ChunkBuilder, open_binary, quiet
+from gtrac_id.outputs import atomic_output
 
 __all__ = ["read_mcap", "write_mcap", "RAW_TOPIC", "RAW_ENCODING", "FRAME_MSGDEF"]
 
@@ -228,8 +229,6 @@ def write_mcap(path, chunks: Iterable[FrameChunk], *, style: str = "raw",
 def _write_raw(path, chunks, topic: str) -> int:
     from mcap.writer import Writer
 
-    from gtrac_id.outputs import atomic_output
-
     total = 0
     with atomic_output(path) as f:  # whole or not at all (gtrac_id.outputs)
         w = Writer(f, chunk_size=256 << 10)
@@ -264,8 +263,6 @@ def _write_raw(path, chunks, topic: str) -> int:
 
 def _write_ros2(path, chunks, topic: str) -> int:
     from mcap_ros2.writer import Writer
-
-    from gtrac_id.outputs import atomic_output
 
     total = 0
     with atomic_output(path) as f:  # whole or not at all (gtrac_id.outputs)
