@@ -27,7 +27,7 @@ The inverse conventions (channel -> signal, the inverse of :mod:`gtrac_id.bus.ch
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
@@ -108,11 +108,6 @@ class ChannelNoise:
         if channel in ("lat_deg", "lon_deg", "x_m", "y_m"):
             return float(self.position_m)
         return float(getattr(self, channel, 0.0))
-
-    @classmethod
-    def none(cls) -> "ChannelNoise":
-        """Every channel clean."""
-        return cls(**{f.name: 0.0 for f in fields(cls)})
 
 
 class ChannelRun:

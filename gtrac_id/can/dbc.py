@@ -54,7 +54,7 @@ import os
 import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable
 
 try:  # CPython's builtin BLAKE2: ``import hashlib`` loads OpenSSL, 2.5 ms of every decode's start
     from _blake2 import blake2b
@@ -510,7 +510,3 @@ def _decode_text(data: bytes) -> str:
         return data.decode("utf-8")
     except UnicodeDecodeError:
         return data.decode("cp1252", errors="replace")
-
-
-def signal_names(layout: MessageLayout) -> Sequence[str]:
-    return [s.name for s in layout.signals]

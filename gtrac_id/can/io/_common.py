@@ -318,22 +318,6 @@ class GzipStream(io.RawIOBase):
             super().close()
 
 
-def read_block(f: BinaryIO, size: int, path) -> bytes:
-    """``f.read(size)`` with I/O and gzip errors turned into UnreadableLogError.
-
-    A gzip stream that ends early raises EOFError; that is returned as the empty
-    bytes object plus a flag through :class:`TruncatedStream`.
-    """
-    try:
-        return f.read(size)
-    except (EOFError, gzip.BadGzipFile, OSError) as exc:
-        raise TruncatedStream(str(exc) or type(exc).__name__) from None
-
-
-class TruncatedStream(Exception):
-    """A (gzip) stream that ended early or is corrupt, raised by :func:`read_block`."""
-
-
 @contextlib.contextmanager
 def quiet(*loggers: str) -> Iterator[None]:
     """Silence warnings and the named loggers (python-can, asammdf) for a block."""
@@ -460,10 +444,6 @@ def build_chunk(ts, ids, flags, datas, chan, channels: tuple[str, ...],
         channel=np.asarray(chan, np.int16).reshape(n),
         channels=channels,
     )
-
-
-def ext_flag(is_extended: bool) -> int:
-    return FLAG_EXTENDED if is_extended else 0
 
 
 @contextlib.contextmanager

@@ -68,12 +68,9 @@ __all__ = ["BLF_MAX_CONTAINER_BYTES", "read_blf", "write_blf", "blf_start_time"]
 _FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
 _OBJ_BASE = struct.Struct("<4sHHLL")
 _CONTAINER = struct.Struct("<H6xL4x")
-_CAN_MSG = struct.Struct("<HBBL8s")
 _CAN_FD = struct.Struct("<HBBLLBBB5x64s")
 _CAN_FD64 = struct.Struct("<BBBBLLLLLLLHBBL")
-_CAN_ERR = struct.Struct("<HHLBBBxLLH2x8s")
 _U32 = struct.Struct("<L")
-_U64 = struct.Struct("<Q")
 
 LOG_CONTAINER = 10
 CAN_MESSAGE = 1
