@@ -23,7 +23,8 @@ import fit as bench  # noqa: E402  (benchmarks/fit.py: scenario, truth, free set
 from gtrac_id.ident import FitOptions, fit, load_experiment  # noqa: E402
 from gtrac_id.ident.gauss_newton import StructuredDerivatives  # noqa: E402
 from gtrac_id.ident.results import vehicle_hessian  # noqa: E402
-from gtrac_id.ident.shooting import HIDDEN_STATES, ParamSpace, Segment, ShootingProblem  # noqa: E402
+from gtrac_id.ident.shooting import ParamSpace, Segment, ShootingProblem  # noqa: E402
+from gtrac_id.ident.state_layout import HIDDEN_STATES  # noqa: E402
 from gtrac_id.ident.stages import STAGE_CHANNELS  # noqa: E402
 from gtrac_id.model import Params  # noqa: E402
 from gtrac_id.model.params import PARAM_NAMES  # noqa: E402

@@ -10,6 +10,7 @@ derivatives), ``stages`` (steering, longitudinal, lateral, joint), ``uncertainty
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 __all__ = [
@@ -39,8 +40,6 @@ def __getattr__(name: str) -> Any:
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'gtrac_id.ident' has no attribute {name!r}")
-    import importlib
-
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value

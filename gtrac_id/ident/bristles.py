@@ -7,23 +7,21 @@ of the node's measured velocities (used by
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from gtrac_id.ident.state_layout import HIDDEN_STATES, ShootingGrid
 from gtrac_id.model.params import Params
-
-if TYPE_CHECKING:  # pragma: no cover
-    from gtrac_id.ident.shooting import ShootingProblem
 
 __all__ = ["relax_hidden_states"]
 
 
-def relax_hidden_states(pb: "ShootingProblem", X: np.ndarray, params: Params, *, seconds: float = 0.3,
+def relax_hidden_states(pb: ShootingGrid, X: np.ndarray, params: Params, *, seconds: float = 0.3,
                         step_s: float = 1e-3) -> np.ndarray:
     """Node states ``X`` (n_x, n_int, physical) with the states no channel shows (the
-    LuGre bristles, :data:`gtrac_id.ident.shooting.HIDDEN_STATES`) relaxed to their quasi-steady values.
+    LuGre bristles, :data:`gtrac_id.ident.state_layout.HIDDEN_STATES`) relaxed to their quasi-steady values.
 
     Each node's hidden states are integrated (RK4, ``step_s``) for ``seconds`` with
     the other states frozen at their measured values and the interval's first
@@ -35,7 +33,8 @@ def relax_hidden_states(pb: "ShootingProblem", X: np.ndarray, params: Params, *,
 
     Parameters
     ----------
-    pb : ShootingProblem
+    pb : ShootingGrid
+        The shooting problem (:class:`gtrac_id.ident.shooting.ShootingProblem`).
     X : ndarray, shape (n_x, n_int)
         Node states, physical units.
     params : Params
@@ -49,8 +48,6 @@ def relax_hidden_states(pb: "ShootingProblem", X: np.ndarray, params: Params, *,
         ``X`` with the hidden states replaced (``X`` itself if the model has none or
         the settling diverged).
     """
-    from gtrac_id.ident.shooting import HIDDEN_STATES
-
     hidden = [i for i, n in enumerate(pb.state_names) if n in HIDDEN_STATES]
     if not hidden:
         return X

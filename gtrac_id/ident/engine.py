@@ -251,18 +251,47 @@ def identify_engine(experiments: Sequence[Experiment], base: EngineMap = DEFAULT
         return EngineIdentification(base, rate, {"identified": []}, [
             "no log has the engine torque in Nm (EEC1 with EC1) and the engine speed: the twin keeps the built-in "
             "engine"])
-    engine, report, warnings = base, {"identified": []}, []
-    # friction first: it turns the indicated torque of the other samples into brake torque
-    if np.count_nonzero(s.neutral) >= MIN_STEADY_SAMPLES:
-        a = float(trim_mean(s.torque_nm[s.neutral] - base.friction_nm[1] * s.rpm[s.neutral] / RPM_PER_RAD_S, 0.1))
-        if a >= 0:
-            engine = EngineMap(engine.full_load_rpm, engine.full_load_nm, engine.rated_rpm, engine.idle_rpm,
-                               engine.droop, (a, base.friction_nm[1]))
-            report["identified"].append("friction")
-            report["friction_samples"] = int(np.count_nonzero(s.neutral))
-    else:
+    report: dict[str, Any] = {"identified": []}
+    warnings: list[str] = []
+    engine = _with_friction(s, base, report, warnings)
+    engine, governor, measured_range, w_set_rpm = _full_load_and_governor(s, engine, base)
+    _report_full_load_and_governor(s, governor, measured_range, w_set_rpm, report, warnings)
+    idle = _idle_speed(s, engine)
+    if idle is not None:
+        engine = EngineMap(engine.full_load_rpm, engine.full_load_nm, engine.rated_rpm, idle, engine.droop,
+                           engine.friction_nm)
+        report["identified"].append("idle_speed")
+    try:
+        engine.check()
+    except ValueError as exc:
+        return EngineIdentification(base, rate, {"identified": []},
+                                    [f"the engine found in the logs is not physical ({exc}): the twin keeps the "
+                                     "built-in engine"])
+    return EngineIdentification(engine, rate, report, warnings)
+
+
+def _with_friction(s: _Samples, base: EngineMap, report: dict[str, Any], warnings: list[str]) -> EngineMap:
+    """``base`` with the friction torque of the standstill samples at idle in geared
+    neutral (first: it turns the indicated torque of the other samples into brake torque)."""
+    if np.count_nonzero(s.neutral) < MIN_STEADY_SAMPLES:
         warnings.append("no standstill at idle in geared neutral in the logs: the engine's friction torque is the "
                         "built-in one")
+        return base
+    a = float(trim_mean(s.torque_nm[s.neutral] - base.friction_nm[1] * s.rpm[s.neutral] / RPM_PER_RAD_S, 0.1))
+    if a < 0:
+        return base
+    report["identified"].append("friction")
+    report["friction_samples"] = int(np.count_nonzero(s.neutral))
+    return EngineMap(base.full_load_rpm, base.full_load_nm, base.rated_rpm, base.idle_rpm, base.droop,
+                     (a, base.friction_nm[1]))
+
+
+def _full_load_and_governor(s: _Samples, engine: EngineMap, base: EngineMap):
+    """The full-load curve and the governor's line, alternately (three rounds at most).
+
+    Returns the engine, the governor's ``(set speed, droop, droop fitted)`` (None: not
+    found), the measured full-load range (rpm; None: no full-load stretch) and the set speed, rpm.
+    """
     measured_range = None
     # the set speed first, on the given curve's shape scaled: it decides which of the
     # full-demand samples are at full load
@@ -287,6 +316,12 @@ def identify_engine(experiments: Sequence[Experiment], base: EngineMap = DEFAULT
         w_set_rpm, droop, _ = line
         engine = EngineMap(engine.full_load_rpm, engine.full_load_nm, w_set_rpm, min(engine.idle_rpm, w_set_rpm - 1.0),
                            droop, engine.friction_nm)
+    return engine, governor, measured_range, w_set_rpm
+
+
+def _report_full_load_and_governor(s: _Samples, governor, measured_range, w_set_rpm: float,
+                                   report: dict[str, Any], warnings: list[str]) -> None:
+    """What :func:`_full_load_and_governor` found, in the report and the warnings."""
     if measured_range is not None:
         report["identified"].append("full_load_curve")
         report["full_load_measured_rpm"] = [float(measured_range[0]), float(measured_range[1])]
@@ -305,18 +340,6 @@ def identify_engine(experiments: Sequence[Experiment], base: EngineMap = DEFAULT
     else:
         warnings.append("no steady part-load driving in the logs: the governor's set speed and droop are the "
                         "built-in ones")
-    idle = _idle_speed(s, engine)
-    if idle is not None:
-        engine = EngineMap(engine.full_load_rpm, engine.full_load_nm, engine.rated_rpm, idle, engine.droop,
-                           engine.friction_nm)
-        report["identified"].append("idle_speed")
-    try:
-        engine.check()
-    except ValueError as exc:
-        return EngineIdentification(base, rate, {"identified": []},
-                                    [f"the engine found in the logs is not physical ({exc}): the twin keeps the "
-                                     "built-in engine"])
-    return EngineIdentification(engine, rate, report, warnings)
 
 
 def _idle_speed(s: _Samples, engine: EngineMap) -> float | None:

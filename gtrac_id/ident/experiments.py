@@ -29,9 +29,11 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from gtrac_id.decoding.pipeline import decode
 from gtrac_id.errors import UsageError
-from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
 from gtrac_id.model.integrate import limit_acceleration
+from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
+from gtrac_id.sim.logs import replay_commands
 
 __all__ = [
     "CHANNEL_RESOLUTION",
@@ -99,12 +101,13 @@ CHANNEL_RESOLUTION: dict[str, float] = {
 
 #: The fit's time grid, s: every log's inputs are averaged over cells of this length and
 #: the model is integrated on it, whatever the log's own command period.  20 ms is the
-#: G-trac's command period (can-interface.md).
+#: G-trac's command period (GTRAC_SteerCommand and GTRAC_SpeedCommand every 20 ms,
+#: docs/commands/twin.md).
 GRID_STEP_S = 0.02
 
 #: A stretch without a logged command longer than this, s (or than 2.5 of the log's own
 #: command periods, whichever is longer), is not bridged: the tractor's watchdog stops it
-#: after 0.2 s without a command (can-interface.md), and after a logger overflow what it
+#: after 0.2 s without a command (the watchdog of docs/twin.md), and after a logger overflow what it
 #: was commanded is unknown, so no shooting chain spans it.  Shorter runs of missing
 #: commands are the logger's losses (CAN retransmits what no node acknowledged, so the
 #: tractor got them).
@@ -688,8 +691,6 @@ def cell_mean_weights(t: np.ndarray, grid: np.ndarray, step: float, points: int 
     """The weights ``W`` (n_cells, n_samples, sparse) with ``W @ y`` each grid cell's mean
     of the linear interpolant of samples ``y`` at times ``t`` (held beyond the ends), from
     ``points`` evenly spaced values in the cell."""
-    import scipy.sparse as sp
-
     t = np.asarray(t, float)
     x = (grid[:, None] + ((np.arange(points) + 0.5) / points * step)[None, :]).ravel()
     j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 1)
@@ -729,9 +730,6 @@ def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
     GtracError
         The log cannot be read, has no commands to replay, or is too short.
     """
-    from gtrac_id.decoding.pipeline import decode
-    from gtrac_id.sim.logs import replay_commands
-
     path = Path(path)
     cmd, start, frames = replay_commands(path, speed_frames=True)
     table, _ = decode(path)

@@ -25,18 +25,14 @@ from typing import Any, Iterable, Sequence
 
 import casadi as ca
 import numpy as np
+from tqdm import tqdm
 
 from gtrac_id.errors import UsageError
+from gtrac_id.fleet.runner import Runner
 from gtrac_id.ident.engine import EngineIdentification, identify_engine
 from gtrac_id.ident.experiments import Experiment, load_experiment
 from gtrac_id.ident.results import STEPS_PER_PERIOD, FitOptions, FitResult, check_model, vehicle_hessian
-from gtrac_id.ident.shooting import (
-    CHANNEL_OUTPUT,
-    STEERING_STATES,
-    ShootingProblem,
-    stop_if_interrupted,
-    submodel_function,
-)
+from gtrac_id.ident.shooting import ShootingProblem, stop_if_interrupted, submodel_function
 from gtrac_id.ident.stages import (
     STAGE_CHANNELS,
     STAGE_PARAMS,
@@ -49,9 +45,11 @@ from gtrac_id.ident.stages import (
     vehicle_problem,
     vehicle_segments,
 )
+from gtrac_id.ident.state_layout import CHANNEL_OUTPUT, STEERING_STATES
 from gtrac_id.ident.uncertainty import Covariance, Identifiability, correlation, covariance, identifiability
+from gtrac_id.model.integrate import simulate
 from gtrac_id.model.params import MODEL_NAMES, PARAM_INFO, PARAM_NAMES, Params
-from gtrac_id.model.vehicle import DEFAULT_OPTIONS, ModelOptions
+from gtrac_id.model.vehicle import DEFAULT_OPTIONS, ModelOptions, state_names
 
 __all__ = ["MIN_COMMANDS_S", "check_experiments", "fit", "load_experiments", "used_parameters", "validate"]
 
@@ -100,8 +98,6 @@ def load_experiments(paths: Sequence[str | Path], *, tests: Sequence[str | None]
     :class:`gtrac_id.fleet.runner.Runner`: --jobs, --scheduler, --dask), else ``jobs`` local
     processes; progress over the logs' bytes on a terminal; results in the order of
     ``paths``, a log the fit cannot use (no commands to replay, too short) as the reason."""
-    from gtrac_id.fleet.runner import Runner
-
     items = [(str(p), None if tests is None else tests[i]) for i, p in enumerate(paths)]
     runner = runner or Runner(jobs=jobs, progress=None if progress else False)
     return runner.map(_load_one, items, desc="reading logs")
@@ -204,10 +200,11 @@ def _plan(exps: Sequence[Experiment], options: FitOptions, warnings: list[str]) 
             raise UsageError(f"--free: unknown parameter '{n}'")
     free = [n for n in (options.free or used) if n in used and n not in options.fixed]
     model_name = MODEL_NAMES.get(options.model, options.model)  # a level number or a name
-    plan = _Plan(options, level, model_name, start, free, tuple(n for n in PARAM_NAMES if n not in used),
-                 {k: v for k, v in options.priors.items() if k in free},
-                 [s for s in _STAGE_ORDER if s in options.stages], options.interval_periods,
-                 options.steps_per_period or STEPS_PER_PERIOD.get(model_name, 1),
+    plan = _Plan(options=options, level=level, model_name=model_name, start=start, free=free,
+                 unused=tuple(n for n in PARAM_NAMES if n not in used),
+                 priors={k: v for k, v in options.priors.items() if k in free},
+                 stages=[s for s in _STAGE_ORDER if s in options.stages], M=options.interval_periods,
+                 n_sub=options.steps_per_period or STEPS_PER_PERIOD.get(model_name, 1),
                  warnings=list(warnings) + [f"{e.name}: {w}" for e in exps for w in e.warnings])
     if not any(c in e.channels for e in exps for c in GNSS_CHANNELS):
         _hold(plan, ("antenna_x_m", "antenna_y_m"), "no log has GNSS positions, course or speed over ground")
@@ -327,24 +324,63 @@ class _Vehicle:
         return tuple(n for n in self.names if n not in self.held and (self.keep is None or n in self.keep))
 
 
-def _fit_vehicle(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, model: VehicleModel,
-                 params: Params, free: Sequence[str], stages: Sequence[str], channels: Sequence[str],
-                 free_delay: bool = True, label: str = "", torque_hessian: bool | None = None,
-                 after: str | None = None, max_iter: int | None = None) -> _Vehicle:
-    """Vehicle stages on ``model`` (sub-stages, joint, the identifiable set), each accepted only if it converges.
+@dataclass(frozen=True)
+class _Context:
+    """What every vehicle fit works on: the logs, the plan, the steering stage's outcome."""
 
-    ``free``: the parameters these stages may fit; ``stages``: of ``longitudinal``,
-    ``lateral``, ``joint`` (each frees its :data:`STAGE_PARAMS` among ``free``);
-    ``channels``: those compared (the joint stage's; the sub-stages take their own);
-    ``free_delay``: whether an estimated command delay stays free; ``label`` goes before
-    each stage's name in the stage log and the warnings; ``torque_hessian``: take the
-    Hessian of a torque-driven stage (:func:`gtrac_id.ident.results.vehicle_hessian`)
-    whatever ``model`` (None: by ``model``); ``after``: the stage whose values ``params``
-    are (for the warnings); ``max_iter``: at most these many iterations per solve (None:
-    the options').
+    exps: Sequence[Experiment]
+    plan: _Plan
+    steering: _Steering
+
+
+@dataclass(frozen=True)
+class _VehicleRun:
+    """Settings of one run of the vehicle stages (:func:`_fit_vehicle`).
+
+    Attributes
+    ----------
+    model : VehicleModel
+        The model the stages fit.
+    params : Params
+        Their start values.
+    free : sequence of str
+        The parameters these stages may fit.
+    stages : sequence of str
+        Of ``longitudinal``, ``lateral``, ``joint`` (each frees its :data:`STAGE_PARAMS` among ``free``).
+    channels : sequence of str
+        Those compared (the joint stage's; the sub-stages take their own).
+    free_delay : bool
+        Whether an estimated command delay stays free.
+    label : str
+        Goes before each stage's name in the stage log and the warnings.
+    torque_hessian : bool or None
+        Take the Hessian of a torque-driven stage (:func:`gtrac_id.ident.results.vehicle_hessian`)
+        whatever ``model`` (None: by ``model``).
+    after : str or None
+        The stage whose values ``params`` are (for the warnings).
+    max_iter : int or None
+        At most these many iterations per solve (None: the options').
     """
+
+    model: VehicleModel
+    params: Params
+    free: Sequence[str]
+    stages: Sequence[str]
+    channels: Sequence[str]
+    free_delay: bool = True
+    label: str = ""
+    torque_hessian: bool | None = None
+    after: str | None = None
+    max_iter: int | None = None
+
+
+def _fit_vehicle(ctx: _Context, run: _VehicleRun) -> _Vehicle:
+    """Vehicle stages on ``run.model`` (sub-stages, joint, the identifiable set), each
+    accepted only if it converges."""
+    exps, plan, steering = ctx.exps, ctx.plan, ctx.steering
+    model, channels = run.model, run.channels
     options = plan.options
-    out = _Vehicle(params, steering.result.delay_s, held=list(steering.held), origin=after)
+    out = _Vehicle(run.params, steering.result.delay_s, held=list(steering.held), origin=run.after)
     segments = vehicle_segments(exps, plan.M, options.min_speed_mps, max_chain_s=options.max_chain_s)
     if not segments:
         raise UsageError(f"no log moves faster than {options.min_speed_mps:g} m/s for 2 s: the vehicle cannot be "
@@ -352,14 +388,14 @@ def _fit_vehicle(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, m
     # an estimated delay stays free in the vehicle stages: the CVT's ratio rate moves by
     # several of its std per tenth of a millisecond of delay, so the delay's uncertainty
     # must be part of the vehicle parameters' covariance (and every channel refines it)
-    free_delay = free_delay and options.command_delay_s is None and "steering" in plan.stages
+    free_delay = run.free_delay and options.command_delay_s is None and "steering" in plan.stages
 
     def problem(names: Sequence[str], chans: Sequence[str]) -> ShootingProblem:
         return vehicle_problem(exps, segments, out.params, names, chans, model, delay_s=out.delay_s, M=plan.M,
                                n_sub=plan.n_sub, huber_k=options.huber_k, priors=plan.priors,
                                threads=options.threads, free_delay=free_delay)
 
-    free = [n for n in free if n not in out.held]
+    free = [n for n in run.free if n not in out.held]
     out.problem_of = problem
     pre = None
     w_prev = None
@@ -370,7 +406,7 @@ def _fit_vehicle(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, m
             _init_steering_nodes(pre, pre.initial_w(out.params), steering.trajectory)
         out.ident = _identify(pre, w_prev, out.params, options.identifiability_threshold, scale_by_residuals=False)
         out.held += list(out.ident.held)
-    stages = list(stages)
+    stages = list(run.stages)
     if pre is not None and "joint" in stages and out.ident.s2 > POOR_START_S2 \
             and any(n in STEERING_PARAMS for n in pre.space.names):
         # far from the data: fit the vehicle with the steering held at its stage estimate
@@ -393,11 +429,11 @@ def _fit_vehicle(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, m
             pb = problem(names, channels if stage in ("joint", "vehicle", "lateral")
                          else STAGE_CHANNELS[stage] + STAGE_CHANNELS["steering"])
         solve = _solve_options(options, plan.model_name,
-                               model.options.torque_input if torque_hessian is None else torque_hessian)
-        if max_iter is not None:
-            solve["max_iter"] = min(solve["max_iter"], max_iter)
+                               model.options.torque_input if run.torque_hessian is None else run.torque_hessian)
+        if run.max_iter is not None:
+            solve["max_iter"] = min(solve["max_iter"], run.max_iter)
         sol = _solve(pb, _with_theta(pb, w_prev, out.params), solve)
-        _accept(out, label + stage, pb, sol, names, plan)
+        _accept(out, run.label + stage, pb, sol, names, plan)
         w_prev = out.w if out.w is not None else w_prev
     _identifiable_set(plan, steering, out, problem, channels)
     return out
@@ -534,8 +570,6 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     GtracError
         Unreadable logs, no log that can be fitted, bad options.
     """
-    from tqdm import tqdm
-
     options = options or FitOptions()
     check_model(options.model)
     if options.covariance not in ("robust", "gauss-newton"):
@@ -553,7 +587,8 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     bar.set_postfix_str("engine and vehicle")
     engine, params = _engine_stage(exps, plan, steering.params)
     stop_if_interrupted()
-    fits, used_here, model = _vehicle_fits(exps, plan, steering, engine, params)
+    ctx = _Context(exps, plan, steering)
+    fits, used_here, model = _vehicle_fits(ctx, engine, params)
     stop_if_interrupted()
     bar.update(1)
     bar.set_postfix_str("uncertainty")
@@ -569,7 +604,7 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     bar.close()
     stop_if_interrupted()
     out = _combined(fits, params, steering)
-    result = _result(exps, plan, steering, engine, out, model, rmse, per_log, used_here, time.perf_counter() - t_start)
+    result = _result(ctx, _Outcome(engine, out, model, rmse, per_log, used_here, time.perf_counter() - t_start))
     if validate_on:
         vexps = [e for e in _experiments(list(validate_on), options) if isinstance(e, Experiment)]
         result.validation = validate(vexps, result.params, level=plan.level, delay_s=out.delay_s,
@@ -578,13 +613,14 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
     return result
 
 
-def _vehicle_fits(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, engine: EngineIdentification,
+def _vehicle_fits(ctx: _Context, engine: EngineIdentification,
                   params: Params) -> tuple[list[_Vehicle], set[str], VehicleModel]:
     """The vehicle stages: with the engine torque in Nm on the bus, a torque-driven
     longitudinal stage (mass, rolling resistance, engine inertia, drive split, from the
     speeds and the engine speed) and then the rest on the model with the identified
     engine, the longitudinal parameters held; without it, every stage on the built-in
     engine.  Returns the fits, the parameters their models use, the torque stage's model."""
+    exps, plan, steering = ctx.exps, ctx.plan, ctx.steering
     model, notes = measured_drive_model(exps, plan.level, engine.engine)
     plan.warnings += notes
     stages = [s for s in plan.stages if s != "steering"]
@@ -599,7 +635,7 @@ def _vehicle_fits(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, 
     if not model.options.torque_input:
         used = set(used_parameters(plan.level, model.options))
         free = [n for n in plan.free if allowed(n, used)]
-        return ([_fit_vehicle(exps, plan, steering, model, params, free, stages, channels)] if free else []), used, model
+        return ([_fit_vehicle(ctx, _VehicleRun(model, params, free, stages, channels))] if free else []), used, model
     # every vehicle parameter on the bus's torque: the built-in engine and CVT stay out of
     # the fit, so a powertrain unlike them cannot pull the body's parameters; the axles
     # on the steering stage's trajectory, the delay at its estimate (the measured torque
@@ -616,13 +652,13 @@ def _vehicle_fits(exps: Sequence[Experiment], plan: _Plan, steering: _Steering, 
         plan.warnings.append("the vehicle stages are driven by the bus's torque: they fit every vehicle "
                              "parameter at once, without the longitudinal and lateral sub-stages")
         stages = ["joint"]
-    fit = _fit_vehicle(exps, plan, steering, torque_model, params, free, stages, channels, free_delay=False,
-                       label="torque-driven ")
+    fit = _fit_vehicle(ctx, _VehicleRun(torque_model, params, free, stages, channels, free_delay=False,
+                                        label="torque-driven "))
     # (the steering parameters are the steering stage's: the axles are driven here)
     used = used_t | set(STEERING_PARAMS) & set(used_parameters(plan.level))
     if fit.accepted is None:
         return [fit], used, model
-    return _closed_loop_refinement(exps, plan, steering, engine, fit, channels), used, model
+    return _closed_loop_refinement(ctx, engine, fit, channels), used, model
 
 
 #: At most these many Gauss-Newton iterations (then Newton ones, :func:`_solve`) refine the
@@ -637,7 +673,7 @@ REFINEMENT_MAX_ITER = 20
 REFINED_S2_RATIO = 1.5
 
 
-def _closed_loop_refinement(exps, plan: _Plan, steering: _Steering, engine: EngineIdentification, fit: _Vehicle,
+def _closed_loop_refinement(ctx: _Context, engine: EngineIdentification, fit: _Vehicle,
                             channels: Sequence[str]) -> list[_Vehicle]:
     """The torque-driven fit refined on the model's own powertrain, where the two agree.
 
@@ -656,6 +692,7 @@ def _closed_loop_refinement(exps, plan: _Plan, steering: _Steering, engine: Engi
     torque-driven one on their common parameters: it rests on the identified engine
     map, whose own uncertainty it does not carry.
     """
+    exps, plan, steering = ctx.exps, ctx.plan, ctx.steering
     # the axles on the steering stage's trajectory (its estimates stand: the axle angle
     # sensors tell them far better than a powertrain that is not quite the tractor's)
     closed = VehicleModel(plan.level, ModelOptions(engine=engine.engine), steering=steering.trajectory)
@@ -667,9 +704,9 @@ def _closed_loop_refinement(exps, plan: _Plan, steering: _Steering, engine: Engi
     free = [n for n in plan.free if n in used_c and n not in identified]
     # (Gauss-Newton: it converged from the torque-driven estimates in 13 iterations on
     # logs/, where Newton took 25 at three times the cost of each)
-    refined = _fit_vehicle(exps, plan, steering, closed, fit.params, free, ["joint"], channels, label="refined ",
-                           torque_hessian=True, after="torque-driven joint", max_iter=REFINEMENT_MAX_ITER,
-                           free_delay=False)
+    refined = _fit_vehicle(ctx, _VehicleRun(closed, fit.params, free, ["joint"], channels, label="refined ",
+                                            torque_hessian=True, after="torque-driven joint",
+                                            max_iter=REFINEMENT_MAX_ITER, free_delay=False))
     if refined.accepted is None:
         fit.log += refined.log
         # (for the refinement's failure, not the generic advice of more iterations)
@@ -803,18 +840,86 @@ def _status(plan: _Plan, steering: _Steering, engine: EngineIdentification, out:
     return status
 
 
-def _result(exps, plan: _Plan, steering: _Steering, engine: EngineIdentification, out: _Vehicle,
-            model: VehicleModel, rmse, per_log, used_here: set[str], seconds: float) -> FitResult:
-    # a parameter the level uses that the torque-driven stages do not, and that the
-    # engine identification could not give, is held where it is
-    idle = [n for n in plan.free if n not in used_here and n not in out.held and n not in plan.held and not (
+@dataclass(frozen=True)
+class _Outcome:
+    """What the stages found, for :func:`_result`.
+
+    Attributes
+    ----------
+    engine : EngineIdentification
+    vehicle : _Vehicle
+        The vehicle fits combined (:func:`_combined`).
+    model : VehicleModel
+        The torque stage's model (:func:`_vehicle_fits`).
+    rmse, per_log : dict
+        The residuals' RMSE per channel, and per log.
+    used_here : set of str
+        The parameters the vehicle stages' models use.
+    seconds : float
+        The fit's wall time.
+    """
+
+    engine: EngineIdentification
+    vehicle: _Vehicle
+    model: VehicleModel
+    rmse: dict[str, float]
+    per_log: dict[str, Any]
+    used_here: set[str]
+    seconds: float
+
+
+def _hold_idle(plan: _Plan, oc: _Outcome) -> None:
+    """A parameter the level uses that the torque-driven stages do not, and that the
+    engine identification could not give, is held where it is."""
+    engine, out = oc.engine, oc.vehicle
+    idle = [n for n in plan.free if n not in oc.used_here and n not in out.held and n not in plan.held and not (
         n == "cvt_ratio_rate_per_s" and engine.cvt_ratio_rate_per_s is not None or
         n == "engine_torque_scale" and "full_load_curve" in engine.report["identified"])]
     if idle:
         _hold(plan, idle, "the vehicle stages take the engine torque from the bus and the logs do not show the "
               "engine at full load or the CVT's ratio")
+
+
+def _identifiability_doc(plan: _Plan, ident: Identifiability | None, held: list[str]) -> dict[str, Any]:
+    return {"held": held, "unused": list(plan.unused),
+            "threshold": plan.options.identifiability_threshold,
+            "directions": [] if ident is None else ident.directions,
+            "singular_values": [] if ident is None else [float(s) for s in ident.singular_values]}
+
+
+def _warnings(plan: _Plan, out: _Vehicle) -> list[str]:
+    warn = list(plan.warnings)
+    if out.ident is not None:
+        warn += out.ident.messages()
+    for p in out.held:
+        line = f"{p} is not identifiable from these logs: held at its prior"
+        if line not in warn:
+            warn.append(line)
+    return warn
+
+
+def _solver_doc(plan: _Plan, steering: _Steering, oc: _Outcome) -> dict[str, Any]:
+    out, model = oc.vehicle, oc.model
+    stage_log = steering.log + out.log
+    cov = out.cov
+    return {"solver": "ipopt",
+            "hessian": vehicle_hessian(plan.options.hessian, plan.model_name, model.options.torque_input),
+            "covariance": plan.options.covariance,
+            "iterations": sum(int(s.get("iterations", 0)) for s in stage_log), "seconds": oc.seconds,
+            "stages": stage_log, "command_delay_s": float(out.delay_s),
+            "command_delay_std_s": (cov.delay_std_s if cov is not None and cov.delay_std_s is not None
+                                    else None if steering.cov is None else steering.cov.delay_std_s),
+            "residual_variance": None if cov is None else float(cov.s2),
+            "converged": not out.failed and all(s.get("success", True) for s in steering.log),
+            "drive": {"torque_input": model.options.torque_input, "ratio_driven": model.ratio_driven,
+                      "refinement": plan.refinement}}
+
+
+def _result(ctx: _Context, oc: _Outcome) -> FitResult:
+    plan, steering, engine, out = ctx.plan, ctx.steering, oc.engine, oc.vehicle
+    _hold_idle(plan, oc)
     names, C, std = _covariance_blocks(steering, out)
-    status = _status(plan, steering, engine, out, names, used_here)
+    status = _status(plan, steering, engine, out, names, oc.used_here)
     held = list(dict.fromkeys(plan.held + out.held))
     params = out.params.replace(**{n: getattr(plan.start, n) for n in held})
     params = params.replace(**{n: getattr(plan.start, n) for n, s in status.items() if s == "not converged"})
@@ -822,35 +927,13 @@ def _result(exps, plan: _Plan, steering: _Steering, engine: EngineIdentification
         if s != "fitted":
             std[n] = None
     fixed = {p: status[p] != "fitted" for p in PARAM_NAMES}
-    ident = out.ident
-    ident_doc: dict[str, Any] = {"held": held, "unused": list(plan.unused),
-                                 "threshold": plan.options.identifiability_threshold,
-                                 "directions": [] if ident is None else ident.directions,
-                                 "singular_values": [] if ident is None else [float(s) for s in ident.singular_values]}
-    warn = list(plan.warnings)
-    if ident is not None:
-        warn += ident.messages()
-    for p in out.held:
-        line = f"{p} is not identifiable from these logs: held at its prior"
-        if line not in warn:
-            warn.append(line)
-    stage_log = steering.log + out.log
-    cov = out.cov
-    solver = {"solver": "ipopt",
-              "hessian": vehicle_hessian(plan.options.hessian, plan.model_name, model.options.torque_input),
-              "covariance": plan.options.covariance,
-              "iterations": sum(int(s.get("iterations", 0)) for s in stage_log), "seconds": seconds,
-              "stages": stage_log, "command_delay_s": float(out.delay_s),
-              "command_delay_std_s": (cov.delay_std_s if cov is not None and cov.delay_std_s is not None
-                                      else None if steering.cov is None else steering.cov.delay_std_s),
-              "residual_variance": None if cov is None else float(cov.s2),
-              "converged": not out.failed and all(s.get("success", True) for s in steering.log),
-              "drive": {"torque_input": model.options.torque_input, "ratio_driven": model.ratio_driven,
-                        "refinement": plan.refinement}}
+    ident_doc = _identifiability_doc(plan, out.ident, held)
+    warn = _warnings(plan, out)
+    solver = _solver_doc(plan, steering, oc)
     found = bool(engine.report.get("identified"))
     return FitResult(params=params, std=std, fixed=fixed, names=tuple(names), covariance=C, correlation=correlation(C),
-                     identifiability=ident_doc, rmse=rmse, per_log=per_log, solver=solver, model=plan.options.model,
-                     logs=[e.name for e in exps], warnings=warn, status=status,
+                     identifiability=ident_doc, rmse=oc.rmse, per_log=oc.per_log, solver=solver,
+                     model=plan.options.model, logs=[e.name for e in ctx.exps], warnings=warn, status=status,
                      engine=engine.engine if found else None, engine_identification=engine.report if found else None)
 
 
@@ -863,9 +946,6 @@ def validate(experiments: Sequence[Experiment], params: Params, *, level: str = 
     dict
         Per log (its name): ``{"rmse": {channel: value}}`` over the samples the simulation covers.
     """
-    from gtrac_id.model.integrate import simulate
-    from gtrac_id.model.vehicle import state_names
-
     out: dict[str, Any] = {}
     names = state_names(level)
     for e in experiments:

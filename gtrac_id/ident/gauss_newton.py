@@ -27,14 +27,14 @@ the vehicle model and minutes of set-up: measured in benchmarks/fit.py.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-if TYPE_CHECKING:  # pragma: no cover
-    from gtrac_id.ident.shooting import ShootingProblem
+from gtrac_id.ident.state_layout import DELAY_SCALE_S, ShootingGrid
+from gtrac_id.model.params import PARAM_NAMES
 
 __all__ = ["StructuredDerivatives", "callbacks", "interval_gram"]
 
@@ -66,7 +66,7 @@ class _Pattern:
 class StructuredDerivatives:
     """Gradient, constraint Jacobian and Gauss-Newton Hessian of a :class:`ShootingProblem`."""
 
-    def __init__(self, pb: "ShootingProblem", *, second_order: bool = False) -> None:
+    def __init__(self, pb: ShootingGrid, *, second_order: bool = False) -> None:
         self.pb = pb
         self.second_order = bool(second_order)
         nx, nth = pb.nx, len(pb.space.names)
@@ -187,8 +187,6 @@ class StructuredDerivatives:
 
     def _extra_rows(self) -> np.ndarray:
         """Coefficients (n_extra, n_th) of the linear parameter constraints, and their constants."""
-        from gtrac_id.model.params import PARAM_NAMES
-
         pb = self.pb
         b, T = pb.space.embed()
         rows, const = [], []
@@ -231,8 +229,6 @@ class StructuredDerivatives:
         self._residual_terms(w)
 
     def _residual_terms(self, w: np.ndarray) -> None:
-        from gtrac_id.ident.shooting import _DELAY_SCALE_S
-
         pb = self.pb
         k = pb.huber_k
         dd = float(w[self.i_d]) if self.i_d is not None else 0.0
@@ -240,7 +236,7 @@ class StructuredDerivatives:
         obj = 0.0
         for c in pb.chan:
             y = self.Y[c.row]
-            A = c.A - (dd * _DELAY_SCALE_S / pb.h) * c.B if self.i_d is not None else c.A
+            A = c.A - (dd * DELAY_SCALE_S / pb.h) * c.B if self.i_d is not None else c.A
             pred = A @ y
             r = (pred - c.y) / c.sigma
             if k is None:
@@ -252,7 +248,7 @@ class StructuredDerivatives:
                 # from the optimum; both are 1 for small residuals
                 rho, d1, d2 = k * k * (s - 1), r / s, 1.0 / s
             obj += float(np.sum(rho))
-            gd = -(_DELAY_SCALE_S / pb.h) * (c.B @ y) if self.i_d is not None else None
+            gd = -(DELAY_SCALE_S / pb.h) * (c.B @ y) if self.i_d is not None else None
             self.terms.append((c, sp.csr_matrix(A), d1 / c.sigma, d2 / c.sigma ** 2, gd))
         th = self.theta
         for name, (mean, std) in pb.priors.items():
@@ -352,8 +348,6 @@ class StructuredDerivatives:
         Hd, Hc, hzd, hdd = self._gn_blocks(w)
         if self.hmap is None:
             return self._assemble(Hd, Hc, hzd, hdd) * (obj_factor * self.pb.obj_scale)
-        from gtrac_id.ident.shooting import _DELAY_SCALE_S
-
         pb = self.pb
         N, Mn, nx, nz = pb.n_int, pb.steps_per_int, pb.nx, self.nz
         f = obj_factor * pb.obj_scale
@@ -365,7 +359,7 @@ class StructuredDerivatives:
         for c, A, v, _, gd in self.terms:
             cY[c.row] = f * (A.T @ v)
             if gd is not None:  # the delay's interpolation moves with the outputs, too
-                u = (-(_DELAY_SCALE_S / pb.h) * f * (c.B.T @ v)).reshape(N, Mn)
+                u = (-(DELAY_SCALE_S / pb.h) * f * (c.B.T @ v)).reshape(N, Mn)
                 hzd += np.einsum("nk,nkz->nz", u, self.JY[:, :, c.row, :])
         lam = np.zeros((nx, N))
         n_c = pb.cont.size

@@ -9,7 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from gtrac_id.model.params import MODEL_NAMES, PARAM_NAMES, Params, params_document, save_params
+from gtrac_id.errors import UsageError
+from gtrac_id.model.params import MODEL_NAMES, PARAM_INFO, PARAM_NAMES, Params, params_document, save_params
 from gtrac_id.model.powertrain import EngineMap
 
 __all__ = ["NEWTON_MODELS", "FitOptions", "FitResult", "vehicle_hessian", "write_params"]
@@ -219,8 +220,6 @@ class FitResult:
 
     def table(self) -> str:
         """A plain-text table of the parameters: value, std, unit, status."""
-        from gtrac_id.model.params import PARAM_INFO
-
         lines = [f"{'parameter':<38} {'value':>12} {'std':>10}  {'unit':<7} status"]
         for n in PARAM_NAMES:
             status = self.status.get(n, "fixed" if self.fixed.get(n) else "fitted")
@@ -290,7 +289,5 @@ STEPS_PER_PERIOD: dict[str, int] = {"kinematic": 1, "dynamic-linear": 1, "dynami
 
 def check_model(model: str) -> str:
     if model not in MODEL_NAMES.values():
-        from gtrac_id.errors import UsageError
-
         raise UsageError(f"unknown model '{model}' (expected {', '.join(MODEL_NAMES.values())})")
     return model

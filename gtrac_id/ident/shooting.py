@@ -28,7 +28,9 @@ Formulation (one NLP for many experiments; parameters shared, states per experim
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -38,9 +40,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from gtrac_id.errors import UsageError
+from gtrac_id.ident.bristles import relax_hidden_states
 from gtrac_id.ident.experiments import Experiment
+from gtrac_id.ident.gauss_newton import StructuredDerivatives, callbacks
+from gtrac_id.ident.state_layout import CHANNEL_OUTPUT, DELAY_SCALE_S, HIDDEN_STATES, STATE_SCALE, STEERING_STATES
 from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, Params
 from gtrac_id.model.vehicle import DEFAULT_OPTIONS, OUTPUT_NAMES, ModelOptions, model_function, state_names
+from gtrac_id.outputs import interrupted
 
 __all__ = [
     "CHANNEL_OUTPUT",
@@ -55,25 +61,6 @@ __all__ = [
     "submodel_function",
 ]
 
-#: Typical magnitude of each state (the node variables are divided by it).
-STATE_SCALE: dict[str, float] = {
-    "x_m": 10.0, "y_m": 10.0, "yaw_rad": 1.0, "vx_mps": 1.0, "vy_mps": 0.1, "yaw_rate_radps": 0.1,
-    "front_axle_angle_rad": 0.1, "rear_axle_angle_rad": 0.1, "engine_speed_radps": 100.0,
-    "drive_speed_ratio": 0.01, "lugre_zx_front_m": 1e-3, "lugre_zy_front_m": 1e-3,
-    "lugre_zx_rear_m": 1e-3, "lugre_zy_rear_m": 1e-3,
-}
-
-#: The model output each measured channel is compared with (GNSS positions are the
-#: antenna's; every other channel has the output of its own name).
-CHANNEL_OUTPUT: dict[str, str] = {"x_m": "antenna_x_m", "y_m": "antenna_y_m"}
-
-#: States no channel measures, started at their quasi-steady values (:meth:`ShootingProblem.relax_hidden`).
-HIDDEN_STATES = ("lugre_zx_front_m", "lugre_zy_front_m", "lugre_zx_rear_m", "lugre_zy_rear_m")
-
-#: The steering sub-model: states and outputs of the two axle actuators.
-STEERING_STATES = ("front_axle_angle_rad", "rear_axle_angle_rad")
-_DELAY_SCALE_S = 0.01
-
 
 def param_scale(name: str) -> float:
     """Scale of a parameter: its default's magnitude (a tenth of its range if that is 0)."""
@@ -82,21 +69,11 @@ def param_scale(name: str) -> float:
     return v if v > 0 else (info.upper - info.lower) / 10.0
 
 
-
-
-def _interrupted() -> bool:
-    from gtrac_id.outputs import interrupted
-
-    return interrupted()
-
-
 def stop_if_interrupted() -> None:
     """Raise KeyboardInterrupt if the command line noted a Ctrl-C or SIGTERM
     (:func:`gtrac_id.outputs.interrupted`): the fit's stages check it between solves, so
     that an interrupt a library swallowed (CasADi's callbacks, IPOPT's own handler, a
     ``except Exception`` around a numpy call) still stops the fit at once."""
-    from gtrac_id.outputs import interrupted
-
     if interrupted():
         raise KeyboardInterrupt
 
@@ -151,9 +128,6 @@ class interrupts_seen:
         return self.hit
 
     def __enter__(self) -> interrupts_seen:
-        import signal
-        import threading
-
         if threading.current_thread() is not threading.main_thread():
             return self
         self._stderr = sys.stderr
@@ -175,8 +149,6 @@ class interrupts_seen:
         return self
 
     def __exit__(self, *exc) -> None:
-        import signal
-
         for signum, old in self._old.items():
             signal.signal(signum, old)
         self._old.clear()
@@ -556,7 +528,7 @@ class ShootingProblem:
             yrow = Y[c.row, :].T
             pred = ca.mtimes(_csc(c.A), yrow)
             if dd is not None:
-                pred = pred - (dd * _DELAY_SCALE_S / self.h) * ca.mtimes(_csc(c.B), yrow)
+                pred = pred - (dd * DELAY_SCALE_S / self.h) * ca.mtimes(_csc(c.B), yrow)
             preds.append(pred)
             r = (pred - ca.DM(c.y)) / ca.DM(c.sigma)
             if self.huber_k is None:
@@ -590,8 +562,6 @@ class ShootingProblem:
     def relax_hidden(self, X: np.ndarray, params: Params, *, seconds: float = 0.3, step_s: float = 1e-3) -> np.ndarray:
         """Node states ``X`` (n_x, n_int, physical) with the hidden (LuGre bristle) states
         quasi-steady: :func:`gtrac_id.ident.bristles.relax_hidden_states`."""
-        from gtrac_id.ident.bristles import relax_hidden_states
-
         return relax_hidden_states(self, X, params, seconds=seconds, step_s=step_s)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -603,8 +573,8 @@ class ShootingProblem:
             # the interpolation is linear in the delay, exact within one step of the
             # value the problem was built for and a fair extrapolation to a command
             # grid cell away (the stage rebuilds the problem around the delay found)
-            lbx.append([-self.step_s / _DELAY_SCALE_S])
-            ubx.append([self.step_s / _DELAY_SCALE_S])
+            lbx.append([-self.step_s / DELAY_SCALE_S])
+            ubx.append([self.step_s / DELAY_SCALE_S])
         return np.concatenate(lbx), np.concatenate(ubx)
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -613,7 +583,7 @@ class ShootingProblem:
         S = np.asarray(w[:n_s]).reshape(self.nx, self.n_int, order="F") * self.x_scale[:, None]
         n_th = len(self.space.names)
         theta = np.asarray(w[n_s:n_s + n_th]) * self.space.scale
-        d = self.delay_s + (float(w[n_s + n_th]) * _DELAY_SCALE_S if self.free_delay else 0.0)
+        d = self.delay_s + (float(w[n_s + n_th]) * DELAY_SCALE_S if self.free_delay else 0.0)
         return S, theta, d
 
     def solve(
@@ -646,8 +616,6 @@ class ShootingProblem:
         }
         keep = None
         if hessian in ("gauss-newton", "newton", "limited-memory", "lbfgs"):
-            from gtrac_id.ident.gauss_newton import StructuredDerivatives, callbacks
-
             self.derivatives = StructuredDerivatives(self, second_order=hessian == "newton")
             keep = callbacks(self.derivatives)
             opts["grad_f"], opts["jac_g"] = keep["grad_f"], keep["jac_g"]
@@ -669,7 +637,7 @@ class ShootingProblem:
         st = solver.stats()
         failure = next((cb.failure for cb in (keep or {}).values() if cb.failure is not None), None)
         del keep  # the callbacks must outlive the solve, no longer
-        if seen or isinstance(failure, KeyboardInterrupt) or _interrupted():
+        if seen or isinstance(failure, KeyboardInterrupt) or interrupted():
             # Ctrl-C (or SIGTERM) during the solve: CasADi turns it into an exception that
             # IPOPT reports as NonIpopt_Exception_Thrown, an ordinary failed solve; it is the
             # user's interrupt, and nothing of this fit may be written as a result

@@ -30,7 +30,6 @@ import numpy as np
 
 from gtrac_id.ident.experiments import Experiment
 from gtrac_id.ident.shooting import (
-    STEERING_STATES,
     ParamSpace,
     Segment,
     ShootingProblem,
@@ -38,6 +37,7 @@ from gtrac_id.ident.shooting import (
     stop_if_interrupted,
     submodel_function,
 )
+from gtrac_id.ident.state_layout import STEERING_STATES
 from gtrac_id.model.params import PARAM_NAMES, Params
 from gtrac_id.model.powertrain import DEFAULT_ENGINE, EngineMap
 from gtrac_id.model.vehicle import DEFAULT_OPTIONS, ModelOptions, level_of

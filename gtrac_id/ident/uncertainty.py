@@ -41,7 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from gtrac_id.ident.experiments import cell_mean_weights
-from gtrac_id.ident.gauss_newton import interval_gram
+from gtrac_id.ident.gauss_newton import StructuredDerivatives, interval_gram
 from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -128,8 +128,6 @@ def _information_parts(pb: "ShootingProblem", w: np.ndarray):
     """:func:`information`, and what the robust covariance reuses at the same point:
     ``(F, derivatives, G (N, Mn, n_out, nx + n_th) output sensitivities, per-segment
     initial-state gains (n_seg, nx, n_th + nd), nd)``."""
-    from gtrac_id.ident.gauss_newton import StructuredDerivatives
-
     # the identifiability check and the covariance at the optimum ask for the same point
     # (3-4 s of a suite fit each): the last result is kept with the point it is for
     key = np.ascontiguousarray(w, float).tobytes()
