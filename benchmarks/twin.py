@@ -30,7 +30,17 @@ its own ``VirtualBus`` of one channel.
    (:func:`gtrac_id.can.encode.encode_samples` of one row) and the one-row path the twin
    uses (:meth:`gtrac_id.bus.encode_channels.MessageEncoder.frames`), both from the same
    signals, and the node's whole build of one message (model steps included).
-4. ``--full-turn NAME``: the whole turn test live (twin, driver, recorder), its log's
+4. **Safety timings as the bus sees them** (what tests/test_twin_live.py asserts only
+   in order and on the twin's own schedule, so that no test depends on the machine's
+   load): the watchdog's fault latency (from the bus timestamp of the last valid command
+   to the first GTRAC_AxleSteerStatus with SteerState 2; by design 200 ms less the 2 ms
+   margin, then the wait for the next 20 ms slot, plus the send lateness), the address
+   claims' latency (from the twin's start to its last Address Claimed; from a higher
+   NAME's claim of 0x13 to the twin's claim again; from a lower NAME's to the node's
+   claim of a new address), and how soon a failing bus is given up (from the start to
+   the end of the twin's loop on a bus whose sending fails after 20 frames; by design
+   100 ms of failures).
+5. ``--full-turn NAME``: the whole turn test live (twin, driver, recorder), its log's
    metrics against ``gtrac-id simulate``'s log of the same scenario (``metrics``'s
    :func:`gtrac_id.analysis.metrics.log_metrics`).
 
@@ -165,6 +175,136 @@ def live_figures(seconds: float, seed: int = 1, twin_options: dict | None = None
     }
 
 
+def _first(frames, pred, after: float) -> float | None:
+    for m in frames:
+        if m.timestamp > after and pred(m):
+            return m.timestamp
+    return None
+
+
+def _wait_for(pred, timeout_s: float = 30.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.005)
+    raise RuntimeError("timed out")
+
+
+def watchdog_latency(repeats: int = 5) -> dict:
+    """Bus time from the last valid command to the first status frame with SteerState 2, s."""
+    from twin_helpers import speed_cmd, steer_cmd
+
+    out = []
+    for _ in range(repeats):
+        ch = f"bench-{uuid.uuid4().hex[:8]}"
+        tbus, abus = (can.Bus(interface="virtual", channel=ch) for _ in range(2))
+        listener = Listener(ch)
+        twin = Twin(tbus).start()
+        try:
+            _wait_for(lambda: len([m for m in listener.frames if j1939.pgn_of(m.arbitration_id) == 60928]) >= 5)
+            start = time.monotonic()
+            for k in range(25):  # 0.5 s of valid commands, then silence
+                wait = start + k * 0.02 - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                for c, d in (steer_cmd(k, 2.0), speed_cmd(k, 1.0)):
+                    abus.send(can.Message(arbitration_id=c, data=d, is_extended_id=True))
+            time.sleep(0.5)
+        finally:
+            twin.stop()
+            frames = listener.close()
+            tbus.shutdown()
+            abus.shutdown()
+        t_last = max(m.timestamp for m in frames if j1939.pgn_of(m.arbitration_id) == 65298)
+        t_fault = _first(frames, lambda m: j1939.pgn_of(m.arbitration_id) == 65296 and m.data[4] >> 4 == 2, t_last)
+        if t_fault is not None:
+            out.append(t_fault - t_last)
+    return _pct(out)
+
+
+def claim_latencies() -> dict:
+    """Bus times of the address claims, s: start to the last of the five, and the answers to
+    a higher and a lower NAME's claim of 0x13."""
+    from twin_helpers import claim
+
+    from gtrac_id.bus.encode_channels import default_node_names
+
+    names = default_node_names()
+    ch = f"bench-{uuid.uuid4().hex[:8]}"
+    tbus, other = (can.Bus(interface="virtual", channel=ch) for _ in range(2))
+    listener = Listener(ch)
+
+    def claims():
+        return [m for m in listener.frames if j1939.pgn_of(m.arbitration_id) == 60928]
+
+    def send_claim(name: int) -> float:
+        c, d = claim(0x13, name)
+        other.send(can.Message(arbitration_id=c, data=d, is_extended_id=True))
+        return _wait_for(lambda: next((m.timestamp for m in listener.frames
+                                       if m.arbitration_id == c and bytes(m.data) == d), None))
+
+    try:
+        t0 = time.time()
+        twin = Twin(tbus).start()
+        first = _wait_for(lambda: len(claims()) >= 5 and claims())
+        t_up = max(m.timestamp for m in first) - t0
+        t_hi = send_claim(names[0x13] + 1)
+        again = _wait_for(lambda: _first(claims(), lambda m: m.arbitration_id & 0xFF == 0x13
+                                         and int.from_bytes(m.data, "little") == names[0x13], t_hi))
+        t_lo = send_claim(names[0x13] - 1)
+        moved = _wait_for(lambda: _first(claims(), lambda m: m.arbitration_id & 0xFF != 0x13
+                                         and int.from_bytes(m.data, "little") == names[0x13], t_lo))
+        twin.stop()
+    finally:
+        listener.close()
+        tbus.shutdown()
+        other.shutdown()
+    return {"start_to_claims_ms": t_up * 1e3, "claimed_again_ms": (again - t_hi) * 1e3,
+            "moved_ms": (moved - t_lo) * 1e3}
+
+
+class _FailingBus(can.BusABC):
+    """Sending fails after ``good`` frames (as tests/test_twin_live.py's FailingBus)."""
+
+    def __init__(self, channel: str, good: int = 20) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.good = good
+        self.channel_info = f"failing bus {channel}"
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        if self.good <= 0:
+            raise can.CanOperationError("Transmit buffer full")
+        self.good -= 1
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self.inner._recv_internal(timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def bus_error_give_up(repeats: int = 3) -> dict:
+    """Wall time from the twin's start to the end of its loop on a failing bus, s."""
+    out = []
+    for _ in range(repeats):
+        bus = _FailingBus(f"bench-{uuid.uuid4().hex[:8]}")
+        twin = Twin(bus).start()
+        t0 = time.monotonic()
+        twin.wait(30.0)
+        out.append(time.monotonic() - t0)
+        try:
+            twin.stop()
+        except Exception:  # the BusError it gave up with
+            pass
+        bus.shutdown()
+    return _pct(out)
+
+
 def encode_cost(n: int = 2000) -> dict:
     """Microseconds per single-frame sample: encode_samples (one row) vs MessageEncoder.frames."""
     from gtrac_id.can.dbc import load_database
@@ -290,6 +430,15 @@ def main(argv=None) -> int:
           file=sys.stderr)
     print(f"command-to-response: p50 {c['p50_ms']:.1f} ms, p99 {c['p99_ms']:.1f} ms, max {c['max_ms']:.1f} ms "
           f"({c['n']} steps)", file=sys.stderr)
+    res["watchdog_latency"] = w = watchdog_latency()
+    res["claims"] = cl = claim_latencies()
+    res["bus_error_give_up"] = g = bus_error_give_up()
+    print(f"watchdog fault after the last valid command (bus): p50 {w['p50_ms']:.1f} ms, max {w['max_ms']:.1f} ms "
+          f"({w['n']} runs; by design 198..218 ms plus the send lateness)", file=sys.stderr)
+    print(f"address claims: start to the five claims {cl['start_to_claims_ms']:.0f} ms, claimed again "
+          f"{cl['claimed_again_ms']:.1f} ms, moved {cl['moved_ms']:.1f} ms after the contest", file=sys.stderr)
+    print(f"failing bus given up after {g['p50_ms']:.0f} ms (max {g['max_ms']:.0f} ms; by design 100 ms of "
+          "failures)", file=sys.stderr)
     if args.full_turn:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         res["full_turn"] = full_turn(args.full_turn, args.out.parent)

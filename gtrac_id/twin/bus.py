@@ -25,7 +25,9 @@ from typing import Any, Iterator
 
 import can
 
-from gtrac_id.errors import BusError, GtracError
+from gtrac_id.argtypes import integer, number
+from gtrac_id.errors import BusError, GtracError, UsageError
+from gtrac_id.outputs import clear_interrupt
 from gtrac_id.twin.claims import Frame
 
 __all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error", "add_bus_options",
@@ -281,8 +283,6 @@ def add_bus_options(parser, *, interface_required: bool = True) -> None:
                              "(virtual works only inside one process)")
     parser.add_argument("--channel", required=True, metavar="NAME",
                         help="the interface's channel: vcan0, can0, PCAN_USBBUS1, any name for virtual")
-    from gtrac_id.commands._types import integer, number
-
     parser.add_argument("--bitrate", type=integer(1), default=None, metavar="BIT/S",
                         help="bitrate for interfaces that set it (pcan, kvaser, ...; socketcan's is set by the system)")
     parser.add_argument("--duration", type=number(above=0.0), default=None, metavar="S",
@@ -291,8 +291,6 @@ def add_bus_options(parser, *, interface_required: bool = True) -> None:
 
 def check_duration(duration: float | None) -> None:
     """--duration must be a positive number of seconds."""
-    from gtrac_id.errors import UsageError
-
     if duration is not None and not duration > 0:
         raise UsageError(f"--duration {duration:g}: must be > 0 seconds")
 
@@ -328,7 +326,5 @@ def wait_until(worker: BusWorker, duration_s: float | None, tick_s: float = 0.25
                 on_tick()
     except KeyboardInterrupt:
         # Ctrl-C is these commands' stop: what they record is closed whole, not discarded
-        from gtrac_id.outputs import clear_interrupt
-
         clear_interrupt()
         return "interrupted"

@@ -1,7 +1,7 @@
 """The automation computer's commands as the tractor takes them: validation and watchdog.
 
 :class:`CommandGate` is clock-free (it is told the time of every event) and implements
-the rules of ../shared/can-interface.md:
+the bus's safety rules (docs/twin.md):
 
 - **Source.**  Commands count only from the address that the automation computer's
   NAME (function 130, industry group 2) holds, as the bus's Address Claimed frames say
@@ -69,7 +69,7 @@ __all__ = [
     "CommandGate",
 ]
 
-#: can-interface.md: no valid command for this long (s) stops the tractor.
+#: No valid command for this long (s) stops the tractor (the watchdog, docs/twin.md).
 WATCHDOG_S = 0.200
 #: The watchdog fires this much (s) early, for a status frame that leaves late.
 WATCHDOG_MARGIN_S = 0.002

@@ -17,15 +17,20 @@ changes (:attr:`Driver.steer_states`), so a harness sees a watchdog fault.
 
 from __future__ import annotations
 
-import numpy as np
+import dataclasses
 
 import can
+import numpy as np
 
+from gtrac_id.bus.encode_channels import default_node_names, encode_run
 from gtrac_id.can import j1939
 from gtrac_id.can.dbc import Database, load_database
 from gtrac_id.can.decode import decode_message
+from gtrac_id.can.encode import BUS_SCHEDULE, encode_samples
 from gtrac_id.can.frames import FrameChunk
 from gtrac_id.errors import BusError
+from gtrac_id.model.params import Params
+from gtrac_id.model.scenarios import commands, resolve_scenario, steer_mode
 from gtrac_id.twin.bus import BusClock, BusWorker
 from gtrac_id.twin.claims import CLAIM_HOLD_S, AddressClaimer, Frame
 
@@ -33,14 +38,12 @@ __all__ = ["AUTOMATION_ADDRESS", "COMMAND_MESSAGES", "automation_name", "command
            "speed_command", "Driver"]
 
 AUTOMATION_ADDRESS = 0x80
-#: What the automation computer sends (can-interface.md).
+#: What the automation computer sends (the command messages of docs/twin.md).
 COMMAND_MESSAGES = (44288, 65297, 65298)
 
 
 def automation_name() -> int:
     """The automation computer's NAME on this bus (function 130, industry group 2)."""
-    from gtrac_id.bus.encode_channels import default_node_names
-
     return default_node_names()[AUTOMATION_ADDRESS]
 
 
@@ -61,9 +64,6 @@ def command_run(scenario, *, wheelbase_m: float | None = None, dt_s: float = 0.0
         commands, ``curvature_cmd_per_m`` (kinematic, of the wheelbase), and the status
         fields ``steer_mode_cmd``, ``command_status``, ``max_accel_mps2``.
     """
-    from gtrac_id.model import Params
-    from gtrac_id.model.scenarios import commands
-
     L = Params().wheelbase_m if wheelbase_m is None else float(wheelbase_m)
     cmd = commands(scenario)
     t_cmd = cmd["time_s"]
@@ -85,18 +85,12 @@ def command_frames(scenario, *, database: Database | None = None, wheelbase_m: f
     writes for the scenario (same offsets, counters, checksums), without the address
     claims.
     """
-    from gtrac_id.bus.encode_channels import encode_run
-
     db = database or load_database()
     return encode_run(db, command_run(scenario, wheelbase_m=wheelbase_m), start_s=0.0,
                       messages=COMMAND_MESSAGES, names={})
 
 
 def _command(pgn: int, counter: int, signals: dict, source: int, database: Database | None) -> can.Message:
-    import dataclasses
-
-    from gtrac_id.can.encode import BUS_SCHEDULE, encode_samples
-
     sched = dataclasses.replace(BUS_SCHEDULE[pgn], source_address=int(source))
     chunk = encode_samples(database or load_database(), pgn, np.zeros(1),
                            {k: np.array([float(v)]) for k, v in signals.items()}, schedule=sched,
@@ -112,8 +106,6 @@ def steer_command(counter: int, front_deg: float, rear_deg: float = 0.0, *, mode
     ``mode`` (SteerModeCmd) defaults to what the angles' signs say
     (:func:`gtrac_id.model.scenarios.steer_mode`); ``intended`` is CommandStatus.
     """
-    from gtrac_id.model.scenarios import steer_mode
-
     if mode is None:
         mode = int(steer_mode(np.array([front_deg]), np.array([rear_deg]))[0])
     return _command(65297, counter, {"FrontAxleAngleCmd": front_deg, "RearAxleAngleCmd": rear_deg,
@@ -152,8 +144,6 @@ class Driver(BusWorker):
                  duration_s: float | None = None, wheelbase_m: float | None = None,
                  database: Database | None = None) -> None:
         super().__init__(bus)
-        from gtrac_id.model.scenarios import resolve_scenario
-
         self.scenario = resolve_scenario(scenario) if isinstance(scenario, str) else scenario
         self.db = database or load_database()
         frames = command_frames(self.scenario, database=self.db, wheelbase_m=wheelbase_m)

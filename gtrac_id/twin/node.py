@@ -1,8 +1,8 @@
 """The twin's nodes as a clock-free state machine: frames in, the model stepped, frames out.
 
 :class:`TwinNode` is what :class:`gtrac_id.twin.Twin` runs in real time, and what tests
-and benchmarks run in virtual time.  It plays the tractor's nodes of
-../shared/can-interface.md (engine 0x00, transmission 0x03, steering 0x13, GNSS 0x1C,
+and benchmarks run in virtual time.  It plays the tractor's nodes on the bus
+(docs/twin.md; engine 0x00, transmission 0x03, steering 0x13, GNSS 0x1C,
 TECU 0xF0): it claims their addresses (:mod:`gtrac_id.twin.claims`), takes the
 automation computer's commands through :class:`gtrac_id.twin.commands.CommandGate`,
 steps the built-in model (the same ``casadi.Function`` RK4 step that
@@ -60,9 +60,6 @@ from typing import Mapping
 
 import numpy as np
 
-from gtrac_id.can import j1939
-from gtrac_id.can.dbc import Database, load_database
-from gtrac_id.can.encode import BUS_SCHEDULE
 from gtrac_id.bus.encode_channels import (
     DEFAULT_ENGINE_CONFIG,
     DEFAULT_START_S,
@@ -72,6 +69,13 @@ from gtrac_id.bus.encode_channels import (
     MessageEncoder,
     default_node_names,
 )
+from gtrac_id.can import j1939
+from gtrac_id.can.dbc import Database, load_database
+from gtrac_id.can.encode import BUS_SCHEDULE
+from gtrac_id.model import Params, initial_state, model_function, rk4_step, state_names
+from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM, GEAR_RATIOS, gear_of_ratio
+from gtrac_id.model.vehicle import OUTPUT_NAMES, level_of
+from gtrac_id.sim.logs import DEFAULT_ORIGIN, model_options
 from gtrac_id.twin.claims import AddressClaimer, Frame
 from gtrac_id.twin.commands import COMMAND_PGNS, CommandGate
 
@@ -169,10 +173,6 @@ class TwinNode:
         stop_decel_mps2: float = 1.5,
         engine=None,
     ) -> None:
-        from gtrac_id.model import Params, initial_state, model_function, rk4_step, state_names
-        from gtrac_id.model.vehicle import OUTPUT_NAMES, level_of
-        from gtrac_id.sim.logs import DEFAULT_ORIGIN, model_options
-
         if not dt_s > 0:
             raise ValueError(f"model step {dt_s} must be > 0")
         self.params = params or Params()
@@ -183,7 +183,17 @@ class TwinNode:
         self.origin = DEFAULT_ORIGIN if origin is None else origin
         self.start_epoch_s = float(start_epoch_s)
         self.db = database or load_database()
-        options = model_options(transmission, engine)
+        self._init_model(model_options(transmission, engine))
+        self._init_nodes(names, stop_decel_mps2)
+        self._init_messages(noise, seed)
+        self.started = False
+        self.sent: dict[int, int] = {}
+        self.skipped: dict[int, int] = {}
+        self.withdrawn: dict[int, int] = {}
+        self._warm_up()
+
+    def _init_model(self, options) -> None:
+        """The model's RK4 step and output function, their CasADi buffers, the grid."""
         # the same RK4 step the simulator integrates, evaluated through CasADi's buffers
         self._step_fn = rk4_step(self.level, self.dt_s, options)
         self._out_fn = model_function(self.level, options)
@@ -207,10 +217,16 @@ class TwinNode:
         self._dist_last = {n: 0.0 for n in _DISTANCES}
         self._pred_valid = False
         self.steps = 0
+
+    def _init_nodes(self, names: Mapping[int, int] | None, stop_decel_mps2: float) -> None:
+        """The address claimer of the nodes and the command gate."""
         names = default_node_names() if names is None else dict(names)
         self.claimer = AddressClaimer({NODE_KEYS[a]: (a, names[a]) for a in NODE_KEYS})
         self.gate = CommandGate(self.db, self.params.wheelbase_m, claims=self.claimer.others,
                                 stop_decel_mps2=stop_decel_mps2)
+
+    def _init_messages(self, noise: ChannelNoise | None, seed: int | None) -> None:
+        """Per message: its noise generator, its encoder and its slot; the send queue."""
         entropy = np.random.SeedSequence(seed).entropy
         self._rng = {p: np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(p, 0))) for p in TWIN_PGNS}
         self._encoders = {p: MessageEncoder(self.db, p, origin=self.origin, noise=noise,
@@ -224,11 +240,6 @@ class TwinNode:
         # None for claims and answers, which are never withdrawn
         self._queue: list[tuple[float, int, Frame, tuple | None]] = []
         self._seq = itertools.count()
-        self.started = False
-        self.sent: dict[int, int] = {}
-        self.skipped: dict[int, int] = {}
-        self.withdrawn: dict[int, int] = {}
-        self._warm_up()
 
     @staticmethod
     def _bind(fn, args, results):
@@ -294,15 +305,11 @@ class TwinNode:
             cols[n] = ys[:, self._iy[n]]
         cols["x_m"] = ys[:, self._iy["antenna_x_m"]]
         cols["y_m"] = ys[:, self._iy["antenna_y_m"]]
-        from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
-
         m = len(times)
         cols["engine_reference_torque_nm"] = np.full(m, ENGINE_REFERENCE_TORQUE_NM)
         cols["steer_state"] = np.full(m, float(self.gate.steer_state))
         cols["steer_mode"] = np.full(m, self.gate.steer_mode)
         if self.transmission == "stepped":
-            from gtrac_id.model.powertrain import GEAR_RATIOS, gear_of_ratio
-
             cols["current_gear"] = np.asarray(gear_of_ratio(cols["drive_speed_ratio"], GEAR_RATIOS), np.float64)
         # only columns the encoder reads, float arrays of one length: no checks needed
         return ChannelRun.from_columns(cols.pop("time_s"), cols, {n: np.array(v) for n, v in dist.items()})

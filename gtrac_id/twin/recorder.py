@@ -10,14 +10,19 @@ log, as python-can writes it, counts from its first frame.
 
 from __future__ import annotations
 
+import io
+import locale
 from pathlib import Path
 from typing import Iterator
 
 import can
 import numpy as np
+from can.util import channel2int
 
 from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FrameChunk
+from gtrac_id.can.io.mcaplog import write_mcap
 from gtrac_id.errors import BusError, UsageError
+from gtrac_id.outputs import AtomicOutput
 from gtrac_id.twin.bus import BusWorker
 
 __all__ = ["RECORD_SUFFIXES", "Recorder", "messages_to_chunk"]
@@ -51,8 +56,6 @@ def messages_to_chunk(messages: list[can.Message]) -> FrameChunk:
 
 
 def _small_channel(channel) -> bool:
-    from can.util import channel2int
-
     n = channel2int(channel)
     return n is not None and 0 <= n < 255
 
@@ -87,8 +90,6 @@ class Recorder(BusWorker):
 
     def _open(self) -> None:
         if self.suffix != ".mcap":
-            from gtrac_id.outputs import AtomicOutput
-
             # the recording goes into a temporary file beside the target, renamed onto it
             # when the recording ends (gtrac_id.outputs): never a part under its name
             self._target = AtomicOutput(self.path)
@@ -97,9 +98,6 @@ class Recorder(BusWorker):
             if self.suffix == ".blf":
                 self._writer = cls(raw)
             else:  # as python-can opens a path: text, the locale's encoding
-                import io
-                import locale
-
                 self._writer = cls(io.TextIOWrapper(raw, encoding=locale.getpreferredencoding(False)))
 
     def _messages(self) -> Iterator[can.Message]:
@@ -131,8 +129,6 @@ class Recorder(BusWorker):
         try:
             self._open()
             if self.suffix == ".mcap":
-                from gtrac_id.can.io.mcaplog import write_mcap
-
                 write_mcap(self.path, self._chunks())
             else:
                 numbered = self.suffix in (".asc", ".blf")

@@ -50,8 +50,9 @@ from pathlib import Path
 import can
 import numpy as np
 
-from gtrac_id.errors import ParamsError
-from gtrac_id.model.params import ParamsFile, load_params
+from gtrac_id.bus.encode_channels import ChannelNoise
+from gtrac_id.errors import ParamsError, UsageError
+from gtrac_id.model.params import Params, ParamsFile, load_params
 from gtrac_id.twin.bus import BusClock, BusWorker, one_line
 from gtrac_id.twin.claims import Frame
 from gtrac_id.twin.node import MAX_LEAD_S, TwinNode
@@ -76,8 +77,6 @@ def resolve_params(params, model: str | None = None, transmission: str | None = 
     ``model`` and ``transmission`` given here win over the file's; the defaults are
     ``dynamic-linear`` and ``cvt``.
     """
-    from gtrac_id.model import Params, ParamsFile, load_params
-
     if params is None:
         return Params(), model or "dynamic-linear", transmission or "cvt"
     if isinstance(params, (str, os.PathLike)):
@@ -138,9 +137,6 @@ class Twin(BusWorker):
                  stop_decel_mps2: float = 1.5, send_timeout_s: float = 0.005, lead_s: float = DEFAULT_LEAD_S,
                  spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None, engine=None) -> None:
         super().__init__(bus)
-        from gtrac_id.bus.encode_channels import ChannelNoise
-        from gtrac_id.errors import UsageError
-
         if not 1.0 <= float(rate_hz) <= 100_000.0:
             raise UsageError(f"rate {rate_hz} Hz: the model step rate must be within 1..100000 Hz")
         if not 0.0 <= float(lead_s) <= MAX_LEAD_S:
@@ -190,8 +186,6 @@ class Twin(BusWorker):
                          msg.is_extended_id)
 
     def _set_priority(self) -> None:
-        from gtrac_id.errors import UsageError
-
         p = self.realtime_priority
         try:  # thread 0: the calling thread, the loop's
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))
