@@ -352,20 +352,16 @@ def _number(x):
     return float(x)
 
 
-def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, MessageLayout]:
-    """Parse one DBC with cantools (strict) into layouts keyed by PGN.
-
-    Raises :class:`DbcError` with a one-line reason if cantools refuses the file.
-    """
+def _cantools_database(path, text: str | None):
+    """cantools' strict parse of the DBC at ``path`` (or of ``text``); DbcError if refused."""
     try:
         import cantools  # noqa: PLC0415 - deliberately lazy: costs ~0.25 s
     except ImportError as exc:  # pragma: no cover
         raise DbcError(f"cannot parse a DBC: cantools is not installed ({exc})", path) from exc
     try:
         if text is None:
-            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
-        else:
-            db = cantools.database.load_string(text, database_format="dbc", strict=True)
+            return cantools.database.load_file(str(path), database_format="dbc", strict=True)
+        return cantools.database.load_string(text, database_format="dbc", strict=True)
     except FileNotFoundError as exc:
         raise DbcError("no such file", path) from exc
     except IsADirectoryError as exc:
@@ -374,78 +370,84 @@ def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, Mes
         reason = " ".join(str(exc).split()) or type(exc).__name__
         raise DbcError(f"not a valid DBC: {reason}", path) from exc
 
+
+def _signal_layout(m, s, mrule: str, path) -> SignalLayout:
+    """The layout of cantools signal ``s`` of message ``m`` (``mrule``: the message's missing rule)."""
+    sattrs = s.dbc.attributes if s.dbc is not None else {}
+    rule = _attr_value(sattrs.get("GtracMissingRule")) or mrule
+    if rule not in MISSING_RULES:
+        raise DbcError(f"signal {m.name}.{s.name}: unknown GtracMissingRule {rule!r}", path)
+    if s.length > 64:
+        raise DbcError(f"signal {m.name}.{s.name}: longer than 64 bits", path)
+    choices = {}
+    if s.choices:
+        choices = {int(k): str(v) for k, v in s.choices.items()}
+    comment = s.comment if isinstance(s.comment, str) else ""
+    spn = _int_attr(sattrs.get("SPN"), 0, 524287, f"signal {m.name}.{s.name}: SPN", path)
+    return SignalLayout(
+        name=s.name,
+        start_bit=int(s.start),
+        length=int(s.length),
+        byte_order=s.byte_order,
+        is_signed=bool(s.is_signed),
+        scale=_number(s.scale),
+        offset=_number(s.offset),
+        minimum=_number(s.minimum),
+        maximum=_number(s.maximum),
+        unit=s.unit or "",
+        missing_rule=rule,
+        choices=choices,
+        comment=comment or "",
+        is_float=bool(s.is_float),
+        spn=spn or None,  # 0: the usual BA_DEF_DEF_, "no SPN"
+    )
+
+
+def _message_layout(m, msg_rule_default: str, path) -> MessageLayout:
+    """The layout of cantools message ``m`` (an extended frame) and its signals."""
+    mattrs = m.dbc.attributes if m.dbc is not None else {}
+    mrule = _attr_value(mattrs.get("GtracMsgMissingRule")) or msg_rule_default
+    if mrule not in MISSING_RULES:
+        raise DbcError(f"message {m.name}: unknown GtracMsgMissingRule {mrule!r}", path)
+    sigs = [_signal_layout(m, s, mrule, path) for s in m.signals]
+    source = _int_attr(mattrs.get("GtracSourceAddress"), 0, 255, f"message {m.name}: GtracSourceAddress", path)
+    function = _int_attr(mattrs.get("GtracSenderFunction"), 0, 255, f"message {m.name}: GtracSenderFunction",
+                         path)
+    source = None if source in (None, 254, 255) else source  # 255 (global), 254 (null): any sender
+    function = None if function == 255 else function  # 255: not available
+    if function is not None and source is None:
+        raise DbcError(f"message {m.name}: GtracSenderFunction needs GtracSourceAddress (the address "
+                       "before a claim)", path)
+    return MessageLayout(
+        name=m.name,
+        pgn=pgn_from_can_id(m.frame_id),
+        length_bytes=int(m.length),
+        is_multipacket=int(m.length) > 8,
+        senders=tuple(m.senders or ()),
+        signals=tuple(sigs),
+        frame_id=int(m.frame_id),
+        comment=m.comment if isinstance(m.comment, str) else "",
+        source_address=source,
+        sender_function=function,
+    )
+
+
+def parse_dbc(path: str | os.PathLike, text: str | None = None) -> dict[int, MessageLayout]:
+    """Parse one DBC with cantools (strict) into layouts keyed by PGN.
+
+    Raises :class:`DbcError` with a one-line reason if cantools refuses the file.
+    """
+    db = _cantools_database(path, text)
     defs = db.dbc.attribute_definitions if db.dbc is not None else {}
-
-    def default_of(name):
-        d = defs.get(name)
-        if d is None or d.default_value is None:
-            return None
-        v = d.default_value
-        return str(v).strip('"')
-
-    msg_rule_default = default_of("GtracMsgMissingRule") or "j1939"
+    d = defs.get("GtracMsgMissingRule")
+    default = None if d is None or d.default_value is None else str(d.default_value).strip('"')
+    msg_rule_default = default or "j1939"
     out: dict[int, MessageLayout] = {}
     for m in db.messages:
         if not m.is_extended_frame:
             continue  # 11-bit messages have no PGN
-        mattrs = m.dbc.attributes if m.dbc is not None else {}
-        mrule = _attr_value(mattrs.get("GtracMsgMissingRule")) or msg_rule_default
-        if mrule not in MISSING_RULES:
-            raise DbcError(f"message {m.name}: unknown GtracMsgMissingRule {mrule!r}", path)
-        sigs = []
-        for s in m.signals:
-            sattrs = s.dbc.attributes if s.dbc is not None else {}
-            rule = _attr_value(sattrs.get("GtracMissingRule")) or mrule
-            if rule not in MISSING_RULES:
-                raise DbcError(f"signal {m.name}.{s.name}: unknown GtracMissingRule {rule!r}", path)
-            if s.length > 64:
-                raise DbcError(f"signal {m.name}.{s.name}: longer than 64 bits", path)
-            choices = {}
-            if s.choices:
-                choices = {int(k): str(v) for k, v in s.choices.items()}
-            comment = s.comment if isinstance(s.comment, str) else ""
-            spn = _int_attr(sattrs.get("SPN"), 0, 524287, f"signal {m.name}.{s.name}: SPN", path)
-            sigs.append(
-                SignalLayout(
-                    name=s.name,
-                    start_bit=int(s.start),
-                    length=int(s.length),
-                    byte_order=s.byte_order,
-                    is_signed=bool(s.is_signed),
-                    scale=_number(s.scale),
-                    offset=_number(s.offset),
-                    minimum=_number(s.minimum),
-                    maximum=_number(s.maximum),
-                    unit=s.unit or "",
-                    missing_rule=rule,
-                    choices=choices,
-                    comment=comment or "",
-                    is_float=bool(s.is_float),
-                    spn=spn or None,  # 0: the usual BA_DEF_DEF_, "no SPN"
-                )
-            )
-        pgn = pgn_from_can_id(m.frame_id)
-        source = _int_attr(mattrs.get("GtracSourceAddress"), 0, 255, f"message {m.name}: GtracSourceAddress", path)
-        function = _int_attr(mattrs.get("GtracSenderFunction"), 0, 255, f"message {m.name}: GtracSenderFunction",
-                             path)
-        source = None if source in (None, 254, 255) else source  # 255 (global), 254 (null): any sender
-        function = None if function == 255 else function  # 255: not available
-        if function is not None and source is None:
-            raise DbcError(f"message {m.name}: GtracSenderFunction needs GtracSourceAddress (the address "
-                           "before a claim)", path)
-        layout = MessageLayout(
-            name=m.name,
-            pgn=pgn,
-            length_bytes=int(m.length),
-            is_multipacket=int(m.length) > 8,
-            senders=tuple(m.senders or ()),
-            signals=tuple(sigs),
-            frame_id=int(m.frame_id),
-            comment=m.comment if isinstance(m.comment, str) else "",
-            source_address=source,
-            sender_function=function,
-        )
-        out[pgn] = layout  # a later message of the same PGN wins, as across files
+        layout = _message_layout(m, msg_rule_default, path)
+        out[layout.pgn] = layout  # a later message of the same PGN wins, as across files
     return out
 
 

@@ -186,6 +186,8 @@ def _pack4(n, tmp) -> None:
     np.bitwise_or(n, tmp, out=n)
 
 
+# One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+# record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
 def parse_run(arr: np.ndarray, s0: int, st: int, m: int, k: int, d: int, cr: bool,
               tmpl: np.uint64, bufs: RunBuffers, ts, ids, flags, dlc, data8,
               ok_out, starts: np.ndarray | None = None) -> tuple[int, bool, np.ndarray | None]:
@@ -366,6 +368,8 @@ def _swar_hex8(x: np.ndarray) -> np.ndarray:
     return ((x << np.uint64(16)) | (x >> np.uint64(32))) & np.uint64(0xFFFFFFFF)
 
 
+# One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+# record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
 def parse_lines(arr, starts, L, template, channels, fast, ts, ids, flags, dlc, chan,
                 data8) -> None:
     """Parse the lines (``starts``, lengths ``L``) of the template layout, 0-8 bytes.

@@ -156,6 +156,28 @@ def _fd(rest: str, base: int):
     return ch, can_id, flags, data, len(data)
 
 
+def _base_line(line: str) -> tuple[int, bool] | None:
+    """(number base, relative timestamps) of a ``base hex|dec timestamps absolute|relative``
+    line, or None for any other line that is not a frame."""
+    m = _BASE_RE.match(line)
+    if not m:
+        return None
+    return (10 if m.group(1).lower() == "dec" else 16), (m.group(2) or "").lower() == "relative"
+
+
+def _frame_line(line: str, base: int) -> tuple[float, str, int, int, bytes, int]:
+    """(timestamp, channel, CAN id, flags, data, dlc) of a frame line that the fast
+    pattern did not take (CAN FD, decimal, relative, or irregular); raises _Bad,
+    IndexError or ValueError for a malformed one."""
+    ts_tok, ch, rest = (line.split(None, 2) + ["", ""])[:3]
+    ts = float(ts_tok)
+    if ch.upper() == "CANFD":
+        ch, can_id, flags, data, dlc = _fd(rest, base)
+    else:
+        can_id, flags, data, dlc = _classic(rest, base)
+    return ts, ch, can_id, flags, data, dlc
+
+
 def read_asc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[FrameChunk]:
     """Stream a Vector ASC log (plain or gzip) as FrameChunks."""
     f = open_text(path)
@@ -192,18 +214,12 @@ def read_asc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
             if not line:
                 continue
             if not match(line):
-                m = _BASE_RE.match(line)
-                if m:
-                    base = 10 if m.group(1).lower() == "dec" else 16
-                    relative = (m.group(2) or "").lower() == "relative"
+                mode = _base_line(line)
+                if mode is not None:
+                    base, relative = mode
                 continue
-            ts_tok, ch, rest = (line.split(None, 2) + ["", ""])[:3]
             try:
-                ts = float(ts_tok)
-                if ch.upper() == "CANFD":
-                    ch, can_id, flags, data, dlc = _fd(rest, base)
-                else:
-                    can_id, flags, data, dlc = _classic(rest, base)
+                ts, ch, can_id, flags, data, dlc = _frame_line(line, base)
             except (_Bad, IndexError, ValueError) as exc:
                 b.bad(line_no, f"ASC frame line: {exc}")
             else:

@@ -431,6 +431,8 @@ class _Reader:
             out.append(p)
             pos = p + size
 
+    # One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+    # record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
     def _decode(self, buf: np.ndarray, u32: np.ndarray, objs: np.ndarray, data: bytes,
                 stride: int = 0) -> None:
         n = buf.shape[0]

@@ -204,6 +204,8 @@ class _Reader:
         except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
             return None
 
+    # One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+    # record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
     def chunks(self) -> Iterator[FrameChunk]:
         bs = self.block_bytes
         buf = bytearray(bs + _PAD)
@@ -392,6 +394,8 @@ class _Reader:
             g0 = g1
 
     # -- runs of one width ----------------------------------------------------
+    # One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+    # record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
     def _runs(self, buf, arr: np.ndarray, p0: int, end: int) -> tuple[int, str]:
         """Parse bytes [p0, end) as runs of fixed-width lines and single other lines.
 

@@ -79,6 +79,8 @@ def _format_uniform(chunk: FrameChunk, iface: bytes) -> bytes:
     return out[np.arange(width) <= end[:, None]].tobytes()
 
 
+# One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+# record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
 def format_chunk(chunk: FrameChunk, default_iface: str = "can0") -> bytes:
     """Format a chunk as ``candump -l`` lines (bytes, LF endings), vectorised."""
     n = len(chunk)

@@ -107,6 +107,46 @@ def _raw_decode(payload: bytes, names_seen) -> FrameChunk:
                       data=data, channel=chan, channels=names_seen.tuple, records=n)
 
 
+def _next_message(it, f) -> tuple[tuple | None, str | None]:
+    """The reader's next (schema, channel, message), or None at the end; with the reason
+    the reading stopped where the file is truncated or damaged."""
+    try:
+        with quiet(*_LOGGERS):  # never across a yield: it changes global state
+            return next(it), None
+    except StopIteration:
+        return None, None
+    except Exception as exc:  # noqa: BLE001 - mcap raises several kinds
+        try:
+            where = f"at byte {f.tell()}"
+        except (OSError, ValueError):
+            where = "early"
+        return None, f"stopped {where}: truncated or damaged MCAP ({type(exc).__name__}: {exc})"
+
+
+def _is_ros_frame(schema, channel) -> bool:
+    """A ROS 2 ``can_msgs/msg/Frame`` channel (CDR)."""
+    return (schema is not None and channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+            and schema.name in ("can_msgs/msg/Frame", "can_msgs/Frame"))
+
+
+def _ros_frame(dec, message) -> tuple[float, int, int, bytes, int]:
+    """(timestamp, CAN id, flags, data, dlc) of a ``can_msgs/msg/Frame`` message;
+    ValueError (or the decoder's error) for a bad one."""
+    with quiet(*_LOGGERS):
+        m = dec(message.data)
+    dlc = int(m.dlc)
+    flags = ((FLAG_EXTENDED if m.is_extended else 0)
+             | (FLAG_REMOTE if m.is_rtr else 0)
+             | (FLAG_ERROR if m.is_error else 0))
+    if dlc > 8:
+        raise ValueError("dlc over 8")
+    data = b"" if m.is_rtr else bytes(m.data)[:dlc]
+    if len(data) < dlc and not m.is_rtr:
+        raise ValueError("fewer data bytes than dlc")
+    ts = int(m.header.stamp.sec) + int(m.header.stamp.nanosec) * 1e-9
+    return ts, int(m.id) & 0x1FFFFFFF, flags, data, dlc
+
+
 def read_mcap(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[FrameChunk]:
     """Stream the CAN frames of an MCAP file as FrameChunks."""
     from mcap.reader import NonSeekingReader
@@ -125,19 +165,10 @@ def read_mcap(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fra
             reader = NonSeekingReader(f, record_size_limit=1 << 30)
             it = reader.iter_messages(log_time_order=False)
         while True:
-            try:
-                with quiet(*_LOGGERS):  # never across a yield: it changes global state
-                    schema, channel, message = next(it)
-            except StopIteration:
+            item, stopped = _next_message(it, f)
+            if item is None:
                 break
-            except Exception as exc:  # noqa: BLE001 - mcap raises several kinds
-                try:
-                    where = f"at byte {f.tell()}"
-                except (OSError, ValueError):
-                    where = "early"
-                stopped = (f"stopped {where}: truncated or damaged MCAP "
-                           f"({type(exc).__name__}: {exc})")
-                break
+            schema, channel, message = item
             if channel.message_encoding == RAW_ENCODING:
                 try:
                     c = _raw_decode(message.data, b.channels)
@@ -148,28 +179,14 @@ def read_mcap(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fra
                     parts.append(b.flush())
                 parts.append(c)
                 pending += len(c)
-            elif (schema is not None and channel.message_encoding == "cdr"
-                  and schema.encoding == "ros2msg"
-                  and schema.name in ("can_msgs/msg/Frame", "can_msgs/Frame")):
+            elif _is_ros_frame(schema, channel):
                 dec = decoders.get(schema.id)
                 if dec is None:
                     with quiet(*_LOGGERS):
                         dec = decoders[schema.id] = factory.decoder_for("cdr", schema)
                 try:
-                    with quiet(*_LOGGERS):
-                        m = dec(message.data)
-                    dlc = int(m.dlc)
-                    flags = ((FLAG_EXTENDED if m.is_extended else 0)
-                             | (FLAG_REMOTE if m.is_rtr else 0)
-                             | (FLAG_ERROR if m.is_error else 0))
-                    if dlc > 8:
-                        raise ValueError("dlc over 8")
-                    data = b"" if m.is_rtr else bytes(m.data)[:dlc]
-                    if len(data) < dlc and not m.is_rtr:
-                        raise ValueError("fewer data bytes than dlc")
-                    ts = int(m.header.stamp.sec) + int(m.header.stamp.nanosec) * 1e-9
-                    b.add(ts, int(m.id) & 0x1FFFFFFF, flags, data,
-                          b.channels.get(channel.topic), dlc)
+                    ts, can_id, flags, data, dlc = _ros_frame(dec, message)
+                    b.add(ts, can_id, flags, data, b.channels.get(channel.topic), dlc)
                     pending += 1
                 except Exception as exc:  # noqa: BLE001 - decoder errors vary
                     b.bad(message.log_time, f"can_msgs/Frame: {type(exc).__name__}")

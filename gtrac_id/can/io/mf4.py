@@ -64,6 +64,8 @@ class _Group:
         self.total = int(mdf.groups[index].channel_group.cycles_nr)
         self.offset = 0
 
+    # One function on purpose: the decode's per-record loop (split, it would pay a Python call per
+    # record or chunk, and its locals would become attribute lookups; benchmarks/decode.py times it).
     def next_chunk(self) -> FrameChunk | None:
         if self.offset >= self.total:
             return None
