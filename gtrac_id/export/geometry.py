@@ -193,6 +193,49 @@ def _realisable(ixx: float, iyy: float, izz: float) -> tuple[float, float, str]:
     return ixx, iyy, note
 
 
+def _notes(g: TractorGeometry, box_h: float) -> list[str]:
+    """What of the model is fitted and what is estimated, for the output's comments."""
+    return [
+        "yaw inertia: fitted (yaw_inertia_kgm2 is the whole vehicle's about its CoG; the body link holds it "
+        "less the wheels' and knuckles' share)",
+        f"roll and pitch inertia of the body: ESTIMATED as a uniform box {g.body_length_m:g} x {g.body_width_m:g} x "
+        f"{box_h:g} m (length x width x height above the {g.ground_clearance_m:g} m ground clearance), not fitted",
+        f"CoG height {g.cog_height_m:g} m above ground: ESTIMATED (the model's level 3 uses the same figure)",
+        f"wheels {g.wheel_mass_kg:g} kg and knuckles {g.knuckle_mass_kg:g} kg each, their inertias: ESTIMATED",
+        f"track {g.track_m:g} m: not a model parameter (set it with the track-m option of gtrac-id export)",
+    ]
+
+
+def _corner(p: Params, g: TractorGeometry, corner: str, xy: tuple[float, float], wheel_i: tuple, knuckle_i: tuple,
+            effort: float) -> tuple[list[LinkSpec], list[JointSpec]]:
+    """The knuckle and wheel links of one corner (e.g. ``front_left`` at ``xy`` in base_link),
+    and their steering and wheel joints (the right wheel's steering mimics the left's)."""
+    x, y = xy
+    axle = corner.split("_")[0]
+    limit = getattr(p, f"steer_limit_{axle}_deg") * DEG
+    rate = getattr(p, f"steer_rate_limit_{axle}_deg_s") * DEG
+    links = [
+        LinkSpec(f"{corner}_knuckle", (x, y, 0.0), g.knuckle_mass_kg, inertia_kgm2=knuckle_i,
+                 note="steering knuckle: mass and inertia ESTIMATED"),
+        LinkSpec(f"{corner}_wheel", (x, y, 0.0), g.wheel_mass_kg, inertia_kgm2=wheel_i,
+                 shape=("cylinder_y", (p.rolling_radius_m, g.wheel_width_m)),
+                 note="wheel: radius = fitted rolling_radius_m; mass and inertia ESTIMATED"),
+    ]
+    master = f"{axle}_left_steering_joint"
+    joints = [
+        JointSpec(
+            f"{corner}_steering_joint", "revolute", "base_link", f"{corner}_knuckle", (x, y, 0.0),
+            axis=(0.0, 0.0, 1.0), lower_rad=-limit, upper_rad=limit, velocity_radps=rate, effort_nm=effort,
+            mimic=None if corner.endswith("left") else master,
+            note=f"limits: steer_limit_{axle}_deg (mechanical stop); velocity: steer_rate_limit_{axle}_deg_s; "
+                 "effort: ESTIMATED bore torque" + ("" if corner.endswith("left") else f"; follows {master}"),
+        ),
+        JointSpec(f"{corner}_wheel_joint", "continuous", f"{corner}_knuckle", f"{corner}_wheel",
+                  (0.0, 0.0, 0.0), axis=(0.0, 1.0, 0.0)),
+    ]
+    return links, joints
+
+
 def tractor_model(params: Params, geometry: TractorGeometry | None = None) -> TractorModel:
     """Links and joints of the tractor for ``params`` (see the module docstring).
 
@@ -236,15 +279,7 @@ def tractor_model(params: Params, geometry: TractorGeometry | None = None) -> Tr
     ixx_est = m_body * (g.body_width_m ** 2 + box_h ** 2) / 12.0
     iyy_est = m_body * (g.body_length_m ** 2 + box_h ** 2) / 12.0
     ixx_body, iyy_body, adjusted = _realisable(ixx_est, iyy_est, izz_body)
-    notes = [
-        "yaw inertia: fitted (yaw_inertia_kgm2 is the whole vehicle's about its CoG; the body link holds it "
-        "less the wheels' and knuckles' share)",
-        f"roll and pitch inertia of the body: ESTIMATED as a uniform box {g.body_length_m:g} x {g.body_width_m:g} x "
-        f"{box_h:g} m (length x width x height above the {g.ground_clearance_m:g} m ground clearance), not fitted",
-        f"CoG height {g.cog_height_m:g} m above ground: ESTIMATED (the model's level 3 uses the same figure)",
-        f"wheels {mw:g} kg and knuckles {mk:g} kg each, their inertias: ESTIMATED",
-        f"track {g.track_m:g} m: not a model parameter (set it with the track-m option of gtrac-id export)",
-    ]
+    notes = _notes(g, box_h)
     if adjusted:
         notes.append(adjusted)
     body_z0 = g.ground_clearance_m - R  # bottom of the box in base_link
@@ -258,24 +293,9 @@ def tractor_model(params: Params, geometry: TractorGeometry | None = None) -> Tr
     joints = []
     effort = g.steer_effort_estimate_nm(p)
     for corner, (x, y) in corners.items():
-        axle = corner.split("_")[0]
-        limit = getattr(p, f"steer_limit_{axle}_deg") * DEG
-        rate = getattr(p, f"steer_rate_limit_{axle}_deg_s") * DEG
-        links.append(LinkSpec(f"{corner}_knuckle", (x, y, 0.0), mk, inertia_kgm2=knuckle_i,
-                              note="steering knuckle: mass and inertia ESTIMATED"))
-        links.append(LinkSpec(f"{corner}_wheel", (x, y, 0.0), mw, inertia_kgm2=wheel_i,
-                              shape=("cylinder_y", (R, g.wheel_width_m)),
-                              note="wheel: radius = fitted rolling_radius_m; mass and inertia ESTIMATED"))
-        master = f"{axle}_left_steering_joint"
-        joints.append(JointSpec(
-            f"{corner}_steering_joint", "revolute", "base_link", f"{corner}_knuckle", (x, y, 0.0),
-            axis=(0.0, 0.0, 1.0), lower_rad=-limit, upper_rad=limit, velocity_radps=rate, effort_nm=effort,
-            mimic=None if corner.endswith("left") else master,
-            note=f"limits: steer_limit_{axle}_deg (mechanical stop); velocity: steer_rate_limit_{axle}_deg_s; "
-                 "effort: ESTIMATED bore torque" + ("" if corner.endswith("left") else f"; follows {master}"),
-        ))
-        joints.append(JointSpec(f"{corner}_wheel_joint", "continuous", f"{corner}_knuckle", f"{corner}_wheel",
-                                (0.0, 0.0, 0.0), axis=(0.0, 1.0, 0.0)))
+        corner_links, corner_joints = _corner(p, g, corner, (x, y), wheel_i, knuckle_i, effort)
+        links += corner_links
+        joints += corner_joints
     antenna = (p.antenna_x_m, p.antenna_y_m, g.antenna_height_m - R)
     links.append(LinkSpec("gnss_antenna", antenna, None,
                           note="GNSS antenna: x, y fitted (antenna_x_m, antenna_y_m); height ESTIMATED"))

@@ -336,14 +336,8 @@ def read_params_document(path: Path) -> Any:
         raise ParamsError(f"not valid JSON at line {exc.lineno} column {exc.colno}", path) from None
 
 
-def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFile:
-    """Check a parsed params document (a dict) and fill it in from the defaults.
-
-    Raises
-    ------
-    ParamsError
-        One line naming the first problem (unknown parameter, malformed entry, bad value).
-    """
+def _document_header(doc: Any, path) -> tuple[str | None, str]:
+    """Check a params document's top level; return its model (None: not given) and transmission."""
     if not isinstance(doc, dict):
         raise ParamsError("a parameters file must hold an object at the top", path)
     for key in doc:
@@ -358,6 +352,51 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
     transmission = doc.get("transmission", "cvt")
     if transmission not in TRANSMISSIONS:
         raise ParamsError(f"unknown transmission {transmission!r} (expected {' or '.join(TRANSMISSIONS)})", path)
+    return model, transmission
+
+
+def _parameter_entry(name, entry: Any, path) -> tuple[float, float | None, bool | None, str | None]:
+    """Check one entry of ``parameters``; return its value, std, fixed and status (None: not given)."""
+    _check_name(str(name), path)
+    if not isinstance(entry, dict) or "value" not in entry:
+        raise ParamsError(f"parameter '{name}': entry must be an object with a 'value'", path)
+    for key in entry:
+        if key not in _ENTRY_KEYS:
+            raise ParamsError(f"parameter '{name}': unknown key '{key}'", path)
+    value = _number(entry["value"])
+    if value is None:
+        raise ParamsError(f"parameter '{name}': value {entry['value']!r} is not a finite number", path)
+    _check_bounds(name, value, path)
+    std = fixed = status = None
+    if entry.get("std") is not None:
+        std = _number(entry["std"])
+        if std is None or std < 0:
+            raise ParamsError(f"parameter '{name}': std {entry['std']!r} is not a number >= 0", path)
+    if "unit" in entry and entry["unit"] is not None and entry["unit"] != PARAM_INFO[name].unit:
+        raise ParamsError(
+            f"parameter '{name}': unit '{entry['unit']}' is not '{PARAM_INFO[name].unit}'", path
+        )
+    if "fixed" in entry:
+        if not isinstance(entry["fixed"], bool):
+            raise ParamsError(f"parameter '{name}': fixed must be true or false", path)
+        fixed = entry["fixed"]
+    if entry.get("status") is not None:
+        if entry["status"] not in STATUSES:
+            raise ParamsError(f"parameter '{name}': status {entry['status']!r} is not one of {', '.join(STATUSES)}",
+                              path)
+        status = entry["status"]
+    return value, std, fixed, status
+
+
+def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFile:
+    """Check a parsed params document (a dict) and fill it in from the defaults.
+
+    Raises
+    ------
+    ParamsError
+        One line naming the first problem (unknown parameter, malformed entry, bad value).
+    """
+    model, transmission = _document_header(doc, path)
     entries = doc.get("parameters", {})
     if entries is None:
         entries = {}
@@ -368,35 +407,14 @@ def parse_params_document(doc: Any, path: str | Path | None = None) -> ParamsFil
     fixed: dict[str, bool] = {n: False for n in PARAM_NAMES}
     status: dict[str, str] = {}
     for name, entry in entries.items():
-        _check_name(str(name), path)
-        if not isinstance(entry, dict) or "value" not in entry:
-            raise ParamsError(f"parameter '{name}': entry must be an object with a 'value'", path)
-        for key in entry:
-            if key not in _ENTRY_KEYS:
-                raise ParamsError(f"parameter '{name}': unknown key '{key}'", path)
-        value = _number(entry["value"])
-        if value is None:
-            raise ParamsError(f"parameter '{name}': value {entry['value']!r} is not a finite number", path)
-        _check_bounds(name, value, path)
+        value, s, fix, st = _parameter_entry(name, entry, path)
         values[name] = value
-        if entry.get("std") is not None:
-            s = _number(entry["std"])
-            if s is None or s < 0:
-                raise ParamsError(f"parameter '{name}': std {entry['std']!r} is not a number >= 0", path)
+        if s is not None:
             std[name] = s
-        if "unit" in entry and entry["unit"] is not None and entry["unit"] != PARAM_INFO[name].unit:
-            raise ParamsError(
-                f"parameter '{name}': unit '{entry['unit']}' is not '{PARAM_INFO[name].unit}'", path
-            )
-        if "fixed" in entry:
-            if not isinstance(entry["fixed"], bool):
-                raise ParamsError(f"parameter '{name}': fixed must be true or false", path)
-            fixed[name] = entry["fixed"]
-        if entry.get("status") is not None:
-            if entry["status"] not in STATUSES:
-                raise ParamsError(f"parameter '{name}': status {entry['status']!r} is not one of {', '.join(STATUSES)}",
-                                  path)
-            status[name] = entry["status"]
+        if fix is not None:
+            fixed[name] = fix
+        if st is not None:
+            status[name] = st
     for section in ("correlation", "fit"):
         if doc.get(section) is not None and not isinstance(doc[section], dict):
             raise ParamsError(f"'{section}' must be an object", path)
