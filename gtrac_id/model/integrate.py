@@ -192,6 +192,36 @@ def initial_state(
     return np.array([values[n] for n in names], dtype=float)
 
 
+def _rk4_steps(lv: int, dt: float, options: ModelOptions, jit: bool, x0: np.ndarray, u_grid: np.ndarray,
+               p: np.ndarray, states: np.ndarray, outputs: np.ndarray) -> None:
+    """Fixed-step RK4 over the grid, :data:`CHUNK_STEPS` steps per call of the compiled
+    runner: fills ``states[1:]`` (m, n_x) and ``outputs[:-1]`` (m, n_y) in place."""
+    n_steps, nx = states.shape[0] - 1, states.shape[1]
+    ny = outputs.shape[1]
+    chunk = min(CHUNK_STEPS, n_steps)
+    run = _runner(lv, dt, options, chunk, jit)
+    # Column-major (n, chunk) CasADi matrices are C-contiguous (chunk, n) arrays.
+    buf, evaluate = run.buffer()
+    x_in = np.array(x0, dtype=float)
+    u_in = np.empty((chunk, len(INPUT_NAMES)))
+    p_in = np.ascontiguousarray(p, dtype=float)
+    x_out = np.empty((chunk, nx))
+    y_out = np.empty((chunk, ny))
+    buf.set_arg(0, memoryview(x_in))
+    buf.set_arg(1, memoryview(u_in))
+    buf.set_arg(2, memoryview(p_in))
+    buf.set_res(0, memoryview(x_out))
+    buf.set_res(1, memoryview(y_out))
+    for start in range(0, n_steps, chunk):
+        n = min(chunk, n_steps - start)
+        u_in[:n] = u_grid[start:start + n]
+        u_in[n:] = u_grid[start + n - 1]
+        evaluate()
+        states[start + 1:start + 1 + n] = x_out[:n]
+        outputs[start:start + n] = y_out[:n]
+        x_in[:] = x_out[n - 1]
+
+
 def simulate(
     level: int | str,
     params: Params | None,
@@ -271,28 +301,7 @@ def simulate(
     elif method != "rk4":
         raise UsageError(f"unknown integration method '{method}' (expected rk4 or cvodes)")
     elif n_steps > 0:
-        chunk = min(CHUNK_STEPS, n_steps)
-        run = _runner(lv, float(dt), options, chunk, _jit_default() if jit is None else bool(jit))
-        # Column-major (n, chunk) CasADi matrices are C-contiguous (chunk, n) arrays.
-        buf, evaluate = run.buffer()
-        x_in = np.array(x0, dtype=float)
-        u_in = np.empty((chunk, len(INPUT_NAMES)))
-        p_in = np.ascontiguousarray(p, dtype=float)
-        x_out = np.empty((chunk, nx))
-        y_out = np.empty((chunk, ny))
-        buf.set_arg(0, memoryview(x_in))
-        buf.set_arg(1, memoryview(u_in))
-        buf.set_arg(2, memoryview(p_in))
-        buf.set_res(0, memoryview(x_out))
-        buf.set_res(1, memoryview(y_out))
-        for start in range(0, n_steps, chunk):
-            n = min(chunk, n_steps - start)
-            u_in[:n] = u_grid[start:start + n]
-            u_in[n:] = u_grid[start + n - 1]
-            evaluate()
-            states[start + 1:start + 1 + n] = x_out[:n]
-            outputs[start:start + n] = y_out[:n]
-            x_in[:] = x_out[n - 1]
+        _rk4_steps(lv, float(dt), options, _jit_default() if jit is None else bool(jit), x0, u_grid, p, states, outputs)
     if method == "rk4":
         _, y_last = model_function(lv, options)(states[-1], u_grid[-1], p)
         outputs[-1] = np.asarray(y_last).reshape(-1)
