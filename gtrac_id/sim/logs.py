@@ -477,6 +477,36 @@ def replay_commands(path: str | Path, *, speed_frames: bool = False):
     return cmd, start, frames
 
 
+def _first_change(values: list[np.ndarray], times: np.ndarray) -> float:
+    """Time of the first command that differs from the first one (inf: none does)."""
+    moved = np.zeros(times.shape, bool)
+    for v in values:
+        v = np.nan_to_num(np.asarray(v, np.float64))
+        moved |= v != v[0]
+    return float(times[np.argmax(moved)]) if moved.any() else np.inf
+
+def _first_value(s: dict, pgn: int, name: str, default: float = 0.0, steady_until: float | None = None) -> float:
+    """The first valid value of signal ``name`` of message ``pgn`` in the samples ``s``; with ``steady_until`` (a time the commands are steady
+    until), the trimmed mean of the valid values before it, over at most
+    :data:`START_SETTLE_S`: a measured start state without its sensor noise (an axle
+    that starts inside its deadband stays where it starts, noise and all)."""
+    v = s.get(pgn, {}).get(name)
+    if v is None:
+        return default
+    ok = np.flatnonzero(np.isfinite(v))
+    if not ok.size:
+        return default
+    if steady_until is not None:
+        tt = s[pgn]["time_s"][ok]
+        keep = (tt <= tt[0] + START_SETTLE_S) & (tt < steady_until)
+        if not keep.any():
+            return float(v[ok[0]])
+        x = np.sort(v[ok][keep])
+        cut = x.size // 10  # a 10 % trimmed mean: noise averaged, a stray sample ignored
+        return float(np.mean(x[cut:x.size - cut]))
+    return float(v[ok[0]])
+
+
 def _replay_commands(path: Path, timing: dict[int, list] | None = None,
                      speed_frames: dict[str, np.ndarray] | None = None
                      ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
@@ -504,50 +534,21 @@ def _replay_commands(path: Path, timing: dict[int, list] | None = None,
         speed_frames.update(time_abs_s=speed["time_s"], speed_cmd_mps=signed, max_accel_mps2=speed["MaxAcceleration"])
     cmd["time_s"] = t - t[0]
 
-    def changed(values: list[np.ndarray], times: np.ndarray) -> float:
-        """Time of the first command that differs from the first one (inf: none does)."""
-        moved = np.zeros(times.shape, bool)
-        for v in values:
-            v = np.nan_to_num(np.asarray(v, np.float64))
-            moved |= v != v[0]
-        return float(times[np.argmax(moved)]) if moved.any() else np.inf
-
-    def first(pgn: int, name: str, default: float = 0.0, steady_until: float | None = None) -> float:
-        """The first valid value; with ``steady_until`` (a time the commands are steady
-        until), the trimmed mean of the valid values before it, over at most
-        :data:`START_SETTLE_S`: a measured start state without its sensor noise (an axle
-        that starts inside its deadband stays where it starts, noise and all)."""
-        v = s.get(pgn, {}).get(name)
-        if v is None:
-            return default
-        ok = np.flatnonzero(np.isfinite(v))
-        if not ok.size:
-            return default
-        if steady_until is not None:
-            tt = s[pgn]["time_s"][ok]
-            keep = (tt <= tt[0] + START_SETTLE_S) & (tt < steady_until)
-            if not keep.any():
-                return float(v[ok[0]])
-            x = np.sort(v[ok][keep])
-            cut = x.size // 10  # a 10 % trimmed mean: noise averaged, a stray sample ignored
-            return float(np.mean(x[cut:x.size - cut]))
-        return float(v[ok[0]])
-
-    steer_steady = changed([steer["FrontAxleAngleCmd"], steer["RearAxleAngleCmd"]], t)
-    speed_steady = changed([cmd["speed_cmd_mps"]], t)
+    steer_steady = _first_change([steer["FrontAxleAngleCmd"], steer["RearAxleAngleCmd"]], t)
+    speed_steady = _first_change([cmd["speed_cmd_mps"]], t)
 
     pos = 129029 if 129029 in s else 129025
     start = {
         "t0_s": float(t[0]),
-        "speed_mps": first(65097, "GroundBasedMachineSpeed", first(129026, "SOG", steady_until=speed_steady),
+        "speed_mps": _first_value(s, 65097, "GroundBasedMachineSpeed", _first_value(s, 129026, "SOG", steady_until=speed_steady),
                            steady_until=speed_steady),
-        "front_deg": first(65296, "FrontAxleAngle", steady_until=steer_steady),
-        "rear_deg": first(65296, "RearAxleAngle", steady_until=steer_steady),
-        "heading_deg": float(np.degrees(first(127250, "Heading"))),
-        "lat_deg": first(pos, "Latitude", DEFAULT_ORIGIN.lat0_deg),
-        "lon_deg": first(pos, "Longitude", DEFAULT_ORIGIN.lon0_deg),
-        "height_m": first(129029, "Altitude", DEFAULT_ORIGIN.height0_m),
-        "engine_speed_rpm": first(61444, "EngSpeed", float("nan")),
+        "front_deg": _first_value(s, 65296, "FrontAxleAngle", steady_until=steer_steady),
+        "rear_deg": _first_value(s, 65296, "RearAxleAngle", steady_until=steer_steady),
+        "heading_deg": float(np.degrees(_first_value(s, 127250, "Heading"))),
+        "lat_deg": _first_value(s, pos, "Latitude", DEFAULT_ORIGIN.lat0_deg),
+        "lon_deg": _first_value(s, pos, "Longitude", DEFAULT_ORIGIN.lon0_deg),
+        "height_m": _first_value(s, 129029, "Altitude", DEFAULT_ORIGIN.height0_m),
+        "engine_speed_rpm": _first_value(s, 61444, "EngSpeed", float("nan")),
         # when each cycle's SpeedCommand came relative to its SteerCommand (s, median)
         "speed_cmd_offset_s": float(np.median(speed["time_s"][k] - t)) if t.size else 0.0,
     }
