@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from gtrac_id.errors import UsageError
+
 __all__ = ["integer", "number", "checked_by"]
 
 
@@ -60,8 +62,6 @@ def checked_by(parse, option: str):
     the text: its one line comes from argparse, before any work."""
 
     def check(text: str) -> str:
-        from gtrac_id.errors import UsageError
-
         try:
             parse(text)
         except UsageError as exc:

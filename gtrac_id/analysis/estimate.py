@@ -39,6 +39,7 @@ import numpy as np
 
 from gtrac_id.geo import POSITION_RESOLUTION_DEG, antenna_to_rear_axle, preferred_fixes
 from gtrac_id.errors import UsageError
+from gtrac_id.decoding.pipeline import decode
 
 __all__ = ["EstimatorSettings", "OUTPUT_COLUMNS", "smooth_run", "smooth_log", "unwrap_heading"]
 
@@ -578,7 +579,5 @@ def smooth_run(table, settings: EstimatorSettings | None = None, *, rate_hz: flo
 
 def smooth_log(path: str | Path, settings: EstimatorSettings | None = None, *, rate_hz: float | None = None):
     """Decode a log at its native rate and smooth it (:func:`smooth_run`)."""
-    from gtrac_id.decoding.pipeline import decode
-
     table, _ = decode(path)
     return smooth_run(table, settings, rate_hz=rate_hz, path=path)

@@ -46,6 +46,8 @@ from gtrac_id.analysis.logdata import LogData, command_profile, read_log_data
 from gtrac_id.analysis.maneuvers import TestSegment, classify, ground_speed, heading_unwrapped
 from gtrac_id.analysis.stats import circular_stats, effective_n, finite_or_none, in_window, mean_stats, wrap_deg
 from gtrac_id.errors import UsageError
+from gtrac_id.can.discover import find_logs
+from gtrac_id.manifest import Manifest, load_manifest
 
 __all__ = [
     "METRICS_SCHEMA",
@@ -277,18 +279,16 @@ def resolve_manifest(manifest: Any):
     """A :class:`gtrac_id.manifest.Manifest` from a Manifest, a path, or None."""
     if manifest is None:
         return None
-    from gtrac_id.manifest import Manifest, load_manifest
-
     return manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
 
 
 def resolve_params(params: Any):
     """A parameters object (``antenna_x_m``, ``antenna_y_m``, ``wheelbase_m``) from
     :class:`gtrac_id.model.Params`, a ``gtrac-id/params/1`` file path, or None."""
+    from gtrac_id.model.params import load_params  # here: gtrac_id.model imports CasADi (the decode must not)
+
     if params is None or hasattr(params, "antenna_x_m"):
         return params
-    from gtrac_id.model.params import load_params
-
     return load_params(params).params
 
 
@@ -302,8 +302,6 @@ def expand_log_args(args: Iterable[str | Path]) -> list[str]:
     UnreadableLogError
         A path that does not exist, or a folder without logs.
     """
-    from gtrac_id.can.discover import find_logs
-
     out: list[str] = []
     for a in args:
         if Path(a).is_dir():

@@ -49,6 +49,11 @@ import numpy as np
 from gtrac_id.bus.channels import MESSAGE_CHANNELS
 from gtrac_id.decoding.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
 from gtrac_id.geo import POSITION_PGNS as _POSITION_PGNS
+from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
+from gtrac_id.can.io.mcaplog import FRAME_MSGDEF
+from gtrac_id.decoding.pipeline import ChannelStream
+from gtrac_id.geo import preferred_fixes
+from gtrac_id.outputs import AtomicOutput
 
 __all__ = ["GROUP_TOPICS", "LOCATION_TOPIC", "RAW_TOPIC", "LOCATION_FIX_SCHEMA", "group_schema", "cdr_frames",
            "decode_to_mcap"]
@@ -152,8 +157,6 @@ def cdr_frames(chunk: Any) -> tuple[np.ndarray, np.ndarray]:
     index : ndarray of int64, shape (k,)
         Which frames of the chunk they are (CAN FD frames longer than 8 bytes are not).
     """
-    from gtrac_id.can.frames import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE
-
     index = np.flatnonzero(chunk.dlc <= 8)
     ns = _log_ns(chunk.timestamp_s[index])
     rec = np.zeros(index.size, _CDR)
@@ -180,7 +183,6 @@ class _McapOut:
         from mcap.writer import CompressionType, Writer
 
         from gtrac_id import __version__
-        from gtrac_id.can.io.mcaplog import FRAME_MSGDEF
 
         self.w = Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=f"gtrac-id {__version__}")
@@ -243,8 +245,6 @@ class _Track:
         self.altitude: float | None = None
 
     def feed(self, parts: list[tuple], heights: tuple[np.ndarray, np.ndarray], final: bool = False) -> list:
-        from gtrac_id.geo import preferred_fixes
-
         cols = {k: [v] for k, v in self.held.items()}
         for t, pgn, _sa, _fi, chans in parts:
             if pgn in _POSITION_PGNS and "lat_deg" in chans:
@@ -320,9 +320,6 @@ def decode_to_mcap(path: str | Path, out: str | Path, *, options: Any = None, da
         The decode summary (as :func:`gtrac_id.decoding.pipeline.decode_to_file`), with ``mcap``:
         messages per topic and ``fd_frames_left_out``.
     """
-    from gtrac_id.decoding.pipeline import ChannelStream
-    from gtrac_id.outputs import AtomicOutput
-
     out = Path(out)
     stream = ChannelStream(path, options, database)
     track = _Track()

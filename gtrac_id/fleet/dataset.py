@@ -47,6 +47,15 @@ from typing import Any
 from urllib.parse import quote
 
 from gtrac_id.errors import UsageError
+from gtrac_id.analysis.logdata import command_profile, read_log_data
+from gtrac_id.analysis.maneuvers import classify
+from gtrac_id.decoding.pipeline import RELATIVE_CLOCK_FORMATS
+from gtrac_id.decoding.pipeline import decode_to_file
+from gtrac_id.decoding.rows import EPOCH_MIN_S
+from gtrac_id.decoding.rows import arrow_from_numpy, parquet_schema, parquet_writer_options
+from gtrac_id.outputs import AtomicOutput
+from gtrac_id.outputs import check_not_input
+from gtrac_id.outputs import replace_atomically
 
 __all__ = [
     "UNKNOWN",
@@ -91,9 +100,6 @@ def vehicle_of(summary: dict, entry: Any = None) -> str | None:
 
 def date_of(summary: dict) -> str | None:
     """The UTC date (``YYYY-MM-DD``) of a log's first frame, or None for a relative clock."""
-    from gtrac_id.decoding.pipeline import RELATIVE_CLOCK_FORMATS
-    from gtrac_id.decoding.rows import EPOCH_MIN_S
-
     span = summary.get("time_span_s") or {}
     start = span.get("start")
     if start is None or summary.get("format") in RELATIVE_CLOCK_FORMATS or start < EPOCH_MIN_S:
@@ -113,8 +119,6 @@ def test_of(path: str | Path, entry: Any = None, data: Any = None) -> str:
     """
     if entry is not None and entry.test:
         return str(entry.test)
-    from gtrac_id.analysis.logdata import command_profile, read_log_data
-    from gtrac_id.analysis.maneuvers import classify
 
     data = read_log_data(path) if data is None else data
     seg, _ = classify(data, entry, command_profile(data))
@@ -156,8 +160,6 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from gtrac_id.outputs import AtomicOutput
-    from gtrac_id.decoding.rows import arrow_from_numpy, parquet_schema, parquet_writer_options
 
     src = pq.ParquetFile(table)
     base = src.schema_arrow
@@ -249,7 +251,6 @@ def update_index(root: str | Path, written: dict[str, str | Path]) -> list[Path]
     """
     import json
 
-    from gtrac_id.outputs import replace_atomically
 
     root = Path(root)
     with _index_lock(root):
@@ -327,8 +328,6 @@ def decode_to_dataset(item: tuple[str | Path, str], *, root: str | Path, options
         The decode summary (``log`` as given), with ``dataset``: the file written, its
         partition values and rows.
     """
-    from gtrac_id.decoding.pipeline import decode_to_file
-
     given, label = Path(item[0]), str(item[1])
     log = given if base is None or given.is_absolute() else Path(base) / given
     root = Path(root) if base is None or Path(root).is_absolute() else Path(base) / root
@@ -349,7 +348,6 @@ def decode_to_dataset(item: tuple[str | Path, str], *, root: str | Path, options
             data = cache.log_data(log) if cache is not None else None
         values = {"vehicle": vehicle_of(summary, entry), "date": date_of(summary), "test": test_of(log, entry, data)}
         dest = partition_folder(root, values) / dataset_file_name(label)
-        from gtrac_id.outputs import check_not_input
 
         check_not_input(dest, (log,))
         rows = write_dataset_file(table, dest, label, compression=compression)

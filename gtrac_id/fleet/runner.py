@@ -48,6 +48,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from gtrac_id.argtypes import integer
 from gtrac_id.errors import GtracError, RemoteFailure, UsageError
 
 __all__ = [
@@ -477,14 +478,12 @@ class Runner:
         """The :class:`gtrac_id.fleet.cache.DecodeCache` of ``cache``, or None."""
         if self.cache is None:
             return None
-        from gtrac_id.fleet.cache import DecodeCache
+        from gtrac_id.fleet.cache import DecodeCache  # here: numpy and the decode path, for --help otherwise
 
         return DecodeCache(self.cache)
 
 
 def _positive_int(text: str) -> int:
-    from gtrac_id.argtypes import integer
-
     return integer(1, 4096)(text)
 
 
