@@ -3,7 +3,7 @@
     python benchmarks/decode.py [--frames 1000000] [--repeats 3] [--memory] [--numpy] [--workdir DIR]
 
 1. Makes a candump log of ``--frames`` frames of the G-trac bus (every message of
-   can-interface.md at its period, EC1 by BAM, 129029 as fast packets, address claims)
+   the bus (can/encode.BUS_SCHEDULE) at its period, EC1 by BAM, 129029 as fast packets, address claims)
    with the project's own encoder, and the same frames as BLF (python-can's writer).
 2. Baseline: ``benchmarks/baseline_decode.py`` (python-can ``LogReader`` plus cantools
    ``decode_message`` of every frame whose PGN is in the DBC) in a virtual environment

@@ -1,5 +1,5 @@
 """The G-trac proprietary messages (65296-65299, Proprietary B) are G-trac messages only
-from the senders can-interface.md names: other vehicles use the same numbers.
+from the senders the project DBC names: other vehicles use the same numbers.
 
 65296 from 0x13, 65299 from 0x03, 65297/65298 from the address the automation
 computer's NAME (function 130, industry group 2) has claimed, 0x80 while none has (the

@@ -1,7 +1,7 @@
 """Vectorised decode/encode of the project DBC's messages.
 
 The frames of the first test are written byte by byte from the standards' layouts
-(J1939-71, ISO 11783-7, NMEA 2000 via canboat, can-interface.md) or copied from public
+(J1939-71, ISO 11783-7, NMEA 2000 via canboat, the project DBC) or copied from public
 logs whose values other decoders agree on, never generated from the DBC.
 """
 

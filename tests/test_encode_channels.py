@@ -24,8 +24,8 @@ from gtrac_id.decoding.pipeline import DecodeOptions, decode
 START = DEFAULT_START_S
 DT = 0.001
 
-# Resolution of each channel's field, in channel units, per carrying PGN (can-interface.md
-# and the DBC, converted by hand: this table is the test's own reading of the conventions).
+# Resolution of each channel's field, in channel units, per carrying PGN (the project
+# DBC's scales, converted by hand: this table is the test's own reading of the conventions).
 DEG_PER_RAD = 180.0 / np.pi
 RES = {
     ("front_axle_angle_deg", 65296): 0.01,
@@ -176,7 +176,7 @@ def test_frame_accounting(clean, db):
     assert summary["transport"]["completed"]["fast"] == n_gnss
     singles = sum(sample_times(p, 0.0, 20.0).size for p, s in BUS_SCHEDULE.items() if s.transport == "single")
     assert summary["decoded_frames"] == singles + len(default_node_names())
-    # Address claims first, every node of can-interface.md.
+    # Address claims first, every node of the bus (can/encode.NODE_ADDRESSES).
     assert {n["address"] for n in summary["nodes"]} == {0x00, 0x03, 0x13, 0x1C, 0xF0, 0x80}
     first = frames.select(np.arange(6))
     assert (j1939.pgn_of(first.can_id) == j1939.PGN_ADDRESS_CLAIMED).all()

@@ -29,7 +29,7 @@ lugre_sigma1_per_m, lugre_sigma2_s_per_m, lugre_mu_c, lugre_mu_s, lugre_vs_mps,
 front_drive_torque_share, tyre_friction_coeff"""
 
 
-def test_names_are_the_canonical_ones_of_design_md():
+def test_names_are_the_canonical_ones():
     names = [n.strip() for n in CANONICAL.replace("\n", " ").split(",")]
     assert list(PARAM_NAMES) == names
     assert tuple(PARAM_INFO) == PARAM_NAMES

@@ -206,7 +206,7 @@ def test_iso_tp_bam_matches_canboat(shared_data):
     assert len(msgs) == 1 and len((d / "iso-tp-test.out").read_text().splitlines()) == 1
     assert (int(msgs.pgn[0]), int(msgs.source[0]), int(msgs.destination[0])) == (golden["pgn"], golden["src"], golden["dst"])
     assert msgs.kind[0] == KIND_BAM and len(msgs.payload[0]) == 219
-    # design.md: stamped with its LAST frame (the 32nd DT); canboat prints the TP.CM's time.
+    # Stamped with its LAST frame (the 32nd DT); canboat prints the TP.CM's time.
     assert msgs.timestamp_s[0] == chunk.timestamp_s[32]
     assert golden["timestamp"] == "2026-06-30T23:30:33.151Z"
     n, sats = sats_129540(msgs.payload[0])

@@ -1,8 +1,9 @@
-"""Canonical channels: from decoded message signals to the channels of design.md.
+"""Canonical channels: from decoded message signals to the channels of docs/formats.md.
 
 Every canonical channel comes from one or more messages; each message's converter below
 turns the decoded signals of its samples (float64 arrays, NaN where missing) into the
-channels it carries, with units in the channel names and the conventions of design.md:
+channels it carries, with units in the channel names and the conventions of docs/formats.md
+('Canonical channels'):
 
 * axle angles, yaw rate and lateral acceleration positive to the left (ISO 8855);
 * heading and course in compass degrees, clockwise from true north, 0..360;

@@ -1,8 +1,8 @@
 """Canonical channels -> CAN frames: the inverse of :mod:`gtrac_id.bus.channels`.
 
 :func:`encode_run` takes a run (a time-indexed table of the canonical channels of
-design.md, seconds from the test start) and writes the whole bus of
-../shared/can-interface.md that carries it: every message of
+docs/formats.md, seconds from the test start) and writes the whole G-trac bus
+that carries it: every message of
 :data:`~gtrac_id.can.encode.BUS_SCHEDULE` whose channels the run has, sampled at the
 message's period (the run linearly interpolated there, compass angles modulo 360),
 converted to the message's signals with the exact inverse of the conventions of
@@ -16,7 +16,7 @@ with it.
 that :func:`encode_run` writes for that sample: the twin (:mod:`gtrac_id.twin.node`)
 sends with it.
 
-Every message takes its timestamp from the decoder's rule (design.md): a multi-frame
+Every message takes its timestamp from the decoder's rule: a multi-frame
 message is stamped with its last frame, so its frames are placed to *complete* at the
 sample time, and the values it carries are the run's at that time.  Sample times are on a
 1 microsecond grid, so a text log (candump writes microseconds) keeps them exactly.

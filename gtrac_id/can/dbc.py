@@ -17,7 +17,7 @@ Digital Annex (EEC1, EC1, VDC2, Vehicle Position), ISO 11783-7 as published in t
 isobus.net PGN/SPN database (65096, 65097, 44032, 44288), the NMEA 2000 field tables
 of canboat's ``docs/canboat.json`` (129025, 129026, 127250, 129029), J1939-81 /
 ISO 11783-5 for the NAME (60928), J1939-21 for the Request (59904), and
-``can-interface.md`` for the proprietary 65296-65299.  The DBC's comments say the same
+the G-trac interface (docs/twin.md) for the proprietary 65296-65299.  The DBC's comments say the same
 per message.
 
 Missing values

@@ -6,7 +6,7 @@ available' raw value, unused bits set to 1; :func:`encode_message_row` gives the
 bytes for one row, in Python integers (a real-time sender's fast path: no array set-up
 per message).
 
-The encoder knows the bus of ../shared/can-interface.md (:data:`BUS_SCHEDULE`: every
+The encoder knows the G-trac bus (:data:`BUS_SCHEDULE`: every
 message's sender, priority, period and transport) and turns per-message signal arrays
 into a :class:`~gtrac_id.can.frames.FrameChunk` in time order: single frames, TP BAM
 sessions for EC1 (40 bytes), NMEA 2000 fast packets for 129029, address claims, and the
@@ -271,7 +271,7 @@ class MessageSchedule:
     transport: str = "single"
 
 
-#: The G-trac bus (can-interface.md): sender, priority, period and transport of each message.
+#: The G-trac bus (the project DBC, dbc/gtrac_isobus.dbc): sender, priority, period and transport of each message.
 BUS_SCHEDULE: dict[int, MessageSchedule] = {
     s.pgn: s
     for s in (

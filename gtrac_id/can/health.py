@@ -16,7 +16,7 @@ import numpy as np
 __all__ = ["MessageHealth", "HealthTracker", "gtrac_checksum", "EVENT_PGNS", "COUNTER_PGNS", "CHECKSUM_PGNS"]
 
 #: Proprietary messages whose byte 7 carries Counter (bits 0-3) and, for the commands,
-#: Checksum (bits 4-7): can-interface.md.  The decoder checks them, the encoder sets them.
+#: Checksum (bits 4-7): docs/twin.md ('Checksum, length, values').  The decoder checks them, the encoder sets them.
 COUNTER_PGNS = frozenset({65296, 65297, 65298, 65299})
 CHECKSUM_PGNS = frozenset({65297, 65298})
 

@@ -190,7 +190,7 @@ class NodeTable:
         """The address that the NAME of a J1939 function holds now, by the claims seen.
 
         The rule by which the tractor takes the automation computer's commands
-        (can-interface.md; :class:`gtrac_id.twin.commands.CommandGate` applies the same):
+        (docs/twin.md; :class:`gtrac_id.twin.commands.CommandGate` applies the same):
         the address held by the lowest NAME value of that function and industry group
         (J1939 priority, when there are several); while no such NAME has claimed,
         ``default`` unless another NAME holds it; None when such a NAME has claimed but

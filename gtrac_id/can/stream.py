@@ -3,7 +3,7 @@
 :class:`LogDecoder` takes the chunks a reader yields and, for each, classifies every
 frame (decoded, transport, unknown), reassembles transport sessions (kept open across
 chunks), decodes all frames of a PGN at once against the DBC, and keeps the node table,
-the bus health and the counts that design.md defines::
+the bus health and the counts of docs/commands/decode.md ('Frame accounting')::
 
     records = frames + malformed
     frames  = decoded + transport + unknown
@@ -68,7 +68,7 @@ class MessageSamples:
 
 @dataclass
 class FrameCounts:
-    """The frame accounting of a log (design.md, 'Frame accounting')."""
+    """The frame accounting of a log (docs/commands/decode.md, 'Frame accounting')."""
 
     records: int = 0
     frames: int = 0

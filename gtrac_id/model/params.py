@@ -1,6 +1,6 @@
 """The canonical parameters of the built-in model, and the ``gtrac-id/params/1`` file.
 
-:class:`Params` holds every canonical parameter of design.md ('Parameters file'), with
+:class:`Params` holds every canonical parameter of docs/formats.md ('The parameters file'), with
 defaults for a Lindner Lintrac 130 class tractor (about 5 t, 2.5 m wheelbase, 136 hp).
 :data:`PARAM_NAMES` fixes the order of the parameter vector that the CasADi model takes
 (:meth:`Params.to_vector`, :meth:`Params.from_vector`); :data:`PARAM_INFO` gives each

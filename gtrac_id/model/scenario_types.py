@@ -48,7 +48,7 @@ SEGMENT_FILE_TO_ATTR = {"value": "value", "from": "from_value", "to": "to_value"
                  "amplitude": "amplitude", "f0_hz": "f0_hz", "f1_hz": "f1_hz"}
 SEGMENT_KEYS = ("channel", "type", "start_s", "end_s", *SEGMENT_FILE_TO_ATTR)
 
-# Encodable ranges of the command messages (can-interface.md): TargetSpeed 0.001 m/s per
+# Encodable ranges of the command messages (dbc/gtrac_isobus.dbc): TargetSpeed 0.001 m/s per
 # bit up to the last valid two-byte value 0xFAFF; MaxAcceleration 0.02 m/s^2 per bit up to
 # the last valid one-byte value 250; axle angles well inside +-320 deg, but beyond 90 deg
 # an axle angle means nothing (tan diverges), so that is the bound here.

@@ -1,6 +1,6 @@
 """The vehicle models, written once with CasADi symbols: ``model_function(level)``.
 
-Levels (design.md, 'The built-in model'):
+Levels (docs/model.md):
 
 1. ``kinematic``: single track with independently steered front and rear axles, no
    slip.  Reference point: the rear-axle centre, whose velocity points along the rear
@@ -34,7 +34,7 @@ Vectors of ``f(x, u, p) -> (xdot, y)``:
 - ``u``: :data:`INPUT_NAMES`, shape (3,): front and rear axle angle commands (deg), signed
   speed command (m/s, negative in reverse).
 - ``p``: :data:`~gtrac_id.model.params.PARAM_NAMES`, shape (29,).
-- ``y``: :data:`OUTPUT_NAMES`, shape (20,), in the canonical channel units of design.md.
+- ``y``: :data:`OUTPUT_NAMES`, shape (20,), in the canonical channel units of docs/formats.md.
   ``drive_speed_ratio`` is the CVT's ratio state: rear wheel over engine angular speed
   at level 1; at level 2 the ratio of the inter-axle differential's carrier, which equals
   rear wheel over engine speed when driving straight (in a turn the rear wheels run

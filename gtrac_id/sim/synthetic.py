@@ -1,4 +1,4 @@
-"""Synthetic G-trac bus traffic: every message of can-interface.md at its period.
+"""Synthetic G-trac bus traffic: every message of the bus (can/encode.BUS_SCHEDULE) at its period.
 
 Much faster than the built-in model and enough for decoding: a tractor
 driving at constant speed through a cycle of steering setpoints with a kinematic
