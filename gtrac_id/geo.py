@@ -43,7 +43,7 @@ POSITION_RESOLUTION_DEG: dict[int, float] = {129029: 1e-16, 129025: 1e-7, 65267:
 
 @lru_cache(maxsize=1)
 def _from_ecef():
-    from pyproj import Transformer
+    from pyproj import Transformer  # deferred: pyproj costs ~60 ms, only the inverse needs it
 
     return Transformer.from_crs("EPSG:4978", "EPSG:4979")
 

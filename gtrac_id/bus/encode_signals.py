@@ -130,7 +130,7 @@ class ChannelRun:
 
     def __init__(self, run):
         try:
-            import pandas as pd
+            import pandas as pd  # deferred: pandas (heavy) only for a DataFrame run
         except ImportError:  # pragma: no cover - pandas is a dependency
             pd = None
         if pd is not None and isinstance(run, pd.DataFrame):

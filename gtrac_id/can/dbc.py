@@ -271,7 +271,7 @@ def pgn_from_can_id(can_id: int) -> int:
 def project_dbc_path():
     """The project DBC: a Path where the package lies on disk, else an importlib.resources
     Traversable (a zipped install), or a Path in a source tree that is not installed."""
-    import importlib.util
+    import importlib.util  # deferred: only the DBC lookup needs it (decode start-up time)
 
     try:
         spec = importlib.util.find_spec("gtrac_id.dbc")
@@ -284,7 +284,7 @@ def project_dbc_path():
         if candidate.is_file():
             return candidate
     if spec is not None:
-        from importlib import resources
+        from importlib import resources  # deferred: only the DBC lookup needs it (decode start-up time)
 
         try:
             res = resources.files("gtrac_id.dbc") / "gtrac_isobus.dbc"

@@ -26,6 +26,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
+import importlib
 
 import numpy as np
 
@@ -56,8 +57,6 @@ class FormatSpec:
 
 def _lazy(module: str, func: str) -> Callable:
     def call(*args, **kwargs):
-        import importlib
-
         mod = importlib.import_module(f"gtrac_id.can.io.{module}")
         return getattr(mod, func)(*args, **kwargs)
 

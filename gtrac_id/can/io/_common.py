@@ -558,7 +558,7 @@ def channel_for_python_can(name: str | None, offset: int = 1):
 
 def chunk_messages(chunks, channel_offset: int = 1):
     """python-can Messages from FrameChunks (for python-can's writers)."""
-    import can
+    import can  # deferred: python-can (optional, heavy) only where its writers are used
 
     for c in chunks:
         names = [channel_for_python_can(nm, channel_offset) for nm in c.channels] + [None]
@@ -590,9 +590,9 @@ def write_with_python_can(writer_cls, path, chunks, channel_offset: int = 1,
                           **kwargs) -> int:
     """Write chunks with one of python-can's writers, its log output silenced; the file
     whole or not at all (a temporary file renamed onto ``path``, :mod:`gtrac_id.outputs`)."""
-    import locale
+    import locale  # deferred: only python-can's text writers need it
 
-    from can.io.generic import TextIOMessageWriter
+    from can.io.generic import TextIOMessageWriter  # deferred: python-can (optional, heavy) only where its writers are used
 
     total = 0
     p = Path(path)

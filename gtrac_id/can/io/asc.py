@@ -240,6 +240,6 @@ def read_asc(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
 
 def write_asc(path, chunks: Iterable[FrameChunk]) -> int:
     """Write chunks as ASC with python-can's ASCWriter; returns frames written."""
-    import can
+    import can  # deferred: python-can (optional, heavy) only where its writers are used
 
     return write_with_python_can(can.ASCWriter, path, chunks)

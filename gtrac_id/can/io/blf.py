@@ -622,6 +622,6 @@ def read_blf(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
 
 def write_blf(path, chunks: Iterable[FrameChunk]) -> int:
     """Write chunks as BLF with python-can's BLFWriter; returns frames written."""
-    import can
+    import can  # deferred: python-can (optional, heavy) only where its writers are used
 
     return write_with_python_can(can.BLFWriter, path, chunks)

@@ -44,6 +44,9 @@ from __future__ import annotations
 import bisect
 import io
 from typing import BinaryIO, Iterator
+import gc
+import mmap
+import os
 
 import numpy as np
 
@@ -85,8 +88,6 @@ _C_ROWS = 65536  # lines per call of the compiled kernel (its scratch arrays' si
 
 def _release_pages(mm, start: int, end: int) -> int:
     """madvise(DONTNEED) the whole pages of ``mm`` in [start, end); return the new start."""
-    import mmap
-
     advise = getattr(mm, "madvise", None)
     dontneed = getattr(mmap, "MADV_DONTNEED", None)
     if advise is None or dontneed is None:
@@ -105,8 +106,6 @@ def _close_map(mm) -> None:
     try:
         mm.close()
     except BufferError:
-        import gc
-
         gc.collect()
         try:
             mm.close()
@@ -188,9 +187,6 @@ class _Reader:
 
     def _map(self):
         """The whole file mapped read-only (no copy into a buffer), or None."""
-        import mmap
-        import os
-
         try:
             fd = self.f.fileno()
             size = os.fstat(fd).st_size

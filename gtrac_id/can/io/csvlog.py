@@ -173,6 +173,6 @@ def read_csv(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
 
 def write_csv(path, chunks: Iterable[FrameChunk]) -> int:
     """Write chunks in python-can's CSV layout (its CSVWriter); returns frames written."""
-    import can
+    import can  # deferred: python-can (optional, heavy) only where its writers are used
 
     return write_with_python_can(can.CSVWriter, path, chunks)

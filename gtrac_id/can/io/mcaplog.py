@@ -149,7 +149,7 @@ def _ros_frame(dec, message) -> tuple[float, int, int, bytes, int]:
 
 def read_mcap(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[FrameChunk]:
     """Stream the CAN frames of an MCAP file as FrameChunks."""
-    from mcap.reader import NonSeekingReader
+    from mcap.reader import NonSeekingReader  # deferred: the mcap packages load only for an MCAP file
 
     f = open_binary(path)
     b = ChunkBuilder()
@@ -159,7 +159,7 @@ def read_mcap(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fra
     decoders: dict[int, object] = {}
     try:
         with quiet(*_LOGGERS):
-            from mcap_ros2.decoder import DecoderFactory
+            from mcap_ros2.decoder import DecoderFactory  # deferred: the mcap packages load only for an MCAP file
 
             factory = DecoderFactory()
             reader = NonSeekingReader(f, record_size_limit=1 << 30)
@@ -244,7 +244,7 @@ def write_mcap(path, chunks: Iterable[FrameChunk], *, style: str = "raw",
 
 
 def _write_raw(path, chunks, topic: str) -> int:
-    from mcap.writer import Writer
+    from mcap.writer import Writer  # deferred: the mcap packages load only for an MCAP file
 
     total = 0
     with atomic_output(path) as f:  # whole or not at all (gtrac_id.outputs)
@@ -279,7 +279,7 @@ def _write_raw(path, chunks, topic: str) -> int:
 
 
 def _write_ros2(path, chunks, topic: str) -> int:
-    from mcap_ros2.writer import Writer
+    from mcap_ros2.writer import Writer  # deferred: the mcap packages load only for an MCAP file
 
     total = 0
     with atomic_output(path) as f:  # whole or not at all (gtrac_id.outputs)

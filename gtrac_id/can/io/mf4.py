@@ -21,6 +21,10 @@ from __future__ import annotations
 
 import os
 from typing import Iterable, Iterator
+import gc
+import shutil
+import sys
+import tempfile
 
 import numpy as np
 
@@ -148,8 +152,8 @@ class _Group:
 
 
 def _groups(mdf, channels: ChannelTable, step: int) -> list[_Group]:
-    from asammdf import Source
-    from asammdf.blocks.v4_constants import FLAG_CG_BUS_EVENT
+    from asammdf import Source  # deferred: asammdf (heavy) loads only for an MF4 file
+    from asammdf.blocks.v4_constants import FLAG_CG_BUS_EVENT  # deferred: asammdf (heavy) loads only for an MF4 file
 
     start = mdf.header.start_time.timestamp()
     out = []
@@ -182,11 +186,8 @@ def _cut(c: FrameChunk, k: int) -> tuple[FrameChunk, FrameChunk]:
 
 def _open(p):
     """MDF(p), or (None, reason); a half-built MDF object's noisy __del__ is muted."""
-    import gc
-    import sys
-
     with quiet(*_LOGGERS):
-        from asammdf import MDF
+        from asammdf import MDF  # deferred: asammdf (heavy) loads only for an MF4 file
 
         hook = sys.unraisablehook
         sys.unraisablehook = lambda *_: None
@@ -210,8 +211,6 @@ def read_mf4(path, *, chunk_frames: int = DEFAULT_CHUNK_FRAMES) -> Iterator[Fram
     with open(p, "rb") as f:
         gz = f.read(2) == GZIP_MAGIC
     if gz:  # asammdf needs a seekable file: decompress as a stream to a temporary file
-        import shutil
-        import tempfile
 
         tmp = tempfile.NamedTemporaryFile(suffix=".mf4", delete=False)  # noqa: SIM115
         try:
@@ -310,7 +309,7 @@ def _merge(mdf, step: int) -> Iterator[FrameChunk]:
 
 def write_mf4(path, chunks: Iterable[FrameChunk]) -> int:
     """Write chunks as MF4 bus logging with python-can's MF4Writer."""
-    import can
+    import can  # deferred: python-can (optional, heavy) only where its writers are used
 
     with quiet(*_LOGGERS):
         return write_with_python_can(can.MF4Writer, path, chunks, channel_offset=0)

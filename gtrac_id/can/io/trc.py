@@ -273,7 +273,7 @@ def write_trc(path, chunks: Iterable[FrameChunk]) -> int:
     python-can's writer does not implement error, remote and CAN FD frames, so they
     are left out (and not counted).
     """
-    import can
+    import can  # deferred: python-can (optional, heavy) only where its writers are used
 
     skip = FLAG_ERROR | FLAG_REMOTE | FLAG_FD
 
