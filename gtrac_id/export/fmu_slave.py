@@ -30,9 +30,15 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
+
+from gtrac_id.model.integrate import initial_state, rk4_step
+from gtrac_id.model.params import MODEL_NAMES, PARAM_INFO, PARAM_NAMES, Params, parse_params_document
+from gtrac_id.model.powertrain import DEFAULT_ENGINE
+from gtrac_id.model.vehicle import OUTPUT_NAMES, ModelOptions, model_function
 
 __all__ = ["CONFIG_NAME", "GtracTwin", "INPUTS", "RENAMED_OUTPUTS", "output_names"]
 
@@ -53,8 +59,6 @@ def output_names() -> tuple[str, ...]:
     (the GNSS antenna's east/north position), renamed since the antenna's lever-arm
     parameters have those names.
     """
-    from gtrac_id.model.vehicle import OUTPUT_NAMES
-
     return tuple(RENAMED_OUTPUTS.get(n, n) for n in OUTPUT_NAMES)
 
 
@@ -73,8 +77,6 @@ _START = (
 @lru_cache(maxsize=64)
 def _stepper(level: int, dt: float, transmission: str, n: int, engine=None):
     """``n`` RK4 steps of ``dt`` with the input held: ``F(x, U, p) -> (X, Y)``."""
-    from gtrac_id.model.integrate import rk4_step
-
     step = rk4_step(level, dt, _options(transmission, engine))
     return step if n == 1 else step.mapaccum("run", n)
 
@@ -84,8 +86,6 @@ def _rk4_any_step(level: int, transmission: str, engine=None):
     """One RK4 step of a length given as an input, ``F(x, u, p, h) -> x_next``, for the
     remainder of a communication step (the same formula as ``rk4_step``; a function per
     remainder length would be built and cached anew for every length a host uses)."""
-    import casadi as ca
-
     f = _model(level, transmission, engine)
     x, u = ca.SX.sym("x", f.size1_in(0)), ca.SX.sym("u", f.size1_in(1))
     p, h = ca.SX.sym("p", f.size1_in(2)), ca.SX.sym("h")
@@ -98,17 +98,12 @@ def _rk4_any_step(level: int, transmission: str, engine=None):
 
 @lru_cache(maxsize=8)
 def _model(level: int, transmission: str, engine=None):
-    from gtrac_id.model.vehicle import model_function
-
     return model_function(level, _options(transmission, engine))
 
 
 def _options(transmission: str, engine):
     """The model's options of a transmission and an engine map (None: the built-in);
     only the FMU's bundled ``gtrac_id.model`` is at hand here."""
-    from gtrac_id.model.powertrain import DEFAULT_ENGINE
-    from gtrac_id.model.vehicle import ModelOptions
-
     return ModelOptions(transmission=transmission, engine=engine or DEFAULT_ENGINE)
 
 
@@ -122,8 +117,6 @@ class GtracTwin(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        from gtrac_id.model.params import MODEL_NAMES, PARAM_INFO, PARAM_NAMES, parse_params_document
-        from gtrac_id.model.vehicle import OUTPUT_NAMES
 
         config = json.loads((Path(self.resources) / CONFIG_NAME).read_text(encoding="utf-8"))
         pf = parse_params_document(config, CONFIG_NAME)
@@ -178,9 +171,6 @@ class GtracTwin(Fmi2Slave):
         self._build()
 
     def _build(self) -> None:
-        from gtrac_id.model.params import Params
-        from gtrac_id.model.integrate import initial_state
-
         params = Params(**self._p).check()
         level = int(self.model_level)
         if level not in (1, 2, 3):
@@ -221,6 +211,7 @@ class GtracTwin(Fmi2Slave):
         if key != self._y_key:
             _, y = _model(int(self.model_level), self._transmission, self._engine)(self._x, u, self._pvec)
             y = np.asarray(y, dtype=float).reshape(-1)
+            # the compass channels (gtrac_id.bus.channels.ANGLE_CHANNELS: not in an FMU)
             for name in ("heading_deg", "course_deg"):
                 k = self._outputs.index(name)
                 y[k] = y[k] % 360.0
