@@ -41,7 +41,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from gtrac_id.ident.experiments import load_experiment
-from gtrac_id.ident.shooting import ParamSpace, Segment, ShootingProblem
+from gtrac_id.ident.shooting import ParamSpace, Segment, ShootingProblem, casadi_sparse
 from gtrac_id.ident.stages import STAGE_CHANNELS
 from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, Params
 from gtrac_id.model.scenarios import Scenario, Setpoints, chirp, hold, ramp
@@ -109,9 +109,7 @@ class SingleShooting:
         Y = ca.horzcat(*Ys)
         rs = []
         for c in pb.chan:
-            from gtrac_id.ident.shooting import _csc
-
-            rs.append((ca.mtimes(_csc(c.A), Y[c.row, :].T) - ca.DM(c.y)) / ca.DM(c.sigma))
+            rs.append((ca.mtimes(casadi_sparse(c.A), Y[c.row, :].T) - ca.DM(c.y)) / ca.DM(c.sigma))
         z = ca.vertcat(th, ca.vec(x0))
         r = ca.vertcat(*rs)
         self.fun = ca.Function("r", [z], [r])

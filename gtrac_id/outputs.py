@@ -301,24 +301,24 @@ class AtomicOutput:
         if self.done:
             return
         self.done = True
-        for f in self._files:
-            try:
-                if not f.closed:
-                    f.close()
-            except (OSError, ValueError):
-                pass
-        if self.fd >= 0:
-            try:
-                os.close(self.fd)
-            except OSError:
-                pass
-            self.fd = -1
-        if self.direct:
-            return
-        try:
-            os.unlink(self.tmp)
-        except OSError:
-            pass
+        with _signals_held():  # a second Ctrl-C must not leave the temporary file behind
+            for f in self._files:
+                try:
+                    if not f.closed:
+                        f.close()
+                except Exception:  # noqa: BLE001 - a stream that cannot close (a full disk): it goes anyway
+                    pass
+            if self.fd >= 0:
+                try:
+                    os.close(self.fd)
+                except OSError:
+                    pass
+                self.fd = -1
+            if not self.direct:
+                try:
+                    os.unlink(self.tmp)
+                except OSError:
+                    pass
 
     def named(self, exc: BaseException) -> BaseException:
         """``exc`` naming the target where it names the temporary file (or, for an

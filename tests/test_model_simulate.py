@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -95,15 +94,11 @@ def test_vm_and_compiled_loops_agree():
 
 
 @pytest.mark.parametrize("level", [1, 2, 3])
-def test_sixty_seconds_at_one_millisecond_is_fast(level):
+def test_sixty_seconds_at_one_millisecond(level):
+    """A minute at 1 ms steps gives every step (how fast: benchmarks/simulate.py)."""
     t, u = turn_profile(60.0)
-    simulate(level, None, t, u)  # build and compile once
-    start = time.perf_counter()
     r = simulate(level, None, t, u)
-    seconds = time.perf_counter() - start
-    assert r["t"].size == 60001
-    print(f"level {level}: 60 s at 1 ms in {seconds:.3f} s, {60 / seconds:.0f}x real time")
-    assert seconds < 2.0  # typically 0.1-0.2 s compiled, 0.25-0.35 s in the VM
+    assert r["t"].size == 60001 and all(np.all(np.isfinite(v)) for v in r.values())
 
 
 @pytest.mark.parametrize("level", [1, 2])

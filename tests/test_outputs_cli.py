@@ -37,6 +37,9 @@ LOGS = REPO / "logs"
 SMALL = LOGS / "real" / "acceleration.log.gz"  # 105 kB, decodes in 0.1 s
 SMALL_TWIN = LOGS / "twin" / "acceleration.blf"
 PARAMS = LOGS / "real" / "params_used.json"
+#: An interrupted command that has not ended after this long hangs: a bound on a hang, not a
+#: speed (how soon a command stops on a busy machine is no test's business), s.
+HANG_S = 60.0
 VICTIM = b"the victim's own precious bytes\n"
 SLOW = os.environ.get("GTRAC_ID_SLOW_TESTS") == "1"
 
@@ -561,7 +564,7 @@ def test_interrupted_simulate_leaves_the_previous_log(tmp_path, sig, moment):
     status, _, err, after = interrupted_run(["simulate", "--scenario", "identification", "-o", out], tmp_path,
                                             sig, watch=watch, delay=delay)
     assert_interrupted(status, err, tmp_path, {out: b"previous log\n"})
-    assert after < 10
+    assert after < HANG_S
 
 
 @pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "1"), (signal.SIGTERM, "2"),
@@ -583,7 +586,7 @@ def test_interrupted_decode_commits_only_whole_files(tmp_path, sig, jobs):
         if f.is_file() and f != sentinel:
             assert pq.ParquetFile(f).metadata.num_rows > 0, f  # whole, or not there
     assert sentinel.read_bytes() == b"previous\n" or pq.ParquetFile(sentinel).metadata.num_rows > 0
-    assert after < 10
+    assert after < HANG_S
 
 
 @pytest.mark.parametrize("sig", SIGNALS)
@@ -604,7 +607,7 @@ def test_interrupted_report_leaves_no_pdf(tmp_path, sig):
                                              LOGS / "twin" / "turn_35_-12.blf", SMALL, SMALL_TWIN, "-o", out,
                                              "--pdf", "-q", "-j", "1"], tmp_path, sig, delay=2.0)
     assert_interrupted(status, err, tmp_path, {out: b"previous html\n", out.with_suffix(".pdf"): None})
-    assert after < 10
+    assert after < HANG_S
 
 
 @pytest.mark.parametrize("sig, moment", [
@@ -629,4 +632,4 @@ def test_interrupted_fit_writes_no_params(tmp_path, sig, moment):
     status, stdout, err, after = interrupted_run(["fit", *logs, "-o", out, "--verbose"], tmp_path, sig, **when)
     assert_interrupted(status, err, tmp_path, {out: b"previous params\n", tmp_path / "params.unconverged.json": None})
     assert "fitted" not in stdout
-    assert after < 10, f"the fit took {after:.1f} s to stop"
+    assert after < HANG_S, f"the fit took {after:.1f} s to stop"

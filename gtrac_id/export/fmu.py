@@ -139,7 +139,7 @@ def write_fmu(pf: ParamsFile, out: Path, source: Path | None = None) -> Path:
         raise GtracError("--to fmu needs pythonfmu (pip install pythonfmu)") from None
     if not FmuBuilder.has_binary():
         raise GtracError("pythonfmu has no FMU binary for this platform (it ships linux64 and win64)")
-    # The slave imports pythonfmu at its top: imported here, once pythonfmu is known there.
+    # deferred: the slave imports pythonfmu at its top; imported once pythonfmu is known there
     import gtrac_id.export.fmu_slave as fmu_slave
 
     check_not_input(out, (source,) if source is not None else ())

@@ -478,7 +478,7 @@ class Runner:
         """The :class:`gtrac_id.fleet.cache.DecodeCache` of ``cache``, or None."""
         if self.cache is None:
             return None
-        from gtrac_id.fleet.cache import DecodeCache  # here: numpy and the decode path, for --help otherwise
+        from gtrac_id.fleet.cache import DecodeCache  # deferred: numpy and the decode path, for --help otherwise
 
         return DecodeCache(self.cache)
 

@@ -50,6 +50,7 @@ from gtrac_id.outputs import interrupted
 
 __all__ = [
     "CHANNEL_OUTPUT",
+    "casadi_sparse",
     "HIDDEN_STATES",
     "STATE_SCALE",
     "STEERING_STATES",
@@ -279,7 +280,8 @@ def interval_function(f: ca.Function, M: int, n_sub: int, h: float, out_idx: Seq
     return ca.Function("interval", [x0, U, D, p], [x, ca.horzcat(*ys)], ["x", "U", "D", "p"], ["x_end", "Y"])
 
 
-def _csc(m: sp.spmatrix) -> ca.DM:
+def casadi_sparse(m: sp.spmatrix) -> ca.DM:
+    """A scipy sparse matrix as a CasADi sparse DM (its pattern kept, indices sorted)."""
     m = sp.csc_matrix(m)
     m.sort_indices()
     return ca.DM(ca.Sparsity(m.shape[0], m.shape[1], m.indptr.tolist(), m.indices.tolist()), m.data)
@@ -526,9 +528,9 @@ class ShootingProblem:
         preds, obj = [], 0
         for c in self.chan:
             yrow = Y[c.row, :].T
-            pred = ca.mtimes(_csc(c.A), yrow)
+            pred = ca.mtimes(casadi_sparse(c.A), yrow)
             if dd is not None:
-                pred = pred - (dd * DELAY_SCALE_S / self.h) * ca.mtimes(_csc(c.B), yrow)
+                pred = pred - (dd * DELAY_SCALE_S / self.h) * ca.mtimes(casadi_sparse(c.B), yrow)
             preds.append(pred)
             r = (pred - ca.DM(c.y)) / ca.DM(c.sigma)
             if self.huber_k is None:
