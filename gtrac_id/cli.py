@@ -25,11 +25,16 @@ import argparse
 import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 from typing import Sequence
 
-from gtrac_id import __version__
+from gtrac_id import __version__, outputs
 from gtrac_id.errors import GtracError
+
+# The subcommands' modules are imported by name when they run (importlib, in _run), on
+# purpose: `gtrac-id --help` and each command's start-up pay only for what they use.
 
 __all__ = ["main", "COMMANDS"]
 
@@ -73,8 +78,6 @@ def _exit_now(status: int) -> None:
     run as the program (``main()`` without ``argv``), whose files are all closed when
     ``run`` returns; not when worker processes or other threads are still alive.
     """
-    import threading
-
     if threading.active_count() > 1:
         return
     mp = sys.modules.get("multiprocessing")
@@ -100,8 +103,7 @@ def _one_line_usage_errors(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def _interrupt_seen() -> bool:
-    outputs = sys.modules.get("gtrac_id.outputs")
-    return outputs is not None and outputs.interrupted()
+    return outputs.interrupted()
 
 
 @contextlib.contextmanager
@@ -110,13 +112,9 @@ def _interrupts_noted():
     temporary files are removed, exit status 130) and are noted
     (:func:`gtrac_id.outputs.note_interrupt`), so that no output is committed after one
     even where Python swallowed the exception.  Only in the main thread."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    from gtrac_id import outputs
 
     def handler(signum, frame):
         outputs.note_interrupt()
@@ -138,9 +136,6 @@ def _interrupts_noted():
 def _hold_signals() -> None:
     """Block SIGINT and SIGTERM for the rest of the process (POSIX, main thread): the
     program is ending with its status; a signal now is discarded when it exits."""
-    import signal
-    import threading
-
     mask = getattr(signal, "pthread_sigmask", None)
     if mask is not None and threading.current_thread() is threading.main_thread():
         mask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
@@ -166,36 +161,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # decode and writer threads (6 % of a million-frame decode's CPU); a user's
         # own setting wins
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    module = None
     try:
-        # Ctrl-C and SIGTERM are noted from here on, while the subcommand is imported too
-        # (casadi, pyarrow: a second or more), so that any moment gives one line and 130
-        with _interrupts_noted():
-            try:
-                module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
-            except ModuleNotFoundError as exc:
-                if debug or not (exc.name or "").startswith("gtrac_id.commands"):
-                    raise
-                print(f"error: the {name!r} command is not installed in this build", file=sys.stderr)
-                return 2
-            parser = module.build_parser(f"gtrac-id {name}")
-            _one_line_usage_errors(parser, name)
-            try:
-                ns = parser.parse_args(rest)
-            except SystemExit as stop:  # --help (0) or a usage error (2): a status, as every other end
-                return int(stop.code or 0)
-            ns.debug = debug
-            status = int(module.run(ns) or 0)
-            if _interrupt_seen():  # a KeyboardInterrupt that Python swallowed (in a finalizer)
-                raise KeyboardInterrupt
-            if argv is None:
-                # the work is done and every output committed: a signal from now on is held
-                # until the process ends (its status stays the command's), never a traceback
-                # from the interpreter's teardown
-                _hold_signals()
-        if argv is None and getattr(module, "EXIT_WITHOUT_TEARDOWN", False):
-            _exit_now(status)
-        return status
+        return _run(name, rest, debug=debug, as_program=argv is None)
     except GtracError as exc:
         if debug:
             raise
@@ -213,12 +180,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # a full disk, a folder that cannot be made: not a bug
         if debug:
             raise
-        from gtrac_id.outputs import os_error_line
-
-        print(f"error: {os_error_line(exc)}", file=sys.stderr)
+        print(f"error: {outputs.os_error_line(exc)}", file=sys.stderr)
         return 1
     except Exception as exc:  # a bug of ours: still one line, unless --debug
         if debug:
             raise
         print(f"error: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
         return 1
+
+
+def _run(name: str, rest: list[str], *, debug: bool, as_program: bool) -> int:
+    """Import, parse and run the subcommand ``name``; its exit status.  ``as_program``:
+    ``main()`` runs as the program (without ``argv``)."""
+    # Ctrl-C and SIGTERM are noted from here on, while the subcommand is imported too
+    # (casadi, pyarrow: a second or more), so that any moment gives one line and 130
+    with _interrupts_noted():
+        try:
+            module = importlib.import_module(f"gtrac_id.commands.{COMMANDS[name][0]}")
+        except ModuleNotFoundError as exc:
+            if debug or not (exc.name or "").startswith("gtrac_id.commands"):
+                raise
+            print(f"error: the {name!r} command is not installed in this build", file=sys.stderr)
+            return 2
+        parser = module.build_parser(f"gtrac-id {name}")
+        _one_line_usage_errors(parser, name)
+        try:
+            ns = parser.parse_args(rest)
+        except SystemExit as stop:  # --help (0) or a usage error (2): a status, as every other end
+            return int(stop.code or 0)
+        ns.debug = debug
+        status = int(module.run(ns) or 0)
+        if _interrupt_seen():  # a KeyboardInterrupt that Python swallowed (in a finalizer)
+            raise KeyboardInterrupt
+        if as_program:
+            # the work is done and every output committed: a signal from now on is held
+            # until the process ends (its status stays the command's), never a traceback
+            # from the interpreter's teardown
+            _hold_signals()
+    if as_program and getattr(module, "EXIT_WITHOUT_TEARDOWN", False):
+        _exit_now(status)
+    return status

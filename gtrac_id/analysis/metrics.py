@@ -285,7 +285,7 @@ def resolve_manifest(manifest: Any):
 def resolve_params(params: Any):
     """A parameters object (``antenna_x_m``, ``antenna_y_m``, ``wheelbase_m``) from
     :class:`gtrac_id.model.Params`, a ``gtrac-id/params/1`` file path, or None."""
-    from gtrac_id.model.params import load_params  # here: gtrac_id.model imports CasADi (the decode must not)
+    from gtrac_id.model.params import load_params  # deferred: gtrac_id.model imports CasADi (the decode must not)
 
     if params is None or hasattr(params, "antenna_x_m"):
         return params

@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from gtrac_id.outputs import replace_atomically
+
 __all__ = ["write_json_document"]
 
 
@@ -18,7 +20,5 @@ def write_json_document(doc: dict, dest: str, summary: str) -> None:
     if dest == "-":
         sys.stdout.write(text)
         return
-    from gtrac_id.outputs import replace_atomically
-
     out = replace_atomically(Path(dest), text)  # whole or not at all (gtrac_id.outputs)
     print(f"{out}: {summary}", file=sys.stderr)

@@ -13,6 +13,9 @@ from pathlib import Path
 
 from gtrac_id.commands._output import write_json_document
 
+# The comparison (gtrac_id.analysis) is imported inside the functions that use it, on
+# purpose: `gtrac-id compare --help` and the CLI's start-up do not pay for it.
+
 __all__ = ["build_parser", "run", "format_comparison", "format_alignment"]
 
 

@@ -12,6 +12,10 @@ from pathlib import Path
 from gtrac_id.errors import UsageError
 from gtrac_id.fleet.runner import LogFailure, add_runner_arguments, runner_from_args
 
+# The decode pipeline, the runner's tasks and the dataset are imported inside the
+# functions that use them, on purpose: `gtrac-id decode --help` and the CLI's start-up
+# do not pay for them.
+
 #: The files are closed when run() returns: the CLI may end the process without the
 #: interpreter's teardown (see gtrac_id.cli._exit_now).
 EXIT_WITHOUT_TEARDOWN = True

@@ -6,6 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+# The bus, the twin and the model are imported inside the functions that use them, on
+# purpose: importing this module stays cheap (the CLI imports only the command that
+# runs; `--help` still imports gtrac_id.twin for the bus options).
+
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     from gtrac_id.twin.bus import add_bus_options
@@ -37,11 +41,8 @@ def _second_bus(args):
 def run(args: argparse.Namespace) -> int:
     from gtrac_id.errors import UsageError
     from gtrac_id.model.scenarios import resolve_scenario
-    from gtrac_id.twin.bus import check_duration, describe_bus, open_bus, sigterm_as_interrupt, wait_until
-    from gtrac_id.twin.claims import CLAIM_HOLD_S
+    from gtrac_id.twin.bus import check_duration, open_bus
     from gtrac_id.twin.driver import Driver
-    from gtrac_id.twin.recorder import Recorder
-    from gtrac_id.twin.twin import Twin
 
     check_duration(args.duration)
     if args.params is not None and not args.with_twin:
@@ -56,51 +57,77 @@ def run(args: argparse.Namespace) -> int:
         bus = open_bus(args.interface, args.channel, bitrate=args.bitrate)
         buses.append(bus)
         driver = Driver(bus, scenario, duration_s=args.duration)
-        if args.record is not None:
-            rbus = _second_bus(args)
-            buses.append(rbus)
-            workers.append(Recorder(rbus, args.record))
-        if args.with_twin:
-            tbus = _second_bus(args)
-            buses.append(tbus)
-            workers.append(Twin(tbus, args.params))
-        from tqdm import tqdm
-
-        with sigterm_as_interrupt():
-            for w in workers:
-                w.start()
-            driver.start()
-            bar = tqdm(total=round(driver.duration_s, 1), unit="s", desc=scenario.name,
-                       disable=not sys.stderr.isatty(), bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s")
-
-            def tick() -> None:
-                bar.n = round(driver.progress_s, 1)
-                bar.refresh()
-
-            why = wait_until(driver, None, on_tick=tick)
-            bar.close()
-            driver.stop(raise_error=False)
-            for w in reversed(workers):
-                w.stop(raise_error=False)
+        _add_workers(args, buses, workers)
+        why = _play(driver, workers, scenario.name)
         for w in [driver, *workers]:
             if w.error is not None:
                 raise w.error
-        states = ", ".join(f"{s} at {t - CLAIM_HOLD_S:.2f} s" for t, s in driver.steer_states)
-        if driver.finished:
-            cut = args.duration is not None and args.duration < scenario.duration_s
-            ending = f"played (its first {args.duration:g} s)" if cut else "played"
-        else:
-            ending = "stopped by Ctrl-C" if why == "interrupted" else "stopped"
-        print(f"drive: {scenario.name} {ending} on {describe_bus(args.interface, args.channel)}: "
-              f"{driver.sent} commands in {driver.progress_s:.1f} s; tractor SteerState: {states or 'never seen'}",
-              file=sys.stderr)
-        faults = [t for t, s in driver.steer_states if s == 2]
-        if faults:
-            print(f"drive: warning: the tractor reported SteerState 2 (fault) at {faults[0] - CLAIM_HOLD_S:.2f} s",
-                  file=sys.stderr)
-        if args.record is not None:
-            print(f"drive: {args.record}: {workers[0].frames} frames", file=sys.stderr)
+        _print_outcome(args, scenario, driver, workers, why)
     finally:
         for b in buses:
             b.shutdown()
     return 0
+
+
+def _add_workers(args: argparse.Namespace, buses: list, workers: list) -> None:
+    """The recorder (``--record``) and the twin (``--with-twin``), each on a bus of its own
+    (appended to ``buses``, to be shut down by the caller)."""
+    from gtrac_id.twin.recorder import Recorder
+    from gtrac_id.twin.twin import Twin
+
+    if args.record is not None:
+        rbus = _second_bus(args)
+        buses.append(rbus)
+        workers.append(Recorder(rbus, args.record))
+    if args.with_twin:
+        tbus = _second_bus(args)
+        buses.append(tbus)
+        workers.append(Twin(tbus, args.params))
+
+
+def _play(driver, workers: list, name: str) -> str | None:
+    """Start the workers and the driver, wait until the scenario ends (a tqdm bar on a
+    terminal), stop them; why the wait ended."""
+    from tqdm import tqdm
+
+    from gtrac_id.twin.bus import sigterm_as_interrupt, wait_until
+
+    with sigterm_as_interrupt():
+        for w in workers:
+            w.start()
+        driver.start()
+        bar = tqdm(total=round(driver.duration_s, 1), unit="s", desc=name,
+                   disable=not sys.stderr.isatty(), bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s")
+
+        def tick() -> None:
+            bar.n = round(driver.progress_s, 1)
+            bar.refresh()
+
+        why = wait_until(driver, None, on_tick=tick)
+        bar.close()
+        driver.stop(raise_error=False)
+        for w in reversed(workers):
+            w.stop(raise_error=False)
+    return why
+
+
+def _print_outcome(args: argparse.Namespace, scenario, driver, workers: list, why: str | None) -> None:
+    """The lines on stderr: what was played, the tractor's SteerStates, a fault, the recording."""
+    from gtrac_id.twin.bus import describe_bus
+    from gtrac_id.twin.claims import CLAIM_HOLD_S
+
+    states = ", ".join(f"{s} at {t - CLAIM_HOLD_S:.2f} s" for t, s in driver.steer_states)
+    if driver.finished:
+        cut = args.duration is not None and args.duration < scenario.duration_s
+        ending = f"played (its first {args.duration:g} s)" if cut else "played"
+    else:
+        ending = "stopped by Ctrl-C" if why == "interrupted" else "stopped"
+    print(f"drive: {scenario.name} {ending} on {describe_bus(args.interface, args.channel)}: "
+          f"{driver.sent} commands in {driver.progress_s:.1f} s; tractor SteerState: {states or 'never seen'}",
+          file=sys.stderr)
+    faults = [t for t, s in driver.steer_states if s == 2]
+    if faults:
+        print(f"drive: warning: the tractor reported SteerState 2 (fault) at {faults[0] - CLAIM_HOLD_S:.2f} s",
+              file=sys.stderr)
+    if args.record is not None:
+        print(f"drive: {args.record}: {workers[0].frames} frames", file=sys.stderr)

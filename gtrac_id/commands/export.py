@@ -6,6 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+# The exporters (gtrac_id.export) are imported inside the functions that use them, on
+# purpose: importing this module stays cheap (the CLI imports only the command that
+# runs; `--help` still imports gtrac_id.export for the targets' help).
+
 TARGET_HELP = {
     "json": "the parameters file as JSON (exact round trip)",
     "yaml": "the parameters file as YAML (exact round trip)",

@@ -11,6 +11,10 @@ from gtrac_id.argtypes import integer
 from gtrac_id.errors import UsageError
 from gtrac_id.fleet.runner import add_runner_arguments, runner_from_args
 
+# The fit's stages (gtrac_id.ident, gtrac_id.model: CasADi) and the log discovery are
+# imported inside the functions that use them, on purpose: `gtrac-id fit --help` and the
+# CLI's start-up do not pay for them.
+
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -72,7 +76,7 @@ def _select_logs(paths: list[str]) -> tuple[list[Path], dict | None]:
 
 def run(args: argparse.Namespace) -> int:
     from gtrac_id.ident import FitOptions, fit
-    from gtrac_id.model.params import PARAM_INFO, load_params, parse_fix, parse_prior
+    from gtrac_id.model.params import load_params
 
     from gtrac_id.outputs import check_not_input, protect_inputs
 
@@ -82,18 +86,7 @@ def run(args: argparse.Namespace) -> int:
     suffix = args.output.suffix.lower()
     if suffix not in (".json", ".yaml", ".yml"):
         raise UsageError(f"-o must end in .json, .yaml or .yml, not '{args.output.suffix or args.output.name}'", args.output)
-    fixed = dict(parse_fix(f) for f in args.fix)
-    priors = {}
-    for text in args.prior:
-        name, mean, std = parse_prior(text)
-        priors[name] = (mean, std)
-    for name in args.free:
-        if name not in PARAM_INFO:
-            raise UsageError(f"--free: unknown parameter '{name}'")
-    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    for s in stages:
-        if s not in ("steering", "longitudinal", "lateral", "joint"):
-            raise UsageError(f"--stages: unknown stage '{s}' (expected steering, longitudinal, lateral, joint)")
+    fixed, priors, stages = _constraints(args)
     initial = load_params(args.params).params if args.params is not None else None
     logs, manifest = _select_logs(args.paths)
     validate = []
@@ -120,28 +113,59 @@ def run(args: argparse.Namespace) -> int:
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if not args.quiet:
-        print(result.table())
-        if manifest is not None and manifest["true"]:
-            print(f"\nagainst the true parameters of {manifest['path']}:")
-            for name, true in manifest["true"].items():
-                if name in PARAM_INFO:
-                    v, s = getattr(result.params, name), result.std.get(name)
-                    z = "" if not s else f"  ({(v - true) / s:+.1f} std)"
-                    print(f"  {name:<38} {v:>12.6g} true {true:>12.6g}  {100 * (v - true) / true:+7.2f} %{z}")
-        if result.validation:
-            print("\nvalidation (simulated with the fitted parameters, RMSE):")
-            for log, v in result.validation.items():
-                print(f"  {log}: " + ", ".join(f"{k} {x:.3g}" for k, x in v["rmse"].items()))
+        _print_result(result, manifest)
+    return _final_line(result, args.output, side)
+
+
+def _constraints(args: argparse.Namespace) -> tuple[dict, dict, tuple[str, ...]]:
+    """``--fix``, ``--prior`` and ``--stages`` parsed, and ``--free`` checked: (fixed, priors, stages)."""
+    from gtrac_id.model.params import PARAM_INFO, parse_fix, parse_prior
+
+    fixed = dict(parse_fix(f) for f in args.fix)
+    priors = {}
+    for text in args.prior:
+        name, mean, std = parse_prior(text)
+        priors[name] = (mean, std)
+    for name in args.free:
+        if name not in PARAM_INFO:
+            raise UsageError(f"--free: unknown parameter '{name}'")
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    for s in stages:
+        if s not in ("steering", "longitudinal", "lateral", "joint"):
+            raise UsageError(f"--stages: unknown stage '{s}' (expected steering, longitudinal, lateral, joint)")
+    return fixed, priors, stages
+
+
+def _print_result(result, manifest: dict | None) -> None:
+    """The result's table on stdout, against the manifest's true parameters, and the validation's RMSE."""
+    from gtrac_id.model.params import PARAM_INFO
+
+    print(result.table())
+    if manifest is not None and manifest["true"]:
+        print(f"\nagainst the true parameters of {manifest['path']}:")
+        for name, true in manifest["true"].items():
+            if name in PARAM_INFO:
+                v, s = getattr(result.params, name), result.std.get(name)
+                z = "" if not s else f"  ({(v - true) / s:+.1f} std)"
+                print(f"  {name:<38} {v:>12.6g} true {true:>12.6g}  {100 * (v - true) / true:+7.2f} %{z}")
+    if result.validation:
+        print("\nvalidation (simulated with the fitted parameters, RMSE):")
+        for log, v in result.validation.items():
+            print(f"  {log}: " + ", ".join(f"{k} {x:.3g}" for k, x in v["rmse"].items()))
+
+
+def _final_line(result, output: Path, side: Path) -> int:
+    """The last line on stderr and the exit status: 0, or 1 for a fit that did not converge."""
     sv = result.solver
     if not result.converged:
         names = result.unconverged
-        print(f"error: {args.output}: the fit did not converge ({len(names)} parameter"
-              f"{'s' if len(names) != 1 else ''} not converged: {', '.join(names)}); {args.output} is left as it "
+        print(f"error: {output}: the fit did not converge ({len(names)} parameter"
+              f"{'s' if len(names) != 1 else ''} not converged: {', '.join(names)}); {output} is left as it "
               f"was, the unconverged result is in {side}", file=sys.stderr)
         return 1
     state = "" if sv.get("converged", True) else "; a refinement did not converge and was discarded: every value " \
         "comes from a converged stage (see the warnings)"
-    print(f"{args.output}: {len(result.logs)} logs, {sv['iterations']} iterations, {sv['seconds']:.1f} s{state}",
+    print(f"{output}: {len(result.logs)} logs, {sv['iterations']} iterations, {sv['seconds']:.1f} s{state}",
           file=sys.stderr)
     return 0
 

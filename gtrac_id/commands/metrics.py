@@ -13,6 +13,9 @@ from pathlib import Path
 from gtrac_id.commands._output import write_json_document
 from gtrac_id.fleet.runner import add_runner_arguments, runner_from_args
 
+# The metrics (gtrac_id.analysis) are imported inside the functions that use them, on
+# purpose: `gtrac-id metrics --help` and the CLI's start-up do not pay for them.
+
 __all__ = ["build_parser", "run", "format_table"]
 
 

@@ -6,6 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+# The bus and the recorder (gtrac_id.twin) are imported inside the functions that use
+# them, on purpose: importing this module stays cheap (the CLI imports only the command
+# that runs; `--help` still imports gtrac_id.twin for the bus options).
+
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     from gtrac_id.twin.bus import add_bus_options

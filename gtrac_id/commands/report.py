@@ -12,6 +12,11 @@ from pathlib import Path
 
 from gtrac_id.fleet.runner import LOCAL_DASK, add_runner_arguments, runner_from_args
 
+# The report's stages (gtrac_id.report: matplotlib, the model) are imported inside the
+# functions that use them, on purpose: importing this module stays cheap (the CLI
+# imports only the command that runs; `--help` still imports gtrac_id.report for the
+# tolerances' help).
+
 __all__ = ["build_parser", "run"]
 
 

@@ -9,6 +9,10 @@ from pathlib import Path
 from gtrac_id.argtypes import integer, number
 from gtrac_id.errors import UsageError
 
+# The model and the log writers (gtrac_id.model: CasADi, gtrac_id.sim) are imported
+# inside the functions that use them, on purpose: `gtrac-id simulate --help` and the
+# CLI's start-up do not pay for them.
+
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(

@@ -9,6 +9,11 @@ from pathlib import Path
 
 from gtrac_id.argtypes import integer, number
 
+# The bus, the twin and the model (gtrac_id.twin, gtrac_id.model: CasADi) are imported
+# inside the functions that use them, on purpose: importing this module stays cheap (the
+# CLI imports only the command that runs; `--help` still imports gtrac_id.twin for the
+# bus options).
+
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     from gtrac_id.twin.bus import add_bus_options

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from gtrac_id import __version__
 from gtrac_id.bus.channels import MESSAGE_CHANNELS
 from gtrac_id.decoding.rows import COLUMN_UNITS, EPOCH_NS_LIMIT_S
 from gtrac_id.geo import POSITION_PGNS as _POSITION_PGNS
@@ -180,9 +181,7 @@ class _McapOut:
     """The MCAP writer with lazily registered topics."""
 
     def __init__(self, f) -> None:
-        from mcap.writer import CompressionType, Writer
-
-        from gtrac_id import __version__
+        from mcap.writer import CompressionType, Writer  # deferred: the mcap package only for --format mcap
 
         self.w = Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=f"gtrac-id {__version__}")

@@ -39,12 +39,17 @@ still as it was written, is ever removed, never another file under ``OUT/``.
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import os
 import stat
 import uuid
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from gtrac_id.errors import UsageError
 from gtrac_id.analysis.logdata import command_profile, read_log_data
@@ -156,11 +161,6 @@ def write_dataset_file(table: str | Path, dest: str | Path, label: str, *, compr
     int
         Rows written.
     """
-    import numpy as np
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-
     src = pq.ParquetFile(table)
     base = src.schema_arrow
     log_field = pa.field("log", pa.dictionary(pa.int32(), pa.string()), nullable=False,
@@ -198,8 +198,6 @@ def read_index(root: str | Path) -> dict[str, dict]:
     """The files earlier runs wrote into the dataset: label -> ``{"file": path below the
     dataset folder, "size": bytes, "mtime_ns": its modification time}``; empty without an
     index (or with one that does not parse: nothing is then removed)."""
-    import json
-
     try:
         doc = json.loads(_index_path(Path(root)).read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -249,8 +247,6 @@ def update_index(root: str | Path, written: dict[str, str | Path]) -> list[Path]
     list of Path
         The files removed.
     """
-    import json
-
 
     root = Path(root)
     with _index_lock(root):
@@ -287,7 +283,7 @@ class _index_lock:
 
     def __enter__(self) -> None:
         try:
-            import fcntl
+            import fcntl  # deferred: POSIX only (elsewhere the index is not locked)
         except ImportError:
             return
         self.root.mkdir(parents=True, exist_ok=True)

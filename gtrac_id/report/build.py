@@ -18,7 +18,10 @@ import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from gtrac_id import __version__
+from gtrac_id.analysis.metrics import expand_log_args
 from gtrac_id.errors import UsageError
+from gtrac_id.outputs import AtomicOutput, check_not_input, commit_together
 from gtrac_id.report.collect import Collection, collect
 from gtrac_id.report.content import (
     acceleration_section,
@@ -32,7 +35,9 @@ from gtrac_id.report.content import (
     turn_sections,
 )
 from gtrac_id.report.document import FIGURE_WIDTH_IN, Document, Para, Table
+from gtrac_id.report.figures import figure_png
 from gtrac_id.report.params_content import params_section
+from gtrac_id.report.pdf import write_pdf_into
 from gtrac_id.report.tolerances import resolve_tolerances
 
 __all__ = ["REPORT_TITLE", "PNG_DPI", "build_document", "render_html", "build_report"]
@@ -80,9 +85,6 @@ def render_html(doc: Document, *, progress: bool = False) -> str:
     """The self-contained HTML of a document (figures drawn to PNG here)."""
     import jinja2
     from tqdm import tqdm
-
-    from gtrac_id import __version__
-    from gtrac_id.report.figures import figure_png
 
     for fig in tqdm(_figures(doc), unit="figure", desc="figures", disable=not progress, file=sys.stderr):
         png = figure_png(fig.draw, FIGURE_WIDTH_IN, fig.height_in, dpi=PNG_DPI)
@@ -137,9 +139,6 @@ def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: s
     out_html = Path(out_html)
     if out_html.suffix.lower() not in (".html", ".htm"):
         raise UsageError(f"the report must be an .html file, not {out_html.suffix or 'a name without suffix'}", out_html)
-    from gtrac_id.analysis.metrics import expand_log_args
-    from gtrac_id.outputs import AtomicOutput, check_not_input, commit_together
-
     user = resolve_tolerances(tolerances, option=True)
     show = sys.stderr.isatty() if progress is None else progress
     inputs = [display_path(p) for p in paths]
@@ -160,8 +159,6 @@ def build_report(paths: Sequence[str | Path], out_html: str | Path, *, params: s
             with targets[0].open("w", encoding="utf-8") as f:
                 f.write(html)
             if pdf:
-                from gtrac_id.report.pdf import write_pdf_into
-
                 targets.append(AtomicOutput(out_pdf, inputs=read))
                 write_pdf_into(doc, targets[1], progress=show)
         except BaseException:

@@ -24,16 +24,23 @@ from __future__ import annotations
 import dataclasses
 import sys
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
+
+from tqdm import tqdm
 
 from gtrac_id.analysis.comparison import compare_entries, same_test
 from gtrac_id.analysis.logdata import LogData, read_log_data
 from gtrac_id.analysis.metrics import expand_log_args, log_metrics
+from gtrac_id.can.dbc import load_database
+from gtrac_id.decoding.pipeline import ChannelStream, shared_database
 from gtrac_id.errors import GtracError, UsageError
 from gtrac_id.manifest import Manifest, ManifestEntry, find_manifest, load_manifest
 from gtrac_id.fleet.runner import LogFailure
-from gtrac_id.report.tolerances import Check, comparison_checks
+from gtrac_id.model.params import load_params
+from gtrac_id.report.tolerances import Check, comparison_checks, resolve_tolerances
+from gtrac_id.sim.logs import write_replay_log
 
 __all__ = ["LogRecord", "Pair", "Collection", "TEST_ORDER", "decode_summary", "collect"]
 
@@ -118,8 +125,6 @@ class Collection:
 
 def decode_summary(path: str | Path, database: Any = None) -> dict:
     """The decode summary of a log, as ``gtrac-id decode --summary-json`` writes it."""
-    from gtrac_id.decoding.pipeline import ChannelStream
-
     stream = ChannelStream(path, database=database)
     for _ in stream.iter_parts():  # rows are not assembled: only the summary is kept
         pass
@@ -142,8 +147,6 @@ def _measure(path: str, kind: str | None, man: Manifest | None, params: Any, dat
              simulated_from: str | None = None, cache: Any = None) -> LogRecord:
     # ``cache``: a gtrac_id.fleet.cache.DecodeCache that holds (or keeps) both decodes of the log.
     if database is None:
-        from gtrac_id.decoding.pipeline import shared_database
-
         database = shared_database()  # once per process (a pool's or Dask's worker)
     data = read_log_data(path) if cache is None else cache.log_data(path)
     entry = log_metrics(path, manifest=man, params=params, data=data)
@@ -162,8 +165,6 @@ def _simulate_twin(item: tuple[str, int, ManifestEntry | None], *, pf: Any, work
     is created where it runs).  Returns the twin's record, or why there is none (a
     GtracError of the replay, one line).
     """
-    from gtrac_id.sim.logs import write_replay_log
-
     real_path, index, base = item
     out = Path(workdir) / f"{index:03d}_{Path(real_path).name.split('.')[0]}.twin.blf"
     try:
@@ -209,35 +210,61 @@ def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, ma
     -------
     Collection
     """
-    from tqdm import tqdm
-
-    from gtrac_id.can.dbc import load_database
-    from gtrac_id.model.params import load_params
-    from gtrac_id.report.tolerances import resolve_tolerances
-
     tol = resolve_tolerances(tolerances)
     logs = expand_log_args(paths)
-    if isinstance(manifest, Manifest):
-        man = manifest
-    elif manifest is not None:
-        man = load_manifest(manifest)
-    else:
-        found = find_manifest(logs)
-        man = load_manifest(found) if found is not None else None
+    man = _resolve_manifest(manifest, logs)
     pf = load_params(params) if params is not None else None
     p_obj = pf.params if pf is not None else None
     database = load_database()
-    show = sys.stderr.isatty() if progress is None else progress
+    work = _Work(runner=runner, show=sys.stderr.isatty() if progress is None else progress)
     if runner is None:
-        records = [_measure(p, None, man, p_obj, database)
-                   for p in tqdm(logs, unit="log", desc="reading logs", disable=not show, file=sys.stderr)]
+        records = work.map(partial(_measure, kind=None, man=man, params=p_obj, database=database), logs,
+                           desc="reading logs")
     else:
-        from functools import partial
-
-        records = runner.map(partial(_measure, kind=None, man=man, params=p_obj, database=None,
-                                     cache=runner.decode_cache()), logs, desc="reading logs")
+        records = work.map(partial(_measure, kind=None, man=man, params=p_obj, database=None,
+                                   cache=runner.decode_cache()), logs, desc="reading logs")
     reals = [r for r in records if r.kind == "real"]
     twins = [r for r in records if r.kind == "twin"]
+    pairs, used = _pair(reals, twins)
+    lonely = [p for p in pairs if p.twin is None]
+    if lonely and pf is not None:
+        if workdir is None:
+            raise UsageError("simulated twins need a work folder")
+        records.extend(_simulate_missing_twins(lonely, work, pf=pf, workdir=workdir, man=man))
+    for p in pairs:
+        _compare_pair(p, tol)
+    pairs.sort(key=_order_key)
+    return Collection(records=records, pairs=pairs, unmatched_twins=[t for i, t in enumerate(twins) if i not in used],
+                      manifest=man, params_file=pf, params_path=None if params is None else Path(params),
+                      tolerances=tol)
+
+
+@dataclass(frozen=True)
+class _Work:
+    """How the logs' tasks run: through the runner (``--jobs``, Dask), or one after another
+    in this process with a tqdm bar when ``show``."""
+
+    runner: Any = None
+    show: bool = False
+
+    def map(self, task: Callable, items: Sequence, *, desc: str) -> list:
+        if self.runner is None:
+            return [task(it) for it in tqdm(items, unit="log", desc=desc, disable=not self.show, file=sys.stderr)]
+        return self.runner.map(task, items, desc=desc)
+
+
+def _resolve_manifest(manifest: Any, logs: list[str]) -> Manifest | None:
+    """The report's manifest: the one given (object or path), else the one beside the logs."""
+    if isinstance(manifest, Manifest):
+        return manifest
+    if manifest is not None:
+        return load_manifest(manifest)
+    found = find_manifest(logs)
+    return load_manifest(found) if found is not None else None
+
+
+def _pair(reals: list[LogRecord], twins: list[LogRecord]) -> tuple[list[Pair], set[int]]:
+    """Each real log with the first unused twin of the same test; the indices of the twins used."""
     used: set[int] = set()
     pairs: list[Pair] = []
     for r in reals:
@@ -245,39 +272,38 @@ def collect(paths: Sequence[str | Path], *, params: str | Path | None = None, ma
         if k is not None:
             used.add(k)
         pairs.append(Pair(real=r, twin=None if k is None else twins[k]))
-    lonely = [p for p in pairs if p.twin is None]
-    if lonely and pf is not None:
-        if workdir is None:
-            raise UsageError("simulated twins need a work folder")
-        from functools import partial
+    return pairs, used
 
-        task = partial(_simulate_twin, pf=pf, workdir=workdir, man=man)
-        items = [(p.real.path, i, p.real.manifest_entry) for i, p in enumerate(lonely)]
-        if runner is None:
-            twins_made = [task(it) for it in tqdm(items, unit="log", desc="simulating twins", disable=not show,
-                                                  file=sys.stderr)]
-        else:  # each twin is a replay of seconds: in parallel like the reading
-            twins_made = runner.map(task, items, desc="simulating twins")
-        for p, made in zip(lonely, twins_made):
-            if isinstance(made, LogFailure):  # --keep-going: a bug of one replay
-                made = f"no twin simulated: {made.error}"
-            if isinstance(made, str):
-                p.note = made
-                continue
-            p.twin = made
-            records.append(p.twin)
-    for p in pairs:
-        if p.twin is None:
-            if p.note is None:
-                p.note = "no twin log of this test and setpoints (--params simulates one)"
+
+def _simulate_missing_twins(lonely: list[Pair], work: _Work, *, pf: Any, workdir: Path,
+                            man: Manifest | None) -> list[LogRecord]:
+    """Simulate the twin of every real log in ``lonely`` (set as its ``twin``, or why there
+    is none as its ``note``); the twins' records."""
+    task = partial(_simulate_twin, pf=pf, workdir=workdir, man=man)
+    items = [(p.real.path, i, p.real.manifest_entry) for i, p in enumerate(lonely)]
+    # each twin is a replay of seconds: in parallel like the reading
+    twins_made = work.map(task, items, desc="simulating twins")
+    made_records = []
+    for p, made in zip(lonely, twins_made):
+        if isinstance(made, LogFailure):  # --keep-going: a bug of one replay
+            made = f"no twin simulated: {made.error}"
+        if isinstance(made, str):
+            p.note = made
             continue
-        try:
-            p.comparison = compare_entries(p.real.data, p.real.entry, p.twin.data, p.twin.entry)
-        except UsageError as exc:
-            p.note = f"not compared: {exc}"
-            continue
-        p.checks = comparison_checks(p.comparison, tol)
-    pairs.sort(key=_order_key)
-    return Collection(records=records, pairs=pairs, unmatched_twins=[t for i, t in enumerate(twins) if i not in used],
-                      manifest=man, params_file=pf, params_path=None if params is None else Path(params),
-                      tolerances=tol)
+        p.twin = made
+        made_records.append(p.twin)
+    return made_records
+
+
+def _compare_pair(p: Pair, tol: dict[str, float]) -> None:
+    """The comparison and checks of a pair, or the note why there are none."""
+    if p.twin is None:
+        if p.note is None:
+            p.note = "no twin log of this test and setpoints (--params simulates one)"
+        return
+    try:
+        p.comparison = compare_entries(p.real.data, p.real.entry, p.twin.data, p.twin.entry)
+    except UsageError as exc:
+        p.note = f"not compared: {exc}"
+        return
+    p.checks = comparison_checks(p.comparison, tol)

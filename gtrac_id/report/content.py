@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from gtrac_id import __version__
 from gtrac_id.analysis.comparison import alignment_text
 from gtrac_id.report.collect import Collection, LogRecord, Pair
 from gtrac_id.report.document import FigureBlock, Heading, Para, Section, Table
@@ -427,8 +428,6 @@ def report_checks(coll: Collection) -> list[Check]:
 
 def input_rows(coll: Collection, paths: list[str], params: Any) -> list[list[str]]:
     """The header table: inputs and what the report is made from."""
-    from gtrac_id import __version__
-
     man = coll.manifest
     n_real = sum(r.kind == "real" for r in coll.records)
     n_twin = sum(r.kind == "twin" and r.simulated_from is None for r in coll.records)

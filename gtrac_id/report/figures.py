@@ -22,6 +22,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from gtrac_id.geo import POSITION_PGNS, geodetic_to_enu, preferred_fixes
+from gtrac_id.analysis.circle import CircleFitError, fit_circle
 from gtrac_id.analysis.logdata import LogData
 from gtrac_id.analysis.maneuvers import ground_speed, heading_unwrapped
 from gtrac_id.analysis.stats import wrap_deg
@@ -166,8 +167,6 @@ def draw_axle_angles(fig, w_in: float, h_in: float, pair: Any) -> None:
 
 
 def _circle_of(entry: dict, t: np.ndarray, x: np.ndarray, y: np.ndarray):
-    from gtrac_id.analysis.circle import CircleFitError, fit_circle
-
     w = entry["window_s"]
     sel = (t >= w[0]) & (t <= w[1])
     if entry.get("turn_radius_m") is None or sel.sum() < 4:

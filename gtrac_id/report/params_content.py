@@ -230,43 +230,67 @@ def params_section(coll: Collection) -> Section | None:
     blocks: list = [Para(f"From {display_path(coll.params_path)} (model {pf.model or 'not given'}, "
                          f"transmission {pf.transmission}).")]
     blocks.append(_parameter_table(pf, {k: v for k, v in true.items() if k in pf.given}))
-    blocks.append(Heading("Identifiability", "identifiability"))
+    blocks.extend(_identifiability_blocks(pf))
+    blocks.extend(_correlation_blocks(pf))
+    blocks.extend(_fit_blocks(pf.fit or {}))
+    blocks.extend(_replay_blocks(coll))
+    return Section("parameters", "Fitted parameters", blocks)
+
+
+def _identifiability_blocks(pf: Any) -> list:
+    """The identifiability heading and its warnings (or a note that there is none)."""
+    blocks: list = [Heading("Identifiability", "identifiability")]
     warnings = identifiability_warnings(pf)
     if warnings:
         blocks.extend(Para(w, "warning") for w in warnings)
     else:
         blocks.append(Para("No identifiability warning.", "note"))
+    return blocks
+
+
+def _correlation_blocks(pf: Any) -> list:
+    """The strongest correlations as a table and the whole matrix as a figure."""
     c = _correlation(pf)
-    if c is not None:
-        names, m = c
-        pairs = sorted(((abs(m[i, j]), names[i], names[j], m[i, j]) for i in range(len(names))
-                        for j in range(i + 1, len(names)) if abs(m[i, j]) >= 0.5), reverse=True)[:10]
-        if pairs:
-            blocks.append(Table(["parameter", "parameter", "correlation"],
-                                [[a, b, fmt_number(r, 3)] for _, a, b, r in pairs], id="correlations",
-                                numeric=[False, False, True],
-                                caption="The strongest correlations (|r| of 0.5 or more, at most ten)."))
-        else:
-            blocks.append(Para("No two parameters are correlated by 0.5 or more.", "note"))
-        blocks.append(FigureBlock(lambda f, w, h, n=names, mm=m: draw_correlation(f, w, h, n, mm),
-                                  min(7.0, 2.9 + 0.16 * len(names)), "Correlation matrix of the fitted parameters.",
-                                  "correlation"))
+    if c is None:
+        return [Para("The params file has no correlation matrix.", "note")]
+    names, m = c
+    blocks: list = []
+    pairs = sorted(((abs(m[i, j]), names[i], names[j], m[i, j]) for i in range(len(names))
+                    for j in range(i + 1, len(names)) if abs(m[i, j]) >= 0.5), reverse=True)[:10]
+    if pairs:
+        blocks.append(Table(["parameter", "parameter", "correlation"],
+                            [[a, b, fmt_number(r, 3)] for _, a, b, r in pairs], id="correlations",
+                            numeric=[False, False, True],
+                            caption="The strongest correlations (|r| of 0.5 or more, at most ten)."))
     else:
-        blocks.append(Para("The params file has no correlation matrix.", "note"))
-    fit = pf.fit or {}
-    if fit:
-        blocks.append(Heading("Fit", "fit"))
-        rows = _fit_rows(fit)
-        if rows:
-            blocks.append(Table(["item", "value"], rows, id="fit-info", numeric=[False, False]))
-        blocks.extend(_rmse_tables(fit))
-        series = _file_residuals(fit)
-        if series:
-            blocks.append(FigureBlock(lambda f, w, h, s=series: draw_residuals(f, w, h, s), 1.2 + 1.5 * len(series),
-                                      "Residuals of the fit (model minus measurement), from the params file.",
-                                      "fit-residuals"))
+        blocks.append(Para("No two parameters are correlated by 0.5 or more.", "note"))
+    blocks.append(FigureBlock(lambda f, w, h, n=names, mm=m: draw_correlation(f, w, h, n, mm),
+                              min(7.0, 2.9 + 0.16 * len(names)), "Correlation matrix of the fitted parameters.",
+                              "correlation"))
+    return blocks
+
+
+def _fit_blocks(fit: dict) -> list:
+    """The file's fit record: its items, RMSE tables and residuals (nothing without one)."""
+    if not fit:
+        return []
+    blocks: list = [Heading("Fit", "fit")]
+    rows = _fit_rows(fit)
+    if rows:
+        blocks.append(Table(["item", "value"], rows, id="fit-info", numeric=[False, False]))
+    blocks.extend(_rmse_tables(fit))
+    series = _file_residuals(fit)
+    if series:
+        blocks.append(FigureBlock(lambda f, w, h, s=series: draw_residuals(f, w, h, s), 1.2 + 1.5 * len(series),
+                                  "Residuals of the fit (model minus measurement), from the params file.",
+                                  "fit-residuals"))
+    return blocks
+
+
+def _replay_blocks(coll: Collection) -> list:
+    """The residuals of the twins simulated from the file: a table of RMS and a figure per twin."""
     sim = [p for p in coll.pairs if p.twin is not None and p.twin.simulated_from is not None]
-    blocks.append(Heading("Residuals of the twins simulated from these parameters", "replay-residuals"))
+    blocks: list = [Heading("Residuals of the twins simulated from these parameters", "replay-residuals")]
     if not sim:
         blocks.append(Para("Every real log had a recorded twin: no twin was simulated from this file.", "note"))
     rows, figures = [], []
@@ -284,4 +308,4 @@ def params_section(coll: Collection) -> Section | None:
                             numeric=[False, False, False, True, True],
                             caption="Twin (simulated from the params file) minus real, on the real log's samples."))
     blocks.extend(figures)
-    return Section("parameters", "Fitted parameters", blocks)
+    return blocks

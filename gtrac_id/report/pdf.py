@@ -20,7 +20,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from gtrac_id.outputs import AtomicOutput
 from gtrac_id.report.document import FIGURE_WIDTH_IN, Document, FigureBlock, Heading, Para, Table
+from gtrac_id.report.figures import RC
 
 __all__ = ["PAGE_SIZE_IN", "write_pdf"]
 
@@ -249,8 +251,6 @@ def write_pdf(doc: Document, out: str | Path, *, progress: bool = False, inputs:
     int
         Number of pages.
     """
-    from gtrac_id.outputs import AtomicOutput
-
     # whole or not at all: an interrupted PDF is never left looking complete (gtrac_id.outputs)
     with AtomicOutput(out, inputs=inputs) as target:
         return write_pdf_into(doc, target, progress=progress)
@@ -262,8 +262,6 @@ def write_pdf_into(doc: Document, target: Any, *, progress: bool = False) -> int
     import matplotlib
     from matplotlib.backends.backend_pdf import PdfPages
     from tqdm import tqdm
-
-    from gtrac_id.report.figures import RC
 
     with matplotlib.rc_context(RC), PdfPages(target.open("wb"),
                                              metadata={"Title": doc.title, "Creator": "gtrac-id"}) as pdf:

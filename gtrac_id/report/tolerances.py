@@ -24,6 +24,7 @@ real log without a twin.
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
@@ -120,8 +121,6 @@ def parse_tolerances(items: Iterable[str] | None) -> dict[str, float]:
 def tolerance_option(text: str) -> str:
     """The argparse type of ``--tolerance NAME=VALUE``: checked as :func:`parse_tolerances`
     checks it (one line, before any work); the text unchanged."""
-    import argparse
-
     try:
         parse_tolerances([text])
     except UsageError as exc:
