@@ -117,8 +117,7 @@ def _interrupts_noted():
         return
 
     def handler(signum, frame):
-        outputs.note_interrupt()
-        raise KeyboardInterrupt
+        outputs.raise_interrupt()  # now, or where an output's step must not be cut in two, after it
 
     old = {}
     for name in ("SIGINT", "SIGTERM"):
@@ -134,11 +133,14 @@ def _interrupts_noted():
 
 
 def _hold_signals() -> None:
-    """Block SIGINT and SIGTERM for the rest of the process (POSIX, main thread): the
-    program is ending with its status; a signal now is discarded when it exits."""
-    mask = getattr(signal, "pthread_sigmask", None)
-    if mask is not None and threading.current_thread() is threading.main_thread():
-        mask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    """Ignore SIGINT and SIGTERM for the rest of the process (run as the program only):
+    it is ending with its status, and a signal now would only end it with a traceback of
+    the interpreter's teardown.  Ignored, not masked: a signal sent to the process may be
+    taken by any of its threads, which a mask of the main thread does not cover."""
+    for name in ("SIGINT", "SIGTERM"):
+        signum = getattr(signal, name, None)
+        if signum is not None and threading.current_thread() is threading.main_thread():
+            signal.signal(signum, signal.SIG_IGN)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -212,11 +214,11 @@ def _run(name: str, rest: list[str], *, debug: bool, as_program: bool) -> int:
         status = int(module.run(ns) or 0)
         if _interrupt_seen():  # a KeyboardInterrupt that Python swallowed (in a finalizer)
             raise KeyboardInterrupt
-        if as_program:
-            # the work is done and every output committed: a signal from now on is held
-            # until the process ends (its status stays the command's), never a traceback
-            # from the interpreter's teardown
-            _hold_signals()
+    if as_program:
+        # the work is done and every output committed: a signal from now on is ignored
+        # until the process ends (its status stays the command's), never a traceback
+        # from the interpreter's teardown
+        _hold_signals()
     if as_program and getattr(module, "EXIT_WITHOUT_TEARDOWN", False):
         _exit_now(status)
     return status

@@ -67,6 +67,8 @@ __all__ = [
     "note_interrupt",
     "clear_interrupt",
     "interrupted",
+    "signals_held",
+    "raise_interrupt",
 ]
 
 #: The end of every temporary file's name (``.<target>.<random>.gtrac-id-tmp``).
@@ -81,6 +83,10 @@ _PROTECTED: dict[tuple[int, int], str] = {}
 #: committed after it, even where Python swallowed the KeyboardInterrupt (one raised in a
 #: finalizer or a weakref callback is only printed as "Exception ignored").
 _INTERRUPTED = False
+#: How deep in :func:`signals_held` blocks the main thread is, and whether an interrupt
+#: fell in one (raised when the outermost ends).
+_HOLDING = 0
+_HELD = False
 
 
 def note_interrupt() -> None:
@@ -93,8 +99,9 @@ def note_interrupt() -> None:
 def clear_interrupt() -> None:
     """Forget a recorded interrupt: for commands whose Ctrl-C is their normal stop
     (``record``, ``drive``, ``twin`` close their recording whole)."""
-    global _INTERRUPTED
+    global _INTERRUPTED, _HELD
     _INTERRUPTED = False
+    _HELD = False
 
 
 def interrupted() -> bool:
@@ -230,7 +237,7 @@ class AtomicOutput:
         try:
             # the file and this object's knowledge of it come together: a Ctrl-C right
             # after the creation is delivered once the object can remove it again
-            with _signals_held():
+            with signals_held():
                 while True:
                     tmp = folder / _temporary_name(self.path.name)
                     try:
@@ -301,7 +308,7 @@ class AtomicOutput:
         if self.done:
             return
         self.done = True
-        with _signals_held():  # a second Ctrl-C must not leave the temporary file behind
+        with signals_held(deliver=False):  # a second Ctrl-C must not leave the temporary file behind
             for f in self._files:
                 try:
                     if not f.closed:
@@ -387,7 +394,7 @@ def commit_together(*outputs: AtomicOutput) -> None:
         for o in pending:
             o.abort()
         raise
-    with _signals_held():
+    with signals_held():
         for i, o in enumerate(pending):
             if o.direct:
                 o.done = True
@@ -404,21 +411,50 @@ def commit_together(*outputs: AtomicOutput) -> None:
 
 
 @contextmanager
-def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM blocked within the block (POSIX; delivered after it)."""
+def signals_held(*, deliver: bool = True) -> Iterator[None]:
+    """Ctrl-C and SIGTERM held back within the block, for steps an interrupt must not cut
+    in two (the renames of several outputs, the clean-up of a temporary file, the start
+    of a pool's worker processes).
+
+    A signal sent to the process may be taken by any of its threads, so a thread's signal
+    mask cannot hold it; Python runs every handler in the main thread, so the command
+    line's handler (:func:`raise_interrupt`) holds it instead: within the block it only
+    notes it, and the block's end raises KeyboardInterrupt (``deliver``; else it stays
+    noted, and the command line raises it when the command returns).  Where no such
+    handler is installed (a library call), the main thread's mask holds the signals
+    (POSIX).
+    """
+    global _HOLDING, _HELD
     import signal
     import threading
 
-    mask = getattr(signal, "pthread_sigmask", None)
-    if mask is None or threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    held = {signal.SIGINT, signal.SIGTERM}
-    old = mask(signal.SIG_BLOCK, held)
+    mask = getattr(signal, "pthread_sigmask", None)
+    old = mask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) if mask is not None else None
+    _HOLDING += 1
     try:
         yield
     finally:
-        mask(signal.SIG_SETMASK, old)
+        _HOLDING -= 1
+        if mask is not None:
+            mask(signal.SIG_SETMASK, old)
+        if deliver and _HOLDING == 0 and _HELD:
+            _HELD = False
+            raise KeyboardInterrupt
+
+
+def raise_interrupt() -> None:
+    """What the command line's SIGINT and SIGTERM handler does: note the interrupt
+    (:func:`note_interrupt`), and raise KeyboardInterrupt now, or at the end of the
+    :func:`signals_held` block it falls in."""
+    global _HELD
+    note_interrupt()
+    if _HOLDING:
+        _HELD = True
+        return
+    raise KeyboardInterrupt
 
 
 def _named(exc: OSError, target: Path) -> OSError:

@@ -541,8 +541,14 @@ def interrupted_run(args, cwd: Path, sig: int, *, watch: Path | None = None, del
     pytest.skip("the command ended before every signal on this machine")
 
 
+#: What a shell shows as 130 ($? after Ctrl-C): the exit status 130, or (rarely, when the
+#: signal falls in the interpreter's start) the process ended by SIGINT itself, as
+#: Python ends a program whose KeyboardInterrupt it saw unhandled.
+INTERRUPTED_STATUSES = (130, -signal.SIGINT)
+
+
 def assert_interrupted(status: int, err: str, folder: Path, previous: dict[Path, bytes | None]) -> None:
-    assert status == 130, err
+    assert status in INTERRUPTED_STATUSES, err
     assert err.strip().splitlines() == ["error: interrupted"], err
     for path, before in previous.items():
         if before is None:
@@ -579,7 +585,7 @@ def test_interrupted_decode_commits_only_whole_files(tmp_path, sig, jobs):
     sentinel.write_bytes(b"previous\n")
     status, _, err, after = interrupted_run(["decode", LOGS / "real", LOGS / "twin", "-o", out, "-q", "-j", jobs],
                                             tmp_path, sig, watch=out)
-    assert status == 130, err
+    assert status in INTERRUPTED_STATUSES, err
     assert err.strip().splitlines() == ["error: interrupted"], err
     assert temps(tmp_path) == []
     for f in out.rglob("*"):

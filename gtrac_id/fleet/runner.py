@@ -50,6 +50,7 @@ from typing import Any, Callable, Sequence
 
 from gtrac_id.argtypes import integer
 from gtrac_id.errors import GtracError, RemoteFailure, UsageError
+from gtrac_id.outputs import signals_held
 
 __all__ = [
     "LOCAL_DASK",
@@ -257,7 +258,8 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
     failures: dict[int, GtracError] = {}
     ex = ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context(), initializer=_worker_ignores_interrupts)
     try:
-        pending = {ex.submit(_interruptible, call, paths[i]): i for i in order}
+        with signals_held():  # a worker half started when Ctrl-C ends the command would print a traceback
+            pending = {ex.submit(_interruptible, call, paths[i]): i for i in order}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
