@@ -180,7 +180,7 @@ def test_cli_second_run_reads_the_cache(log, tmp_path, monkeypatch, capsys):
     m1 = tmp_path / "m1.json"
     assert main(["metrics", str(folder), "--no-manifest", "--json", str(m1), "--cache", str(cache), "--jobs", "1"]) == 0
     entries = sorted(p.relative_to(cache).as_posix().split("/")[0] for p in cache.rglob("*") if p.is_file())
-    assert entries == ["CACHEDIR.TAG", "channels", "channels", "channels", "channels", "logdata", "logdata"]
+    assert entries == ["CACHEDIR.TAG", "channels", "channels", "channels", "channels", "files", "files", "logdata", "logdata"]
     _no_decoding(monkeypatch)  # the second run over the folder decodes nothing
     assert main([*args[:3], str(tmp_path / "o2"), *args[4:-1], str(tmp_path / "s2.json")]) == 0
     assert capsys.readouterr().out == out1

@@ -3,13 +3,13 @@
 A second run over the same logs reads what the first decoded instead of decoding again.
 Each entry is keyed by a SHA-256 of
 
-* the log's **content**: every byte, hashed as it streams (1 MiB at a time).  Not the
-  file's name, size or mtime: a log copied, renamed, moved to another disk or restored
-  with its old mtime (``cp -p``, ``rsync -a``, ``tar``) still hits, one rewritten in place
-  with the same size and mtime still misses, and the same cache serves every worker of a
-  cluster whatever path it mounts the logs under.  SHA-256 runs at 1.2 GB/s here
-  (hardware SHA; blake2b 0.76 GB/s, xxh3 3.7 GB/s would need a dependency), some twenty
-  times the decode's own speed, so a hit costs a read of the file and a miss 5 % more;
+* the log's **content**: a SHA-256 of every byte (1 MiB at a time).  Not the file's
+  name, size or mtime: a log copied, renamed, moved to another disk or restored with its
+  old mtime (``cp -p``, ``rsync -a``, ``tar``) still hits, and the same cache serves every
+  worker of a cluster whatever path it mounts the logs under.  That hash is computed once
+  per file, not once per run: the cache remembers it under the file's **identity**
+  (see *Which logs are re-read* below), so a warm run reads three 64 KiB blocks of each
+  log, not the whole log;
 * the **tool**: gtrac-id's version and a hash of the source of every module on the
   decode path (``gtrac_id/can/``, ``gtrac_id/decoding/``, ``bus/channels.py``,
   ``fleet/cache.py``, ``geo.py``, ``kernels.py``, ``analysis/logdata.py``), so an edited
@@ -21,25 +21,60 @@ Each entry is keyed by a SHA-256 of
   the codec are not in the key: they are made from the cached native-rate table, so one
   entry serves them all.
 
+Which logs are re-read.  A warm run must not read every byte of every log (SHA-256 runs
+at about 1.2 GB/s here, yet on 24 logs of 3 min that was a third of a warm run).  So the
+cache keeps, per file, a small record ``files/ab/<identity>.json`` of the log's content
+hash, under an identity made of
+
+* the host's name, the file's absolute path, ``st_dev`` and ``st_ino``;
+* its size, ``st_mtime_ns`` and ``st_ctime_ns``;
+
+and with the record a digest of the size and of three sampled blocks (the first, the
+middle and the last 64 KiB; the whole file when it is smaller than that).  A log whose
+identity has a record, and whose sampled blocks still give the record's digest, takes
+the recorded content hash; any other log is hashed whole (and its record written), so a
+copied, moved or touched log costs one full read, then is a hit of the same entries.
+
+Why that is safe enough: writing a file changes its mtime and its ctime, and the
+ctime cannot be set back (``touch -d``, ``os.utime``, ``cp -p`` onto it all set the
+ctime to *now*), so a log changed after its record was written has another identity,
+unless its file system keeps no ctime or timestamps too coarse to tell the two writes
+apart (FAT: 2 s; some network and FUSE file systems), the clock was set back between the
+writes, or its blocks were written under the file system (a disk editor).  The sampled
+blocks and the size catch most of those too; what is left is **a file rewritten in place
+with the same size, mtime and ctime and the same first, middle and last 64 KiB**: its
+old decode would be returned.  Delete the file's record (or the whole cache) after
+such surgery.  Two hosts sharing one cache never share records (the host's name is part
+of the identity).
+
 Layout under DIR (nothing is ever written beside the logs)::
 
     CACHEDIR.TAG                      backup tools skip the folder (bford.org/cachedir)
     channels/ab/<key>.parquet         the native-rate channel table, as decode writes it
     channels/ab/<key>.json            its summary (written last: the entry's commit mark)
     logdata/ab/<key>.parquet          every message's samples and signals, for metrics/report
+    files/ab/<identity>.json          a log's content hash, under its identity (above)
 
 Entries are written to a temporary name in their folder and renamed into place, so
 concurrent runs (a pool, several machines on one shared folder) never see half an entry;
 a damaged entry is a miss and is written again.  Nothing is evicted: delete the folder,
 or its oldest files (``find DIR -type f -atime +30 -delete``), whenever you like.
+
+A hit writes the output from the cached table: at the native rate in the cache's codec
+by a kernel copy (``copy_file_range``, a reflink where the file system offers one),
+through :class:`gtrac_id.outputs.AtomicOutput` like every output, so it is a new file
+with its own inode and mtime.  It is not a hard link to the entry: the output would
+carry the entry's old mtime (``make`` would find it older than its log), and a tool that
+then changed the output in place would change the cache entry with it.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
-import shutil
+import platform
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -49,22 +84,37 @@ import numpy as np
 import gtrac_id
 from gtrac_id.analysis.logdata import LogData, read_log_data
 from gtrac_id.can.dbc import project_dbc_path, read_dbc_bytes
-from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file, resampled_tables, table_output
+from gtrac_id.decoding.pipeline import (
+    ChannelStream,
+    DecodeOptions,
+    decode_to_file,
+    resampled_tables,
+    table_output,
+)
 from gtrac_id.decoding.rows import arrow_from_numpy, numpy_of, rows_from_arrow
 from gtrac_id.decoding.table_writer import TableWriter
 from gtrac_id.errors import UnreadableLogError
 from gtrac_id.geo import LocalFrame
-from gtrac_id.outputs import AtomicOutput, check_not_input, make_folder, replace_atomically
+from gtrac_id.outputs import (
+    AtomicOutput,
+    check_not_input,
+    make_folder,
+    replace_atomically,
+)
 
 # pyarrow is imported where used: 50 ms of the start of a command that never opens the cache.
 
 __all__ = [
-    "CACHE_SCHEMA",
     "CACHE_COMPRESSION",
+    "CACHE_SCHEMA",
+    "SAMPLE_BLOCK",
     "DecodeCache",
-    "content_hash",
     "code_fingerprint",
+    "content_hash",
+    "copy_file",
     "dbc_fingerprint",
+    "file_identity",
+    "sampled_digest",
     "write_from_table",
 ]
 
@@ -73,6 +123,8 @@ CACHE_SCHEMA = 1
 #: Codec of the cached tables: decode's default, so that a hit is a file copy.
 CACHE_COMPRESSION = "lz4"
 _HASH_BLOCK = 1 << 20
+#: Size of each of the three blocks (first, middle, last) a known log's check reads.
+SAMPLE_BLOCK = 64 << 10
 _TAG = "Signature: 8a477f597d28d172789f06886806bc55\n# gtrac-id decode cache (--cache); safe to delete.\n"
 
 # The modules whose code decides what a decoded table holds (below gtrac_id/).
@@ -96,6 +148,55 @@ def content_hash(path: str | Path) -> str:
     except OSError as exc:
         raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
     return h.hexdigest()
+
+
+def sampled_digest(path: str | Path, size: int) -> str:
+    """SHA-256 of a file's size and its first, middle and last :data:`SAMPLE_BLOCK` bytes
+    (all of it when it is no larger than three blocks), hex.
+
+    Raises
+    ------
+    UnreadableLogError
+        The file cannot be read.
+    """
+    h = hashlib.sha256(b"%d\0" % size)
+    try:
+        with open(path, "rb") as f:
+            if size <= 3 * SAMPLE_BLOCK:
+                h.update(f.read())
+            else:
+                for offset in (0, (size - SAMPLE_BLOCK) // 2, size - SAMPLE_BLOCK):
+                    f.seek(offset)
+                    h.update(f.read(SAMPLE_BLOCK))
+    except OSError as exc:
+        raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
+    return h.hexdigest()
+
+
+def file_identity(path: str | Path, st: os.stat_result | None = None) -> str:
+    """The key of a log's record in ``files/``: host, absolute path, device, inode, size,
+    mtime and ctime (ns), hashed (hex)."""
+    st = st if st is not None else os.stat(path)
+    doc = [CACHE_SCHEMA, _HOST, os.path.abspath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
+           st.st_ctime_ns]
+    return hashlib.sha256(json.dumps(doc).encode()).hexdigest()
+
+
+_HOST = platform.node()
+
+
+def _read_record(path: Path, sample: str) -> str | None:
+    """The content hash a record holds, if it is whole and its sample digest is ``sample``."""
+    try:
+        doc = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("sample") != sample:
+        return None
+    content = doc.get("content")
+    if not isinstance(content, str) or len(content) != 64:
+        return None
+    return content
 
 
 @lru_cache(maxsize=1)
@@ -174,12 +275,26 @@ class DecodeCache:
 
     # -- keys -------------------------------------------------------------------
     def _content_of(self, path: Path) -> str:
-        # Memo within one object only, so one run hashes a log once for several entries.
-        st = os.stat(path)
-        memo = (os.path.abspath(path), st.st_size, st.st_mtime_ns, st.st_ino)
-        if memo not in self._content:
-            self._content[memo] = content_hash(path)
-        return self._content[memo]
+        """The log's content hash: remembered under its identity (module doc), else hashed."""
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
+        ident = file_identity(path, st)
+        if ident in self._content:  # one run asks once per log for several entries
+            return self._content[ident]
+        record = self._entry("files", ident, ".json")
+        sample = sampled_digest(path, st.st_size)
+        content = _read_record(record, sample)
+        if content is None:
+            content = content_hash(path)
+            try:
+                self._prepare(record.parent)
+                _atomic_write(record, json.dumps({"content": content, "sample": sample}).encode())
+            except OSError:  # a read-only cache still serves; the log is hashed again next time
+                pass
+        self._content[ident] = content
+        return content
 
     def _key(self, kind: str, path: Path, doc: dict) -> str:
         body = {"schema": CACHE_SCHEMA, "kind": kind, "code": code_fingerprint(),
@@ -268,6 +383,13 @@ class DecodeCache:
         self._write_summary(meta, summary)
         return table, summary
 
+    def has_channels(self, path: str | Path, options: Any = None) -> bool:
+        """Whether a log's channel table and summary are in the cache (a look-up, no decode):
+        for a caller that would start worker processes only for logs still to decode."""
+        key = self.channels_key(path, options)
+        meta = self._entry("channels", key, ".json")
+        return meta.is_file() and _readable_parquet(self._entry("channels", key, ".parquet"))
+
     def summary(self, path: str | Path, options: Any = None, database: Any = None) -> dict:
         """A log's decode summary (what ``gtrac-id decode --summary-json`` writes), from the
         cache or by a decode that assembles no rows (and then cached)."""
@@ -343,8 +465,8 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     out, kind = table_output(out, kind)
     with AtomicOutput(out, inputs=inputs) as target:  # whole or not at all (gtrac_id.outputs)
         if kind == ".parquet" and rate_hz is None and compression == CACHE_COMPRESSION:
-            with open(table, "rb") as src_file, target.open("wb") as dst:
-                shutil.copyfileobj(src_file, dst, 1 << 20)
+            with open(table, "rb") as src_file:
+                copy_file(src_file, target.fd)
         else:
             src = pq.ParquetFile(table)
             epoch = _is_epoch_table(src)
@@ -362,6 +484,38 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
                 writer.abort()
                 raise
             writer.close()
+
+
+def copy_file(src: Any, fd: int) -> None:
+    """Copy an open file, from its start, to the file descriptor ``fd`` (at its position):
+    in the kernel where the OS can (``copy_file_range``: a reflink on btrfs and XFS;
+    ``sendfile``), else through a 1 MiB buffer."""
+    size = os.fstat(src.fileno()).st_size
+    done = 0
+    for call in ("copy_file_range", "sendfile"):
+        func = getattr(os, call, None)
+        if func is None:
+            continue
+        try:
+            while done < size:
+                if call == "sendfile":
+                    n = func(fd, src.fileno(), done, size - done)
+                else:
+                    n = func(src.fileno(), fd, size - done, done)
+                if n == 0:
+                    break
+                done += n
+            if done >= size:
+                return
+        except OSError as exc:
+            if exc.errno not in (errno.EXDEV, errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP,
+                                 errno.EBADF):
+                raise
+    src.seek(done)
+    while block := src.read(_HASH_BLOCK):
+        view = memoryview(block)
+        while view:
+            view = view[os.write(fd, view):]
 
 
 def _readable_parquet(path: Path) -> bool:
