@@ -164,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
     for out in [*outputs, args.summary_json]:
         if out is not None:
             check_not_input(out, inputs)
-    results = runner.map(task, items, desc="decode")
+    # cheap: a folder too small for a pool decodes in this process (fleet.runner.pool_pays)
+    results = runner.map(task, items, desc="decode", cheap=True)
     summaries = [r for r in results if not isinstance(r, LogFailure)]
     if args.dataset:
         from gtrac_id.fleet.dataset import update_index

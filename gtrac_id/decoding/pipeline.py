@@ -34,7 +34,8 @@ from gtrac_id.decoding.rows import (
 )
 from gtrac_id.decoding.buffers import MatrixPool
 from gtrac_id.decoding.table_writer import TableWriter
-from gtrac_id.decoding.writer_process import ProcessTableWriter, SharedChunkBuffers, process_writer_available
+from gtrac_id.decoding.writer_process import (ProcessTableWriter, SharedChunkBuffers, claim_spare_core,
+                                              process_writer_available)
 
 # pyarrow and pandas are imported where used (50 ms and 0.2 s; a summary-only decode needs neither).
 
@@ -417,8 +418,9 @@ def decode_to_file(
     writer : {'auto', 'process', 'thread'}
         Where a native-rate decode writes its chunks while the next ones decode: in a
         forked process (:mod:`gtrac_id.decoding.writer_process`; 'auto' chooses it on Linux when
-        this process runs a single thread, as the CLI's decode does) or in a thread of
-        this process (always for a resampled decode).  The file is the same.
+        this process runs a single thread, as the CLI's decode does, and a core is spare:
+        a pool of ``--jobs`` workers, one log per core, writes from threads) or in a thread
+        of this process (always for a resampled decode).  The file is the same.
     kind : {'.parquet', '.csv'}, optional
         The format of an ``out`` without a suffix (a device); default: by the suffix.
 
@@ -438,6 +440,10 @@ def decode_to_file(
     out, kind = table_output(out, kind)
     options = options or DecodeOptions()
     in_process = rate_hz is None and (writer == "process" or (writer == "auto" and process_writer_available()))
+    core = None  # the spare core the writer process runs on (given back at the end)
+    if in_process and writer == "auto":
+        core = claim_spare_core()
+        in_process = core is not None
     # Thread: two matrix buffers, one being filled while the other is queued or written
     # (the writer process assembles the matrices in its own memory).
     pool = MatrixPool(slots=2)
@@ -470,5 +476,8 @@ def decode_to_file(
             sink.abort()
         target.abort()
         raise target.named(exc)
+    finally:
+        if core is not None:
+            core()
     target.commit()
     return stream.summary

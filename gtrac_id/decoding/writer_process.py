@@ -24,6 +24,13 @@ Forking is safe only from a process that runs a single thread, so
 :func:`process_writer_available` allows it only on Linux and only when this process has
 one thread (the CLI's decode; a notebook or a threaded application gets the writer
 thread).
+
+The writer process is a second process per log: it pays when a core would otherwise be
+idle (one log, or ``--jobs 1``), not when every core already decodes a log of its own.
+A pool that runs a log per core says so with :func:`set_spare_cores` (the cores its
+workers may still take, shared by them all); a decode then starts its writer process
+only if it can take one of them (:func:`claim_spare_core`), and writes from a thread
+otherwise.  The file is the same bytes either way.
 """
 
 from __future__ import annotations
@@ -43,7 +50,8 @@ from gtrac_id.errors import GtracError, RemoteFailure
 from gtrac_id.decoding.rows import CHANNEL_INDEX, ChannelRows, RowParts
 from gtrac_id.decoding.table_writer import MatrixPool, TableSink
 
-__all__ = ["SLOTS", "WriterProcessError", "SharedChunkBuffers", "ProcessTableWriter", "process_writer_available"]
+__all__ = ["SLOTS", "WriterProcessError", "SharedChunkBuffers", "ProcessTableWriter", "process_writer_available",
+           "set_spare_cores", "claim_spare_core"]
 
 #: Buffers shared with the writer process: three let the parent run two chunks ahead,
 #: which covers the child's start-up (measured with the matrices in shared memory: 2
@@ -65,6 +73,41 @@ _UNREAPED: list[int] = []
 
 class WriterProcessError(GtracError):
     """The writer process ended without finishing the output (killed, out of memory)."""
+
+
+#: The spare cores of this process's pool (:func:`set_spare_cores`), or None: no pool, the
+#: writer process may always start.
+_SPARE_CORES = None
+
+
+def set_spare_cores(spare) -> None:
+    """Limit the writer processes of this process's decodes to the cores ``spare`` holds.
+
+    Parameters
+    ----------
+    spare : multiprocessing semaphore or None
+        The cores not yet taken, shared by a pool's workers (each worker already runs on
+        one): a decode starts its writer process only when ``spare.acquire(False)``
+        succeeds, and releases the core when it is done.  None lifts the limit.
+    """
+    global _SPARE_CORES
+    _SPARE_CORES = spare
+
+
+def claim_spare_core():
+    """A core for a writer process: a function that gives it back (call it once the
+    decode is done), or None when none is spare (write from a thread).  Without a pool's
+    limit (:func:`set_spare_cores`) every decode may take one."""
+    spare = _SPARE_CORES
+    if spare is None:
+        return _nothing
+    if not spare.acquire(False):
+        return None
+    return spare.release
+
+
+def _nothing() -> None:
+    return None
 
 
 def process_writer_available() -> bool:

@@ -17,7 +17,14 @@ and wherever it runs::
   of ``jobs`` processes (started by ``forkserver`` where the platform has it, else
   ``spawn``: never ``fork`` from a process that may hold threads).  Peak memory is that
   of ``jobs`` workers each streaming one log.  With ``jobs=1``, or one log, it runs here
-  in this process, with no pool at all.
+  in this process, with no pool at all; so does a folder too small for a pool to pay
+  when the work is ``cheap`` (a decode: :func:`pool_pays`).
+* ``jobs`` counts processes, not logs: the pool has ``min(jobs, logs)`` workers, and a
+  decode's writer process (:mod:`gtrac_id.decoding.writer_process`) starts only on a core
+  no worker runs on (:func:`gtrac_id.decoding.writer_process.set_spare_cores`); with a
+  log per core each worker writes from a thread.  In this process (``jobs=1``, one log)
+  the writer process stays: it overlaps the decode on the second core.  Dask workers run
+  tasks in threads, so their decodes write from a thread too.
 * On Dask (``scheduler``), the same function runs on a ``dask.distributed`` cluster
   (:class:`distributed.Client`).  A task is one log, or several small ones: logs are
   grouped, largest first, into tasks of about :data:`TASK_BYTES` (64 MiB of log) and at
@@ -59,6 +66,7 @@ __all__ = [
     "LogTaskError",
     "LogFailure",
     "default_jobs",
+    "pool_pays",
     "map_logs",
     "dask_address",
     "add_runner_arguments",
@@ -134,14 +142,39 @@ def _log_of(item: Any) -> Any:
     return item[0] if isinstance(item, tuple) and item else item
 
 
-def _sizes(paths: Sequence[Any]) -> list[int]:
-    out = []
+def _file_sizes(paths: Sequence[Any]) -> list[int | None]:
+    out: list[int | None] = []
     for p in paths:
         try:
             out.append(os.stat(_log_of(p)).st_size)
         except (OSError, TypeError, ValueError):
-            out.append(0)
+            out.append(None)
     return out
+
+
+#: A pool's own cost (starting ``forkserver`` and its workers, each importing the decode
+#: path once), in bytes of log the command's process decodes in that time; and the cost
+#: of starting one more log in this process (its writer process, which imports pyarrow),
+#: likewise.  Measured on the 2-core machine (benchmarks/jobs.py): about 0.1 s for the
+#: pool, 20-40 ms per log and 0.1 s per 50 MB of candump log.
+POOL_START_BYTES = 48 << 20
+LOG_START_BYTES = 16 << 20
+
+
+def pool_pays(sizes: Sequence[int | None]) -> bool:
+    """Whether a local pool of processes beats running the logs one after the other here.
+
+    The work that can run beside the largest log (the other logs, each with its start)
+    must outweigh the pool's own start (:data:`POOL_START_BYTES`): two logs, one of them
+    huge, or three small ones, decode faster in this process.  Items that are not files
+    (``None`` sizes) always get the pool.
+    """
+    if len(sizes) < 2:
+        return False
+    if any(n is None for n in sizes):
+        return True
+    beside = sum(sizes) - max(sizes) + LOG_START_BYTES * (len(sizes) - 1)
+    return beside >= POOL_START_BYTES
 
 
 class _Progress:
@@ -256,7 +289,12 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
 
     results: list = [None] * len(paths)
     failures: dict[int, GtracError] = {}
-    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=_pool_context(), initializer=_worker_ignores_interrupts)
+    ctx = _pool_context()
+    workers = min(jobs, len(paths))
+    # --jobs counts processes: each worker is one, and a decode's writer process
+    # (gtrac_id.decoding.writer_process) takes one of the cores no worker runs on, if any
+    spare = ctx.Semaphore(jobs - workers)
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_start, initargs=(spare,))
     try:
         with signals_held():  # a worker half started when Ctrl-C ends the command would print a traceback
             pending = {ex.submit(_interruptible, call, paths[i]): i for i in order}
@@ -279,6 +317,17 @@ def _local_pool(call: Callable, paths: Sequence[Any], order: list[int], jobs: in
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
     return _finish(results, failures, paths, keep_going)
+
+
+def _worker_start(spare: Any) -> None:
+    """A pool worker's start: Ctrl-C ignored between tasks (:func:`_worker_ignores_interrupts`)
+    and its decodes' writer processes limited to the ``spare`` cores, those no worker runs
+    on (:func:`gtrac_id.decoding.writer_process.set_spare_cores`)."""
+    _worker_ignores_interrupts()
+    # deferred: numpy and the decode path, for work that is no decode (the forkserver has them loaded)
+    from gtrac_id.decoding.writer_process import set_spare_cores
+
+    set_spare_cores(spare)
 
 
 def _worker_ignores_interrupts() -> None:
@@ -370,7 +419,7 @@ def _dask(call: Callable, paths: Sequence[Any], order: list[int], scheduler: Any
 
 def map_logs(func: Callable[[Any], Any], paths: Sequence[str | Path], *, jobs: int | None = None,
              scheduler: Any = None, desc: str = "logs", progress: bool | None = None,
-             keep_going: bool = False) -> list:
+             keep_going: bool = False, cheap: bool = False) -> list:
     """Run ``func(path)`` for every log, in parallel, and return the results in order.
 
     Parameters
@@ -398,6 +447,11 @@ def map_logs(func: Callable[[Any], Any], paths: Sequence[str | Path], *, jobs: i
         Otherwise the first failure (in the order of ``paths`` among those seen) is raised
         once the logs already running are done (on Dask: the other logs of its task too),
         and the rest are not started.
+    cheap : bool
+        Each log's work costs about what decoding it does (a fraction of a second for a
+        few-minute log): a folder too small for a pool to pay (:func:`pool_pays`) runs in
+        this process, as with ``jobs=1``.  The default hands any two logs to a pool
+        (work such as a twin's simulation takes seconds a log).
 
     Returns
     -------
@@ -414,15 +468,16 @@ def map_logs(func: Callable[[Any], Any], paths: Sequence[str | Path], *, jobs: i
     if jobs < 1:
         raise UsageError(f"--jobs {jobs}: expected at least 1")
     show = sys.stderr.isatty() if progress is None else bool(progress)
-    sizes = _sizes(paths)
+    known = _file_sizes(paths)
+    sizes = [0 if n is None else n for n in known]
     bar = _Progress(sizes, desc, show)
     try:
-        if scheduler is None and (jobs == 1 or len(paths) <= 1):
+        if scheduler is None and (jobs == 1 or len(paths) <= 1 or (cheap and not pool_pays(known))):
             return _in_process(func, paths, sizes, bar, keep_going)
         order = sorted(range(len(paths)), key=lambda i: -sizes[i])  # largest first
         call = partial(_call, func)
         if scheduler is None:
-            return _local_pool(call, paths, order, min(jobs, len(paths)), sizes, bar, keep_going)
+            return _local_pool(call, paths, order, jobs, sizes, bar, keep_going)
         return _dask(call, paths, order, scheduler, jobs, sizes, bar, keep_going)
     finally:
         bar.close()
@@ -471,10 +526,11 @@ class Runner:
     progress: bool | None = None
     keep_going: bool = False
 
-    def map(self, func: Callable[[Any], Any], paths: Sequence[str | Path], *, desc: str = "logs") -> list:
+    def map(self, func: Callable[[Any], Any], paths: Sequence[str | Path], *, desc: str = "logs",
+            cheap: bool = False) -> list:
         """:func:`map_logs` with this runner's settings."""
         return map_logs(func, paths, jobs=self.jobs, scheduler=self.scheduler, desc=desc,
-                        progress=self.progress, keep_going=self.keep_going)
+                        progress=self.progress, keep_going=self.keep_going, cheap=cheap)
 
     def decode_cache(self):
         """The :class:`gtrac_id.fleet.cache.DecodeCache` of ``cache``, or None."""
@@ -494,8 +550,8 @@ def add_runner_arguments(parser: argparse.ArgumentParser, *, cache: bool = True,
     command's parser; :func:`runner_from_args` reads them."""
     g = parser.add_argument_group("many logs")
     g.add_argument("-j", "--jobs", type=_positive_int, metavar="N",
-                   help=f"logs processed at once, each by its own process (default: the cores, here {default_jobs()}); "
-                   "with --dask, the local Dask workers")
+                   help=f"processes at once (default: the cores, here {default_jobs()}): up to N logs in parallel, each "
+                   "decode's writer process counted among them; with --dask, the local Dask workers")
     g.add_argument("--scheduler", metavar="dask://HOST:PORT",
                    help="run the per-log work on this Dask scheduler (the workers must see the logs and outputs "
                    "under the same paths)")
