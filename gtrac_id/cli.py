@@ -116,20 +116,53 @@ def _interrupts_noted():
         yield
         return
 
+    retry = getattr(signal, "SIGALRM", None)
+
     def handler(signum, frame):
+        if retry is not None and _in_finalizer(frame):
+            # Python would only print a KeyboardInterrupt raised in a finalizer or a weakref
+            # callback ("Exception ignored in ..."): noted now, raised in a moment outside it
+            outputs.note_interrupt()
+            signal.setitimer(signal.ITIMER_REAL, FINALIZER_RETRY_S)
+            return
         outputs.raise_interrupt()  # now, or where an output's step must not be cut in two, after it
+
+    def again(signum, frame):
+        if outputs.interrupted():
+            handler(signum, frame)
 
     old = {}
     for name in ("SIGINT", "SIGTERM"):
         signum = getattr(signal, name, None)
         if signum is not None and (name == "SIGTERM" or signal.getsignal(signum) is signal.default_int_handler):
             old[signum] = signal.signal(signum, handler)
+    if retry is not None and old and signal.getsignal(retry) in (signal.SIG_DFL, None):
+        old[retry] = signal.signal(retry, again)
     try:
         yield
     finally:
+        if retry in old:
+            signal.setitimer(signal.ITIMER_REAL, 0)
         for signum, previous in old.items():
             signal.signal(signum, previous)
         outputs.clear_interrupt()
+
+
+#: How soon an interrupt that fell in a finalizer is raised again, s.
+FINALIZER_RETRY_S = 0.005
+
+
+def _in_finalizer(frame) -> bool:
+    """Whether ``frame`` (or one of its two callers) runs a finalizer or a weakref
+    callback, where Python prints an exception instead of raising it."""
+    for _ in range(3):
+        if frame is None:
+            return False
+        code = frame.f_code
+        if code.co_name == "__del__" or code.co_filename.endswith(("weakref.py", "_weakrefset.py")):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _hold_signals() -> None:
