@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from gtrac_id.errors import UsageError
@@ -164,8 +165,7 @@ def run(args: argparse.Namespace) -> int:
     for out in [*outputs, args.summary_json]:
         if out is not None:
             check_not_input(out, inputs)
-    # cheap: a folder too small for a pool decodes in this process (fleet.runner.pool_pays)
-    results = runner.map(task, items, desc="decode", cheap=True)
+    results = _map_decodes(runner, cache, task, items, options)
     summaries = [r for r in results if not isinstance(r, LogFailure)]
     if args.dataset:
         from gtrac_id.fleet.dataset import update_index
@@ -197,6 +197,23 @@ def _failure_text(error: BaseException) -> str:
     from gtrac_id.outputs import os_error_line
 
     return os_error_line(error) if isinstance(error, OSError) else str(error)
+
+
+def _map_decodes(runner, cache, task, items: list, options) -> list:
+    """Run ``task`` on every (log, output) item: logs the cache holds in this process (a
+    copy of their outputs costs less than starting a pool), the rest on the runner; a
+    folder too small for a pool decodes in this process too (cheap, fleet.runner.pool_pays).
+    Results in the order of ``items``."""
+    if cache is None or runner.scheduler is not None:
+        return runner.map(task, items, desc="decode", cheap=True)
+    hit = [cache.has_channels(log, options) for log, _ in items]
+    if not any(hit):
+        return runner.map(task, items, desc="decode", cheap=True)
+    here = replace(runner, jobs=1)
+    done = iter(here.map(task, [it for it, h in zip(items, hit) if h], desc="decode (cached)"))
+    rest = [it for it, h in zip(items, hit) if not h]
+    decoded = iter(runner.map(task, rest, desc="decode", cheap=True) if rest else [])
+    return [next(done) if h else next(decoded) for h in hit]
 
 
 def _dataset_root(args: argparse.Namespace, rate: float | None) -> Path:
