@@ -4,6 +4,8 @@
     python benchmarks/twin.py --seconds 30 --full-turn turn_20_0   # plus a whole turn test live
     python benchmarks/twin.py --lead-ms 0 --spin-ms 0             # each message built at its deadline
     python benchmarks/twin.py --rt-priority 50                    # the twin's thread under SCHED_FIFO (root)
+    python benchmarks/twin.py --busy --seconds 8 --repeats 3      # jitter with 0 and one busy process per core
+    python benchmarks/twin.py --busy --harness-rt 5               # ... the harness's threads at SCHED_FIFO 5
 
 Everything runs in this one process (the virtual interface does not cross processes):
 the twin (:class:`gtrac_id.twin.Twin`), an automation computer and a listener, each on
@@ -43,6 +45,12 @@ its own ``VirtualBus`` of one channel.
 5. ``--full-turn NAME``: the whole turn test live (twin, driver, recorder), its log's
    metrics against ``gtrac-id simulate``'s log of the same scenario (``metrics``'s
    :func:`gtrac_id.analysis.metrics.log_metrics`).
+
+6. ``--busy [N]`` (only this): the 50 Hz jitter with 0 and N other processes keeping a
+   core busy each (default one per core), for the baseline (a thread that sends one
+   frame and then ``time.sleep(0.02)``, timed by the same listener), the twin as it runs
+   by default and the twin with ``realtime=False``, alternating; ``--harness-rt N``
+   runs the harness's threads (and so the threads they start) under SCHED_FIFO N.
 
 Figures depend on the machine's load; the results JSON records the load average before
 and after, and the twin's options (``--lead-ms``, ``--spin-ms``, ``--rt-priority``).
@@ -173,6 +181,120 @@ def live_figures(seconds: float, seed: int = 1, twin_options: dict | None = None
         "messages_withdrawn": stats.get("messages_withdrawn", {}),
         "twin_options": twin_options or {},
     }
+
+
+class BusyProcesses:
+    """``n`` other processes that keep a core busy each (``python -c "while True: pass"``),
+    as other work on a twin PC does; stopped (by their own handles) on leaving."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.procs: list = []
+
+    def __enter__(self):
+        import subprocess
+
+        # each at the ordinary scheduler whatever this process runs under (a busy loop that
+        # inherited a real-time priority would take the cores from everything else)
+        code = ("import os\ntry:\n    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
+                "except (AttributeError, OSError):\n    pass\nwhile True:\n    pass\n")
+        self.procs = [subprocess.Popen([sys.executable, "-c", code]) for _ in range(self.n)]
+        time.sleep(0.5 if self.n else 0.0)  # running before the measurement starts
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait()
+
+
+def naive_loop_jitter(seconds: float) -> dict:
+    """The baseline in the same conditions: one 20 ms message sent by a thread that sleeps
+    ``time.sleep(period)`` after each send (the frame made in the loop), on the virtual bus,
+    timed by the same listener."""
+    ch = f"bench-{uuid.uuid4().hex[:8]}"
+    bus = can.Bus(interface="virtual", channel=ch)
+    listener = Listener(ch)
+    stop = threading.Event()
+
+    def run() -> None:
+        k = 0
+        while not stop.is_set():
+            bus.send(can.Message(arbitration_id=0x18FF1013, data=bytes([k & 0xFF] * 8), is_extended_id=True))
+            k += 1
+            time.sleep(0.020)
+
+    t = threading.Thread(target=run, daemon=True)
+    try:
+        t.start()
+        time.sleep(seconds)
+        stop.set()
+        t.join()
+    finally:
+        frames = listener.close()
+        bus.shutdown()
+    ts = np.array([m.timestamp for m in frames])
+    return _pct(np.abs(np.diff(ts) - 0.020))
+
+
+#: The runs of ``--busy``: the baseline, the twin as it runs by default, and the twin
+#: with its real-time measures off (``realtime=False``: no raised priority).
+LOAD_RUNS = (("naive sleep loop", None), ("twin (default)", {}), ("twin, realtime=False", {"realtime": False}))
+
+
+def _in_thread(fn, fifo_priority: int | None):
+    """``fn()`` in a new thread, under SCHED_FIFO at ``fifo_priority`` if given (the threads
+    it starts inherit it), so that this process's main thread stays as it was."""
+    from gtrac_id.twin.bus import raise_thread_priority
+
+    box = {}
+
+    def run() -> None:
+        if fifo_priority is not None:
+            got = raise_thread_priority(fifo_priority, 0)
+            if not got or not got.startswith("SCHED_FIFO"):
+                raise SystemExit(f"--harness-rt: SCHED_FIFO not permitted ({got})")
+        try:
+            box["v"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["e"] = exc
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if "e" in box:
+        raise box["e"]
+    return box["v"]
+
+
+def jitter_under_load(seconds: float, busy: int, repeats: int = 1, runs=LOAD_RUNS,
+                      harness_rt: int | None = None) -> list[dict]:
+    """The 50 Hz send-period jitter with 0 and ``busy`` other processes each keeping a core
+    busy, for every run of ``runs``, alternating (repeated ``repeats`` times).
+
+    ``harness_rt``: the harness's threads (the automation computer, the listener, the
+    naive loop; the twin's thread starts from them) under SCHED_FIFO at this priority,
+    as the whole process would be under ``chrt -f``: in one process they share the
+    interpreter lock with the twin, and one that the system preempts while it holds the
+    lock stalls the twin, whatever the twin's own priority.  On a rig they are other
+    processes on the bus."""
+    out = []
+    for rep in range(repeats):
+        for n in sorted({0, busy}):
+            with BusyProcesses(n):
+                for name, opts in runs:
+                    load = os.getloadavg()[0]
+                    if opts is None:
+                        j = _in_thread(lambda: naive_loop_jitter(seconds), harness_rt)
+                    else:
+                        j = _in_thread(lambda: live_figures(seconds, twin_options=opts)["send_period_jitter_50hz"],
+                                       harness_rt)
+                    out.append({"run": name, "busy_processes": n, "repeat": rep, "load_average": load,
+                                "harness_rt": harness_rt, **j})
+                    print(f"  {n} busy, {name:<24} jitter p50 {j['p50_ms']:.3f} ms, p99 {j['p99_ms']:.3f} ms, "
+                          f"max {j['max_ms']:.3f} ms ({j['n']} intervals, load {load:.2f})", file=sys.stderr)
+    return out
 
 
 def _first(frames, pred, after: float) -> float | None:
@@ -402,6 +524,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
                     help="Twin(realtime_priority=N): the twin's thread under SCHED_FIFO (needs root or CAP_SYS_NICE)")
     ap.add_argument("--live-only", action="store_true", help="only the live figures (1, 2)")
+    ap.add_argument("--busy", type=int, nargs="?", const=os.cpu_count() or 1, default=None, metavar="N",
+                    help="only the jitter with 0 and N other processes keeping a core busy each (default N: one "
+                         "per core), the naive sleep loop and the twin with and without realtime, alternating")
+    ap.add_argument("--repeats", type=int, default=1, help="with --busy: repeat the series (default 1)")
+    ap.add_argument("--harness-rt", type=int, default=None, metavar="N",
+                    help="with --busy: the harness's threads (automation computer, listener, naive loop) under "
+                         "SCHED_FIFO N, as the process under chrt -f N (root or CAP_SYS_NICE)")
     args = ap.parse_args(argv)
     opts = {}
     if args.lead_ms is not None:
@@ -411,6 +540,17 @@ def main(argv=None) -> int:
     if args.rt_priority is not None:
         opts["realtime_priority"] = args.rt_priority
     res = {"load_average": os.getloadavg(), "cpus": os.cpu_count()}
+    if args.busy is not None:
+        print(f"50 Hz send-period jitter, {args.seconds:g} s per run, 0 and {args.busy} busy processes:",
+              file=sys.stderr)
+        res["jitter_under_load"] = jitter_under_load(args.seconds, args.busy, args.repeats,
+                                                     harness_rt=args.harness_rt)
+        res["load_average_after"] = os.getloadavg()
+        out = args.out.with_name(args.out.stem + "_busy.json") if args.out == OUT / "twin_results.json" else args.out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=1) + "\n")
+        print(f"{out}", file=sys.stderr)
+        return 0
     if not args.live_only:
         res["realtime"] = realtime_factor()
         print(f"real-time factor: node {res['realtime']['node_realtime_factor']:.1f}x "

@@ -365,6 +365,76 @@ def test_the_loop_thread_under_real_time_priority(monkeypatch):
         bus.shutdown()
 
 
+@pytest.mark.parametrize("allowed", ["fifo", "nice", "none"])
+def test_realtime_by_default_falls_back_silently(monkeypatch, allowed):
+    """realtime=True (the default) raises the loop's thread as far as the system permits
+    (SCHED_FIFO, else a negative niceness, else nothing), without an error either way,
+    and the twin sends its frames in order as it does without (no timing asserted)."""
+    from gtrac_id.twin import twin as twin_module
+
+    seen = {}
+    real_nice = os.getpriority(os.PRIO_PROCESS, 0)
+
+    def fifo(pid, policy, param):
+        if allowed != "fifo":
+            raise PermissionError(1, "Operation not permitted")
+        seen["fifo"] = (pid, policy, param.sched_priority)
+
+    def setpriority(which, who, value):
+        if allowed != "nice":
+            raise PermissionError(1, "Operation not permitted")
+        seen["nice"] = (which, who, value)
+
+    monkeypatch.setattr(os, "sched_setscheduler", fifo)  # nothing really changes priority here
+    monkeypatch.setattr(os, "setpriority", setpriority)
+    monkeypatch.setattr(os, "getpriority", lambda which, who: seen.get("nice", (0, 0, real_nice))[2])
+    ch = _channel()
+    bus = _bus(ch)
+    mon = Monitor(ch)
+    try:
+        twin = Twin(bus).start()
+        _until(lambda: len(mon.of(65296)) >= 5, what="five status messages")
+        assert twin.running
+        twin.stop()
+        st = twin.stats()
+        assert st["realtime"] is True
+        if allowed == "fifo":
+            assert st["priority"] == f"SCHED_FIFO {twin_module.DEFAULT_RT_PRIORITY}"
+            assert seen["fifo"] == (0, os.SCHED_FIFO, twin_module.DEFAULT_RT_PRIORITY)  # 0: the loop's thread
+        elif allowed == "nice":
+            assert st["priority"] == f"nice {twin_module.DEFAULT_NICE}"
+            assert seen["nice"] == (os.PRIO_PROCESS, 0, twin_module.DEFAULT_NICE)
+        else:
+            assert st["priority"] is None and not seen
+        status = mon.of(65296)
+        counters = decode_message(load_database()[65296],
+                                  np.array([list(m.data[:8]) for m in status], np.uint8))["Counter"].astype(int)
+        # in order: every counter ahead of the one before (a slot skipped on a loaded machine advances it twice)
+        assert all(1 <= (b - a) % 16 <= 7 for a, b in zip(counters, counters[1:]))
+        assert all(b.timestamp >= a.timestamp for a, b in zip(status, status[1:]))
+        assert st["frames_sent"] >= len(mon.of(65296))
+    finally:
+        mon.close()
+        bus.shutdown()
+
+
+def test_realtime_off_leaves_the_loop_thread_alone(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a))
+    monkeypatch.setattr(os, "setpriority", lambda *a: calls.append(a))
+    ch = _channel()
+    bus = _bus(ch)
+    mon = Monitor(ch)
+    try:
+        twin = Twin(bus, realtime=False).start()
+        _until(lambda: len(mon.of(65296)) >= 3, what="three status messages")
+        twin.stop()
+        assert calls == [] and twin.stats()["priority"] is None and twin.stats()["realtime"] is False
+    finally:
+        mon.close()
+        bus.shutdown()
+
+
 def test_clean_shutdown_leaves_the_bus_to_its_owner():
     ch = _channel()
     tbus = _bus(ch)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import os
 import signal
 import threading
 import time
@@ -31,7 +32,7 @@ from gtrac_id.outputs import clear_interrupt
 from gtrac_id.twin.claims import Frame
 
 __all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error", "add_bus_options",
-           "check_duration", "sigterm_as_interrupt", "wait_until"]
+           "check_duration", "sigterm_as_interrupt", "wait_until", "raise_thread_priority"]
 
 
 _gc_lock = threading.Lock()
@@ -56,6 +57,31 @@ def _gc_release() -> None:
         if _gc_users == 0 and _gc_frozen:
             gc.unfreeze()
             _gc_frozen = False
+
+
+def raise_thread_priority(fifo_priority: int = 10, nice: int = -10) -> str | None:
+    """Raise the calling thread's (only its) scheduling priority as far as the system
+    allows, silently: the real-time FIFO scheduler at ``fifo_priority`` (Linux, root or
+    CAP_SYS_NICE), else the niceness ``nice`` (a negative one needs CAP_SYS_NICE or an
+    RLIMIT_NICE that allows it), else nothing.  Returns what it got (``'SCHED_FIFO 10'``,
+    ``'nice -10'``) or None.
+
+    A thread under SCHED_FIFO runs before every ordinary process whenever it is ready, so
+    it must block most of the time (the twin's loop sleeps in ``bus.recv`` but for the
+    last ``spin_s`` before a deadline); the kernel's real-time throttling
+    (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) bounds a runaway one.
+    """
+    try:  # thread 0: the calling thread (on Linux both calls act on the thread only)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(fifo_priority)))
+        return f"SCHED_FIFO {int(fifo_priority)}"
+    except (OSError, AttributeError, ValueError):
+        pass
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) > nice:
+            os.setpriority(os.PRIO_PROCESS, 0, int(nice))
+        return f"nice {os.getpriority(os.PRIO_PROCESS, 0)}"
+    except (OSError, AttributeError, ValueError):
+        return None
 
 
 def describe_bus(interface: str | None, channel: Any) -> str:

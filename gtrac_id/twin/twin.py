@@ -25,7 +25,18 @@ sleeps).  The work comes before the deadline, so that the deadline itself only s
    again;
 3. the last ``spin_s`` is waited out by polling the monotonic clock (a sleep wakes up
    later than its timeout by the scheduler's latency, 0.13 ms typical here), and the
-   queued frames go out with ``bus.send``.
+   queued frames go out with ``bus.send``.  The twin's frame times are about 265 a
+   second (its messages staggered by their offsets), so the polling costs at most 5 % of
+   a core (0.2 ms each); a longer stretch would cost more than it buys once the thread
+   runs at a raised priority, whose wake-up is then typically 0.1 ms late.
+
+The loop's thread (only it) is raised as far as the system permits (``realtime=True``,
+the default; silently): SCHED_FIFO at :data:`DEFAULT_RT_PRIORITY`, else a niceness of
+:data:`DEFAULT_NICE`, else nothing, so that other processes that keep every core busy
+do not delay its wake-ups.  Python's interpreter lock is the limit of that: another
+thread of the same process that the system preempts while it holds the lock stalls the
+twin whatever its priority, so the whole process under ``chrt -f`` is what meets 1 ms
+under full load when other busy threads share it (docs/twin.md, Timing).
 
 What building ahead means for the commands and the watchdog (a command stamped after a
 message was built acts from the model's next step, at most the lead plus one step after
@@ -53,11 +64,12 @@ import numpy as np
 from gtrac_id.bus.encode_channels import ChannelNoise
 from gtrac_id.errors import ParamsError, UsageError
 from gtrac_id.model.params import Params, ParamsFile, load_params
-from gtrac_id.twin.bus import BusClock, BusWorker, one_line
+from gtrac_id.twin.bus import BusClock, BusWorker, one_line, raise_thread_priority
 from gtrac_id.twin.claims import Frame
 from gtrac_id.twin.node import MAX_LEAD_S, TwinNode
 
-__all__ = ["Twin", "TX_FAILURE_LIMIT_S", "DEFAULT_LEAD_S", "DEFAULT_SPIN_S", "GUARD_S", "resolve_params"]
+__all__ = ["Twin", "TX_FAILURE_LIMIT_S", "DEFAULT_LEAD_S", "DEFAULT_SPIN_S", "GUARD_S", "DEFAULT_RT_PRIORITY",
+           "resolve_params"]
 
 #: Sending may fail this long (s) before the twin gives up with a BusError.
 TX_FAILURE_LIMIT_S = BusWorker.tx_failure_limit_s
@@ -68,6 +80,10 @@ DEFAULT_SPIN_S = 0.0002
 #: Nothing else (building, taking received frames) starts this close before a frame's time, s.
 GUARD_S = 0.0005
 _MAX_SPIN_S = 0.002
+#: ``realtime=True``: the loop's thread under SCHED_FIFO at this priority where permitted.
+DEFAULT_RT_PRIORITY = 10
+#: ``realtime=True`` where SCHED_FIFO is not permitted: the loop's thread at this niceness where permitted.
+DEFAULT_NICE = -10
 _MAX_DRAIN = 64  # frames taken off the bus before the next deadline is looked at again
 
 
@@ -121,11 +137,18 @@ class Twin(BusWorker):
     spin_s : float
         The last stretch before a frame's time waited out by polling the clock, s
         (0 to 2 ms; 0 sleeps to the deadline).
+    realtime : bool
+        Raise the loop's thread (only it) as far as the system permits, silently (default
+        True): SCHED_FIFO at :data:`DEFAULT_RT_PRIORITY` (Linux, root or CAP_SYS_NICE),
+        else niceness :data:`DEFAULT_NICE`, else nothing
+        (:func:`gtrac_id.twin.bus.raise_thread_priority`); ``stats()['priority']`` says
+        what it got.  False leaves it at the caller's.
     realtime_priority : int, optional
         Run the loop's thread (only it) under the real-time FIFO scheduler at this
         priority (1..99; Linux, with root or CAP_SYS_NICE), as ``chrt -f`` does for a
         whole process: other processes then cannot delay its deadlines.  Not permitted,
-        the loop ends at once and :meth:`stop` raises a one-line UsageError.
+        the loop ends at once and :meth:`stop` raises a one-line UsageError (where
+        ``realtime`` falls back silently).
     engine : EngineMap, optional
         The engine (default: the parameters file's identified one, else the built-in).
     """
@@ -135,7 +158,8 @@ class Twin(BusWorker):
     def __init__(self, bus: can.BusABC, params=None, *, model: str | None = None, transmission: str | None = None,
                  rate_hz: float = 1000.0, seed: int | None = None, noise=False, origin=None,
                  stop_decel_mps2: float = 1.5, send_timeout_s: float = 0.005, lead_s: float = DEFAULT_LEAD_S,
-                 spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None, engine=None) -> None:
+                 spin_s: float = DEFAULT_SPIN_S, realtime_priority: int | None = None, realtime: bool = True,
+                 engine=None) -> None:
         super().__init__(bus)
         if not 1.0 <= float(rate_hz) <= 100_000.0:
             raise UsageError(f"rate {rate_hz} Hz: the model step rate must be within 1..100000 Hz")
@@ -160,6 +184,8 @@ class Twin(BusWorker):
         self.lead_s = float(lead_s)
         self.spin_s = float(spin_s)
         self.realtime_priority = None if realtime_priority is None else int(realtime_priority)
+        self.realtime = bool(realtime)
+        self.priority: str | None = None  # what the loop's thread got (stats()['priority'])
         self.frames_sent = 0
         self.frames_received = 0
         self.error_frames = 0
@@ -189,6 +215,7 @@ class Twin(BusWorker):
         p = self.realtime_priority
         try:  # thread 0: the calling thread, the loop's
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))
+            self.priority = f"SCHED_FIFO {p}"
         except (OSError, AttributeError) as exc:
             raise UsageError(f"real-time priority {p}: {one_line(exc)} (it needs Linux and root or CAP_SYS_NICE)") \
                 from None
@@ -196,6 +223,8 @@ class Twin(BusWorker):
     def _run(self) -> None:
         if self.realtime_priority is not None:
             self._set_priority()
+        elif self.realtime:
+            self.priority = raise_thread_priority(DEFAULT_RT_PRIORITY, DEFAULT_NICE)
         node = self.node
         node.start_epoch_s = self.epoch_s
         clock = BusClock()
@@ -244,7 +273,8 @@ class Twin(BusWorker):
         sent and received, send failures, the send lateness (s after each frame's
         scheduled time: ``lateness_p50_s``, ``lateness_p99_s``, ``lateness_max_s``), the
         fraction of the run spent building and sending (``busy_fraction``, without the
-        polled stretch) and the ``lead_s`` and ``spin_s`` it runs with."""
+        polled stretch), the ``lead_s`` and ``spin_s`` it runs with, and ``priority``: what
+        the loop's thread got (``'SCHED_FIFO 10'``, ``'nice -10'`` or None)."""
         with self._lock:
             out = self.node.stats()
             late = np.array(self._lateness) if self._lateness else np.zeros(1)
@@ -262,6 +292,8 @@ class Twin(BusWorker):
             lead_s=self.lead_s,
             spin_s=self.spin_s,
             realtime_priority=self.realtime_priority,
+            realtime=self.realtime,
+            priority=self.priority,
         )
         return out
 
