@@ -116,11 +116,13 @@ def test_a_damaged_record_is_a_full_hash(log, tmp_path, hashed):
     assert hashed == [log, log]
 
 
-def test_has_channels(log, tmp_path):
+def test_has_channels(log, tmp_path, hashed):
+    """A look-up never hashes a log it has not seen (the decode after it does, once)."""
     cache = DecodeCache(tmp_path / "cache")
-    assert not cache.has_channels(log)
+    assert not cache.has_channels(log) and hashed == []
     cache.channels(log)
-    assert DecodeCache(tmp_path / "cache").has_channels(log)
+    assert len(hashed) == 1
+    assert DecodeCache(tmp_path / "cache").has_channels(log) and len(hashed) == 1
 
 
 def test_sampled_digest_small_and_large(tmp_path):

@@ -276,16 +276,7 @@ class DecodeCache:
     # -- keys -------------------------------------------------------------------
     def _content_of(self, path: Path) -> str:
         """The log's content hash: remembered under its identity (module doc), else hashed."""
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
-        ident = file_identity(path, st)
-        if ident in self._content:  # one run asks once per log for several entries
-            return self._content[ident]
-        record = self._entry("files", ident, ".json")
-        sample = sampled_digest(path, st.st_size)
-        content = _read_record(record, sample)
+        content, ident, record, sample = self._remembered(path)
         if content is None:
             content = content_hash(path)
             try:
@@ -295,6 +286,20 @@ class DecodeCache:
                 pass
         self._content[ident] = content
         return content
+
+    def _remembered(self, path: Path) -> tuple[str | None, str, Path, str]:
+        """(the content hash remembered under the log's identity, or None; the identity;
+        its record's path; the log's sampled digest): a stat and three blocks, no hash."""
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
+        ident = file_identity(path, st)
+        record = self._entry("files", ident, ".json")
+        if ident in self._content:  # one run asks once per log for several entries
+            return self._content[ident], ident, record, ""
+        sample = sampled_digest(path, st.st_size)
+        return _read_record(record, sample), ident, record, sample
 
     def _key(self, kind: str, path: Path, doc: dict) -> str:
         body = {"schema": CACHE_SCHEMA, "kind": kind, "code": code_fingerprint(),
@@ -385,7 +390,11 @@ class DecodeCache:
 
     def has_channels(self, path: str | Path, options: Any = None) -> bool:
         """Whether a log's channel table and summary are in the cache (a look-up, no decode):
-        for a caller that would start worker processes only for logs still to decode."""
+        for a caller that would start worker processes only for logs still to decode.  A
+        log this cache has not seen under its identity is not hashed here (False): the
+        decode that follows hashes it, and still finds a copy of a cached log."""
+        if self._remembered(Path(path))[0] is None:
+            return False
         key = self.channels_key(path, options)
         meta = self._entry("channels", key, ".json")
         return meta.is_file() and _readable_parquet(self._entry("channels", key, ".parquet"))
