@@ -16,6 +16,7 @@ parameters that differ from the defaults:
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -531,3 +532,19 @@ def test_a_fit_that_does_not_converge_says_so():
     r = fit([direct_experiment(TRUE, seed=11)], FitOptions(fixed=dict(FIXES), progress=False, max_iter=2))
     assert not r.solver["stages"][-1]["success"]
     assert any("without converging" in w and "--max-iter" in w for w in r.warnings), r.warnings
+
+
+def test_every_ipopt_iteration_is_reported_to_on_iteration():
+    """FitOptions.on_iteration sees each solve's iterations from its start point (0) on,
+    one at a time, with a finite objective; the stage's last solve as many as it reports."""
+    from gtrac_id.ident import FitOptions, fit
+
+    calls: list[tuple[int, float]] = []
+    r = fit([str(Path(__file__).resolve().parents[1] / "logs" / "real" / "turn_20_0.asc.gz")],
+            FitOptions(stages=("steering",), progress=False, on_iteration=lambda k, f: calls.append((k, f))))
+    starts = [i for i, (k, _) in enumerate(calls) if k == 0]
+    assert starts and starts[0] == 0
+    runs = [calls[a:b] for a, b in zip(starts, starts[1:] + [len(calls)])]
+    assert all([k for k, _ in run] == list(range(len(run))) for run in runs)
+    assert all(np.isfinite(f) for _, f in calls)
+    assert len(runs[-1]) - 1 == r.solver["stages"][-1]["iterations"]

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import casadi as ca
 import numpy as np
@@ -139,11 +139,27 @@ def _start_params(options: FitOptions) -> Params:
     return start.check()
 
 
+def _progress_hook(bar: tqdm, user: Callable[[int, float], None] | None) -> Callable[[int, float], None]:
+    """An ``on_iteration`` that shows the stage's IPOPT iteration and objective on the
+    fit's progress line (and calls the user's own hook)."""
+    stage = {"name": None}
+
+    def hook(iteration: int, objective: float) -> None:
+        if iteration == 0:  # a solve starts: the stage is the one fit() named
+            stage["name"] = str(bar.postfix or "").split(":")[0]
+        bar.set_postfix_str(f"{stage['name']}: IPOPT iteration {iteration}, objective {objective:.6g}")
+        if user is not None:
+            user(iteration, objective)
+
+    return hook
+
+
 def _solve_options(options: FitOptions, model: str | None = None, torque_input: bool = True) -> dict[str, Any]:
     """IPOPT settings of a solve; ``model``: the vehicle stages' level (None: the steering
     stage), ``torque_input``: whether they are driven by the bus's torque."""
     return {"hessian": vehicle_hessian(options.hessian, model, torque_input) if model else options.hessian,
-            "max_iter": options.max_iter, "tol": options.tol, "ipopt": options.ipopt, "verbose": options.verbose}
+            "max_iter": options.max_iter, "tol": options.tol, "ipopt": options.ipopt, "verbose": options.verbose,
+            "on_iteration": options.on_iteration}
 
 
 def _init_steering_nodes(pb: ShootingProblem, w: np.ndarray, traj: SteeringTrajectory) -> np.ndarray:
@@ -576,9 +592,11 @@ def fit(paths_or_experiments: Iterable[str | Path | Experiment], options: FitOpt
         raise UsageError(f"covariance: unknown method '{options.covariance}' (expected robust, gauss-newton)")
     t_start = time.perf_counter()
     exps, warnings = check_experiments(_experiments(list(paths_or_experiments), options), options.min_speed_mps)
-    plan = _plan(exps, options, warnings)
     show = options.progress and sys.stderr.isatty()
     bar = tqdm(total=3, unit="stage", desc="fit", disable=not show, file=sys.stderr)
+    if show:  # the line moves with every IPOPT iteration, not only between stages
+        options = replace(options, on_iteration=_progress_hook(bar, options.on_iteration))
+    plan = _plan(exps, options, warnings)
     bar.set_postfix_str("steering")
     stop_if_interrupted()  # each stage starts only if no Ctrl-C or SIGTERM came (gtrac_id.outputs)
     steering = _fit_steering(exps, plan)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -77,7 +77,12 @@ class FitOptions:
     verbose : bool
         Show IPOPT's output.
     progress : bool
-        Show progress bars on a terminal.
+        Show progress bars on a terminal (the fit's line names the stage and its IPOPT
+        iteration as it goes).
+    on_iteration : callable or None
+        Called after every IPOPT iteration of every solve as ``on_iteration(iteration,
+        objective)`` (the iteration within its solve, 0 for its start point; the
+        objective as IPOPT sees it, scaled): for a progress display or a log of one's own.
     """
 
     model: str = "dynamic-linear"
@@ -103,6 +108,7 @@ class FitOptions:
     runner: Any = None
     verbose: bool = False
     progress: bool = True
+    on_iteration: Callable[[int, float], None] | None = None
 
 
 @dataclass

@@ -33,7 +33,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -50,6 +50,7 @@ from gtrac_id.outputs import interrupted
 
 __all__ = [
     "CHANNEL_OUTPUT",
+    "IterationHook",
     "casadi_sparse",
     "HIDDEN_STATES",
     "STATE_SCALE",
@@ -285,6 +286,49 @@ def casadi_sparse(m: sp.spmatrix) -> ca.DM:
     m = sp.csc_matrix(m)
     m.sort_indices()
     return ca.DM(ca.Sparsity(m.shape[0], m.shape[1], m.indptr.tolist(), m.indices.tolist()), m.data)
+
+
+class IterationHook(ca.Callback):
+    """IPOPT's iteration callback (CasADi's ``iteration_callback``): calls
+    ``on_iteration(iteration, objective)`` after each iteration of one solve.
+
+    Parameters
+    ----------
+    n_x, n_g : int
+        The NLP's numbers of variables and constraints.
+    on_iteration : callable
+        Called with the iteration (0: the start point, as IPOPT counts) and the objective,
+        scaled as IPOPT sees it.
+    """
+
+    def __init__(self, n_x: int, n_g: int, on_iteration: Callable[[int, float], None]) -> None:
+        ca.Callback.__init__(self)
+        self.n_x, self.n_g = n_x, n_g
+        self.on_iteration = on_iteration
+        self.iteration = -1
+        self.construct("iteration_hook", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        size = {"f": 1, "x": self.n_x, "lam_x": self.n_x, "g": self.n_g, "lam_g": self.n_g}.get(name, 0)
+        return ca.Sparsity.dense(size, 1) if size else ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.iteration += 1
+        self.on_iteration(self.iteration, float(arg[ca.nlpsol_out().index("f")]))
+        return [0]
 
 
 @dataclass
@@ -597,8 +641,10 @@ class ShootingProblem:
         tol: float = 1e-8,
         ipopt: Mapping[str, Any] | None = None,
         verbose: bool = False,
+        on_iteration: Callable[[int, float], None] | None = None,
     ) -> SolveResult:
-        """Solve the NLP with IPOPT from ``w0`` (default :meth:`initial_w`)."""
+        """Solve the NLP with IPOPT from ``w0`` (default :meth:`initial_w`);
+        ``on_iteration(iteration, objective)`` after each of its iterations."""
         opts: dict[str, Any] = {
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
@@ -627,6 +673,10 @@ class ShootingProblem:
             raise UsageError(f"unknown hessian '{hessian}' (expected gauss-newton, newton, exact or limited-memory)")
         for k, v in dict(ipopt or {}).items():
             opts[k if k.startswith("ipopt.") else f"ipopt.{k}"] = v
+        hook = None
+        if on_iteration is not None:  # kept alive until the solve ends, as the derivatives' callbacks
+            hook = IterationHook(self.n_w, int(self.g_sym.numel()), on_iteration)
+            opts["iteration_callback"] = hook
         stop_if_interrupted()
         nlp = {"x": self.w_sym, "f": self.f_sym, "g": self.g_sym}
         t0 = time.perf_counter()
@@ -638,7 +688,7 @@ class ShootingProblem:
             sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
         st = solver.stats()
         failure = next((cb.failure for cb in (keep or {}).values() if cb.failure is not None), None)
-        del keep  # the callbacks must outlive the solve, no longer
+        del keep, hook  # the callbacks must outlive the solve, no longer
         if seen or isinstance(failure, KeyboardInterrupt) or interrupted():
             # Ctrl-C (or SIGTERM) during the solve: CasADi turns it into an exception that
             # IPOPT reports as NonIpopt_Exception_Thrown, an ordinary failed solve; it is the
