@@ -16,6 +16,7 @@ parameters that differ from the defaults:
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -293,6 +294,12 @@ LOGGER = dict(jitter_s=0.002, burst_max=8, drift_ppm=200.0, drop_fraction=0.02, 
               quantum_s=0.001, clock="zero", seed=5)
 
 
+#: The re-timed fit takes half a minute: with the slow tests (``GTRAC_ID_SLOW_TESTS=1``,
+#: which ``.ci/run`` sets), so that the README's test command keeps within its minutes.
+slow = pytest.mark.skipif(os.environ.get("GTRAC_ID_SLOW_TESTS") != "1",
+                          reason="a fit of a re-timed log takes half a minute: set GTRAC_ID_SLOW_TESTS=1")
+
+
 @pytest.fixture(scope="module")
 def retimed_fit(tmp_path_factory):
     from retiming import Retiming, retime
@@ -312,6 +319,7 @@ def retimed_fit(tmp_path_factory):
     return {"doc": json.loads(out.read_text()), "stats": stats, "log": d / "logs" / "run.log"}
 
 
+@slow
 def test_a_fit_of_a_real_logger_s_log_meets_the_accuracy_goals(retimed_fit):
     """The fit takes each command at its logged time and never bridges the overflow: the
     same goals as on the log of a perfect clock, every solve converged."""
@@ -324,6 +332,7 @@ def test_a_fit_of_a_real_logger_s_log_meets_the_accuracy_goals(retimed_fit):
     assert abs(doc["fit"]["command_delay_s"] - 0.0009) < 0.001, doc["fit"]["command_delay_s"]
 
 
+@slow
 def test_a_real_logger_s_log_is_counted_to_the_frame(retimed_fit):
     from gtrac_id.decoding.pipeline import decode
 
