@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("gtrac-id")
     cmd = [str(exe)] if exe.exists() else [sys.executable, str(REPO / "cli.py")]
-    return subprocess.run(cmd + list(args), capture_output=True, text=True, cwd=cwd, timeout=120)
+    return subprocess.run(cmd + list(args), capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
 def test_version_and_cli_py_agree():

@@ -209,7 +209,7 @@ def test_the_decode_path_still_imports_no_pandas(fleet, tmp_path):
     code = ("import sys; from gtrac_id.decoding.pipeline import decode_to_file; "
             f"decode_to_file({str(fleet / 'tractor_a' / 'day1' / 'run.log')!r}, {str(tmp_path / 'o.parquet')!r}); "
             "print('pandas' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"  # README 'Speed and memory': numpy and pyarrow only
     assert pq.read_schema(tmp_path / "o.parquet").names[1] == "time"

@@ -136,7 +136,7 @@ def test_cli_decode_summary_json_and_csv(logs, tmp_path):
     sj = tmp_path / "s.json"
     exe = Path(sys.executable).with_name("gtrac-id")
     r = subprocess.run([str(exe), "decode", str(logs[".asc"]), "-o", str(out), "--summary-json", str(sj)],
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     s = json.loads(sj.read_text())
     for key in ("records", "frames", "decoded_frames", "transport_frames", "unknown_frames", "malformed_records"):
@@ -158,7 +158,7 @@ def test_several_logs_to_a_folder_and_symlinks(logs, tmp_path):
     outdir = tmp_path / "out"
     exe = Path(sys.executable).with_name("gtrac-id")
     r = subprocess.run([str(exe), "decode", str(logs[".log"]), str(link), "-o", str(outdir), "-q",
-                        "--summary-json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=120)
+                        "--summary-json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in outdir.iterdir()) == ["bus.parquet", "run_01.gen.parquet"]
     s = json.loads((tmp_path / "s.json").read_text())

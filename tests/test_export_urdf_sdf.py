@@ -241,7 +241,7 @@ def sdformat_checker(request, tmp_path_factory):
             pytest.fail(f"the libsdformat checker does not build:\n{build.stderr[-2000:]}")
 
     def check(path):
-        r = subprocess.run([str(exe), str(path)], capture_output=True, text=True, timeout=60)
+        r = subprocess.run([str(exe), str(path)], capture_output=True, text=True, timeout=600)
         assert r.returncode == 0 and r.stderr == "", r.stderr
         return json.loads(r.stdout)
 

@@ -39,7 +39,7 @@ SMALL_TWIN = LOGS / "twin" / "acceleration.blf"
 PARAMS = LOGS / "real" / "params_used.json"
 #: An interrupted command that has not ended after this long hangs: a bound on a hang, not a
 #: speed (how soon a command stops on a busy machine is no test's business), s.
-HANG_S = 60.0
+HANG_S = 300.0
 VICTIM = b"the victim's own precious bytes\n"
 SLOW = os.environ.get("GTRAC_ID_SLOW_TESTS") == "1"
 
@@ -528,7 +528,7 @@ def interrupted_run(args, cwd: Path, sig: int, *, watch: Path | None = None, del
                 sent = time.monotonic()
                 break
             time.sleep(0.001)
-        proc.wait(timeout=120)
+        proc.wait(timeout=600)
         for r in readers:
             r.join(30)
         proc.stdout.close()

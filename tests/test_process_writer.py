@@ -109,10 +109,10 @@ def test_the_cli_decode_forks_its_writer_and_writes_the_same(log, tmp_path):
     exe = Path(sys.executable).with_name("gtrac-id")
     probe = ("import os, sys; os.environ['OPENBLAS_NUM_THREADS'] = '1'; import gtrac_id.decoding.pipeline; "
              "from gtrac_id.decoding.writer_process import process_writer_available as a; print(a())")
-    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=600)
     assert r.stdout.strip() == "True", r.stderr  # what the CLI's decode finds
     r = subprocess.run([str(exe), "decode", str(log), "-o", str(tmp_path / "cli.parquet"), "-q"],
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     decode_to_file(log, tmp_path / "thread.parquet", writer="thread")
     assert_same_file(tmp_path / "cli.parquet", tmp_path / "thread.parquet")

@@ -63,6 +63,30 @@ def test_results_come_back_in_input_order_in_every_mode(logs, dask_client):
     assert default_jobs() >= 1
 
 
+def test_a_garbled_scheduler_handshake_is_retried_then_one_line(logs, dask_client, monkeypatch):
+    """distributed asserts that the scheduler's first reply is 'stream-start' alone, which
+    a busy scheduler can break (CI saw it): the connection is tried again, and a scheduler
+    that keeps garbling it is one UsageError, not an AssertionError from distributed."""
+    real_client = distributed.Client
+    garbled = {"left": 1}
+
+    class GarbledClient(real_client):
+        def __new__(cls, *args, **kwargs):  # fails before an object exists: nothing to clean up
+            if garbled["left"] > 0:
+                garbled["left"] -= 1
+                raise AssertionError
+            return super().__new__(cls)
+
+    monkeypatch.setattr(distributed, "Client", GarbledClient)
+    address = dask_client.scheduler.address
+    assert map_logs(content_hash, logs[:2], scheduler=address) == [content_hash(p) for p in logs[:2]]
+    assert garbled["left"] == 0
+    garbled["left"] = 99
+    with pytest.raises(UsageError, match=f"the Dask scheduler at {address} garbled its handshake 3 times"):
+        map_logs(content_hash, logs[:2], scheduler=address)
+    assert garbled["left"] == 96
+
+
 @pytest.mark.parametrize("mode", ["serial", "pool", "dask"])
 def test_a_failing_log_is_its_own_one_line_error(logs, dask_client, tmp_path, mode):
     missing = tmp_path / "gone.log"

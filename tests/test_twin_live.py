@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -31,6 +33,7 @@ from gtrac_id.cli import main
 from gtrac_id.errors import BusError
 from gtrac_id.sim.logs import write_scenario_log
 from gtrac_id.twin import Driver, Recorder, Twin
+from gtrac_id.twin.bus import fifo_policy, raise_thread_priority
 from gtrac_id.twin.node import MAX_LEAD_S
 from twin_helpers import claim, short_turn, speed_cmd, steer_cmd
 
@@ -38,7 +41,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 WATCHDOG_S = 0.200  # no valid command for this long stops the tractor (docs/twin.md)
 #: The longest a test waits for what it looks for, s: it bounds a hang, not a timing.
-DEADLINE_S = 30.0
+DEADLINE_S = 120.0
 
 
 def _until(condition, timeout: float = DEADLINE_S, what: str = "the condition"):
@@ -344,7 +347,8 @@ def test_the_loop_thread_under_real_time_priority(monkeypatch):
             twin = Twin(bus, realtime_priority=10).start()
             _until(lambda: len(mon.of(65296)) >= 5, what="five status messages")
             assert twin.running
-            assert os.sched_getscheduler(twin._thread.native_id) == os.SCHED_FIFO
+            # SCHED_RESET_ON_FORK: what the loop's thread starts runs at the ordinary priority
+            assert os.sched_getscheduler(twin._thread.native_id) == fifo_policy()
             assert os.sched_getparam(twin._thread.native_id).sched_priority == 10
             assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the caller's thread untouched
             assert twin.stats()["realtime_priority"] == 10
@@ -400,7 +404,7 @@ def test_realtime_by_default_falls_back_silently(monkeypatch, allowed):
         assert st["realtime"] is True
         if allowed == "fifo":
             assert st["priority"] == f"SCHED_FIFO {twin_module.DEFAULT_RT_PRIORITY}"
-            assert seen["fifo"] == (0, os.SCHED_FIFO, twin_module.DEFAULT_RT_PRIORITY)  # 0: the loop's thread
+            assert seen["fifo"] == (0, fifo_policy(), twin_module.DEFAULT_RT_PRIORITY)  # 0: the loop's thread
         elif allowed == "nice":
             assert st["priority"] == f"nice {twin_module.DEFAULT_NICE}"
             assert seen["nice"] == (os.PRIO_PROCESS, 0, twin_module.DEFAULT_NICE)
@@ -413,6 +417,81 @@ def test_realtime_by_default_falls_back_silently(monkeypatch, allowed):
         assert all(1 <= (b - a) % 16 <= 7 for a, b in zip(counters, counters[1:]))
         assert all(b.timestamp >= a.timestamp for a, b in zip(status, status[1:]))
         assert st["frames_sent"] >= len(mon.of(65296))
+    finally:
+        mon.close()
+        bus.shutdown()
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_RESET_ON_FORK"), reason="SCHED_RESET_ON_FORK is Linux's")
+def test_what_a_real_time_thread_starts_runs_at_the_ordinary_priority():
+    """A compiler or writer started from the twin's raised thread must not inherit
+    SCHED_FIFO: on a machine whose real-time throttling is off it would take a core."""
+    seen = {}
+
+    def raised() -> None:
+        seen["got"] = raise_thread_priority(10, -10)
+        seen["self"] = os.sched_getscheduler(0)
+        child = threading.Thread(target=lambda: seen.setdefault("thread", os.sched_getscheduler(0)))
+        child.start()
+        child.join()
+        seen["process"] = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                                         capture_output=True, text=True, check=True).stdout.strip()
+
+    t = threading.Thread(target=raised)
+    t.start()
+    t.join()
+    if seen["got"] != "SCHED_FIFO 10":
+        pytest.skip(f"SCHED_FIFO not permitted here (got {seen['got']})")
+    assert seen["self"] == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+    assert seen["thread"] == os.SCHED_OTHER and seen["process"] == str(os.SCHED_OTHER)
+
+
+class FloodBus(can.BusABC):
+    """A bus with a frame always waiting (a flooded bus): receiving never blocks."""
+
+    def __init__(self, channel: str) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.channel_info = f"flooded bus {channel}"
+        self.flood = can.Message(arbitration_id=0x18FEF1F0, data=bytes(8), is_extended_id=True)
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        self.flood.timestamp = time.time()
+        return self.flood, False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+@pytest.mark.parametrize("fifo", [True, False])
+def test_under_real_time_priority_the_loop_rests_when_it_never_blocks(monkeypatch, fifo):
+    """Under SCHED_FIFO the loop sleeps RT_REST_S after RT_BUDGET_S without blocking
+    (here: every receive counted as not blocking, on a flooded bus), whatever the
+    kernel's throttling; at the ordinary priority it never needs to.  The priority is
+    only pretended (no real-time thread in a test), so no timing is asserted, only that
+    the rests come and the twin goes on sending."""
+    from gtrac_id.twin import twin as twin_module
+
+    monkeypatch.setattr(twin_module, "_BLOCKED_S", float("inf"))
+    monkeypatch.setattr(twin_module, "raise_thread_priority", lambda *a: "SCHED_FIFO 10" if fifo else None)
+    ch = _channel()
+    bus = FloodBus(ch)
+    mon = Monitor(ch)
+    try:
+        twin = Twin(bus).start()
+        _until(lambda: len(mon.of(65296)) >= 5, what="five status messages")
+        if fifo:
+            _until(lambda: twin.stats()["forced_rests"] >= 3, what="three rests")
+        twin.stop()
+        st = twin.stats()
+        assert st["frames_received"] > 0 and st["frames_sent"] >= 5
+        assert (st["forced_rests"] >= 3) if fifo else (st["forced_rests"] == 0)
+        # no more rests than the budget allows: one per RT_BUDGET_S of the run at most
+        assert st["forced_rests"] <= st["run_s"] / twin_module.RT_BUDGET_S + 1
     finally:
         mon.close()
         bus.shutdown()

@@ -254,11 +254,26 @@ def _dask_client(scheduler: Any, jobs: int):
                                            dashboard_address=":0", silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
         return client, [client, cluster]
-    try:
-        client = distributed.Client(address, timeout=30)
-    except (OSError, TimeoutError) as exc:
-        raise UsageError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
-    return client, [client]
+    attempts_left = _DASK_CONNECT_ATTEMPTS
+    while True:
+        attempts_left -= 1
+        try:
+            client = distributed.Client(address, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise UsageError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+        except AssertionError:
+            # distributed's handshake expects the scheduler's first batch to hold only
+            # 'stream-start'; on a busy scheduler another message to the new client can
+            # share that batch (seen with a second client of one scheduler under load)
+            if attempts_left == 0:
+                raise UsageError(f"the Dask scheduler at {address} garbled its handshake "
+                                 f"{_DASK_CONNECT_ATTEMPTS} times") from None
+            continue
+        return client, [client]
+
+
+#: How often a client connects to a scheduler whose handshake came back garbled.
+_DASK_CONNECT_ATTEMPTS = 3
 
 
 def _pool_context():

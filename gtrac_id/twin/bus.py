@@ -32,7 +32,7 @@ from gtrac_id.outputs import clear_interrupt
 from gtrac_id.twin.claims import Frame
 
 __all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error", "add_bus_options",
-           "check_duration", "sigterm_as_interrupt", "wait_until", "raise_thread_priority"]
+           "check_duration", "sigterm_as_interrupt", "wait_until", "raise_thread_priority", "fifo_policy"]
 
 
 _gc_lock = threading.Lock()
@@ -59,6 +59,13 @@ def _gc_release() -> None:
             _gc_frozen = False
 
 
+def fifo_policy() -> int:
+    """``os.SCHED_FIFO``, with ``os.SCHED_RESET_ON_FORK`` where the system has it: the
+    threads and processes a real-time thread starts do not inherit its priority.
+    AttributeError where the system has no SCHED_FIFO (Windows, macOS)."""
+    return os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
 def raise_thread_priority(fifo_priority: int = 10, nice: int = -10) -> str | None:
     """Raise the calling thread's (only its) scheduling priority as far as the system
     allows, silently: the real-time FIFO scheduler at ``fifo_priority`` (Linux, root or
@@ -68,11 +75,15 @@ def raise_thread_priority(fifo_priority: int = 10, nice: int = -10) -> str | Non
 
     A thread under SCHED_FIFO runs before every ordinary process whenever it is ready, so
     it must block most of the time (the twin's loop sleeps in ``bus.recv`` but for the
-    last ``spin_s`` before a deadline); the kernel's real-time throttling
-    (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) bounds a runaway one.
+    last ``spin_s`` before a deadline, and rests by itself when it has not:
+    :data:`gtrac_id.twin.twin.RT_BUDGET_S`).  The kernel's real-time throttling cannot be
+    counted on for that: ``/proc/sys/kernel/sched_rt_runtime_us`` equal to its period (as
+    on the machines here) or -1 turns it off.  The policy is set with
+    ``SCHED_RESET_ON_FORK``: a thread or process the raised thread starts (a compiler, a
+    writer) runs at the ordinary priority, not at the twin's.
     """
     try:  # thread 0: the calling thread (on Linux both calls act on the thread only)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(fifo_priority)))
+        os.sched_setscheduler(0, fifo_policy(), os.sched_param(int(fifo_priority)))
         return f"SCHED_FIFO {int(fifo_priority)}"
     except (OSError, AttributeError, ValueError):
         pass

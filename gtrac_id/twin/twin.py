@@ -64,7 +64,7 @@ import numpy as np
 from gtrac_id.bus.encode_channels import ChannelNoise
 from gtrac_id.errors import ParamsError, UsageError
 from gtrac_id.model.params import Params, ParamsFile, load_params
-from gtrac_id.twin.bus import BusClock, BusWorker, one_line, raise_thread_priority
+from gtrac_id.twin.bus import BusClock, BusWorker, fifo_policy, one_line, raise_thread_priority
 from gtrac_id.twin.claims import Frame
 from gtrac_id.twin.node import MAX_LEAD_S, TwinNode
 
@@ -85,6 +85,14 @@ DEFAULT_RT_PRIORITY = 10
 #: ``realtime=True`` where SCHED_FIFO is not permitted: the loop's thread at this niceness where permitted.
 DEFAULT_NICE = -10
 _MAX_DRAIN = 64  # frames taken off the bus before the next deadline is looked at again
+#: Under SCHED_FIFO, the longest the loop runs without blocking before it sleeps
+#: :data:`RT_REST_S` (a flooded bus, a model slower than real time): the kernel's own
+#: real-time throttling is off on many machines, and a real-time thread that never
+#: blocks takes its core from every ordinary process, s.
+RT_BUDGET_S = 0.05
+#: The rest the loop takes when it used up :data:`RT_BUDGET_S`, s.
+RT_REST_S = 0.002
+_BLOCKED_S = 0.0001  # a receive that took this long blocked (it was not handed a waiting frame)
 
 
 def resolve_params(params, model: str | None = None, transmission: str | None = None):
@@ -191,6 +199,7 @@ class Twin(BusWorker):
         self.error_frames = 0
         self._lateness: deque[float] = deque(maxlen=200_000)
         self._busy_s = 0.0
+        self.forced_rests = 0  # RT_BUDGET_S used up under SCHED_FIFO (stats()['forced_rests'])
         self._lock = threading.Lock()  # the node is read by stats() from other threads
 
     # ------------------------------------------------------------------ the loop
@@ -214,7 +223,7 @@ class Twin(BusWorker):
     def _set_priority(self) -> None:
         p = self.realtime_priority
         try:  # thread 0: the calling thread, the loop's
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))
+            os.sched_setscheduler(0, fifo_policy(), os.sched_param(p))
             self.priority = f"SCHED_FIFO {p}"
         except (OSError, AttributeError) as exc:
             raise UsageError(f"real-time priority {p}: {one_line(exc)} (it needs Linux and root or CAP_SYS_NICE)") \
@@ -230,9 +239,15 @@ class Twin(BusWorker):
         clock = BusClock()
         lead, spin = self.lead_s, self.spin_s
         held: deque[can.Message] = deque()  # received while a deadline was near
+        fifo = (self.priority or "").startswith("SCHED_FIFO")
+        rested = time.monotonic()
         with self._lock:
             node.start(0.0)
         while not self._stopping.is_set():
+            if fifo and time.monotonic() - rested > RT_BUDGET_S:
+                time.sleep(RT_REST_S)
+                self.forced_rests += 1
+                rested = time.monotonic()
             now = self.now()
             t_frame = node.next_frame()
             if t_frame <= now + spin:
@@ -259,7 +274,10 @@ class Twin(BusWorker):
                 self._busy_s += time.perf_counter() - t0
                 continue
             # wait for the next frame (less the polled stretch) or build, woken by the bus
+            t_wait = time.monotonic()
             msg = self._sleep_recv(min(t_frame - spin, t_build) if free else t_frame - spin)
+            if time.monotonic() - t_wait >= _BLOCKED_S:
+                rested = time.monotonic()
             while msg is not None:
                 held.append(msg)
                 if len(held) >= _MAX_DRAIN:
@@ -273,8 +291,11 @@ class Twin(BusWorker):
         sent and received, send failures, the send lateness (s after each frame's
         scheduled time: ``lateness_p50_s``, ``lateness_p99_s``, ``lateness_max_s``), the
         fraction of the run spent building and sending (``busy_fraction``, without the
-        polled stretch), the ``lead_s`` and ``spin_s`` it runs with, and ``priority``: what
-        the loop's thread got (``'SCHED_FIFO 10'``, ``'nice -10'`` or None)."""
+        polled stretch), the ``lead_s`` and ``spin_s`` it runs with, ``priority``: what
+        the loop's thread got (``'SCHED_FIFO 10'``, ``'nice -10'`` or None), and
+        ``forced_rests``: how often it ran :data:`RT_BUDGET_S` under SCHED_FIFO without
+        blocking and slept :data:`RT_REST_S` so as not to take its core from every
+        other process."""
         with self._lock:
             out = self.node.stats()
             late = np.array(self._lateness) if self._lateness else np.zeros(1)
@@ -294,6 +315,7 @@ class Twin(BusWorker):
             realtime_priority=self.realtime_priority,
             realtime=self.realtime,
             priority=self.priority,
+            forced_rests=self.forced_rests,
         )
         return out
 
