@@ -80,6 +80,30 @@ def test_newton_hessian_matches_finite_differences(experiment, free_delay):
     assert np.abs(H_gn - H_fd).max() > 1e-4 * scale
 
 
+@pytest.mark.parametrize("free_delay", [False, True])
+def test_chunked_interval_maps_give_the_whole_map_s_derivatives(experiment, free_delay, monkeypatch):
+    """The interval functions are mapped in chunks of MAP_CHUNK_INTERVALS (memory):
+    chunks of 2 over 7 intervals (three full, one shorter) give every derivative the
+    single map over all 7 gives, to the last bit."""
+    import gtrac_id.ident.gauss_newton as gn
+
+    pb = _small_problem(experiment, free_delay=free_delay, n_int=7)
+    rng = np.random.default_rng(5)
+    w = pb.initial_w(bench.TRUE) + 0.01 * rng.standard_normal(pb.n_w)
+    lam = rng.standard_normal(pb.lbg.size)
+
+    def derivatives(chunk: int):
+        monkeypatch.setattr(gn, "MAP_CHUNK_INTERVALS", chunk)
+        sd = StructuredDerivatives(pb, second_order=True)
+        assert len(sd.jchunks) == -(-pb.n_int // chunk)
+        return (sd.objective(w), sd.gradient(w), sd.constraints(w), sd.jacobian_values(w), sd.hessian_values(w),
+                sd.lagrangian_hessian_values(w, 0.7, lam))
+
+    whole, chunked = derivatives(pb.n_int), derivatives(2)
+    for a, b in zip(whole, chunked):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_bristle_states_start_quasi_steady(experiment):
     pb = _small_problem(experiment, free_delay=False, n_int=6)
     w0 = pb.initial_w(bench.TRUE)

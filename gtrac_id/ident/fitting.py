@@ -720,6 +720,9 @@ def _closed_loop_refinement(ctx: _Context, engine: EngineIdentification, fit: _V
     identified = ({"engine_torque_scale"} if "full_load_curve" in engine.report.get("identified", ()) else set()) \
         | ({"cvt_ratio_rate_per_s"} if engine.cvt_ratio_rate_per_s is not None else set())
     free = [n for n in plan.free if n in used_c and n not in identified]
+    # the torque-driven fit's covariance now, while its derivatives are alive (the
+    # refinement's problems free them: only one problem keeps its derivatives)
+    _final_covariance(fit, plan, exps)
     # (Gauss-Newton: it converged from the torque-driven estimates in 13 iterations on
     # logs/, where Newton took 25 at three times the cost of each)
     refined = _fit_vehicle(ctx, _VehicleRun(closed, fit.params, free, ["joint"], channels, label="refined ",
@@ -732,7 +735,6 @@ def _closed_loop_refinement(ctx: _Context, engine: EngineIdentification, fit: _V
                              f"converge in {refined.log[-1].get('iterations', '?')} iterations): the estimates are "
                              "the torque-driven fit's")
         return [fit]
-    _final_covariance(fit, plan, exps)
     _final_covariance(refined, plan, exps)
     s2_t, s2_r = (v.cov.s2 if v.cov is not None else np.inf for v in (fit, refined))
     plan.refinement = {"residual_variance_torque_driven": float(s2_t), "residual_variance_refined": float(s2_r)}

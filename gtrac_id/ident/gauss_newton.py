@@ -85,8 +85,8 @@ class StructuredDerivatives:
                          [ca.densify(xe), ca.densify(Y), ca.densify(ca.jacobian(xe, z)),
                           ca.densify(ca.jacobian(ca.vec(Y), z))])
         N = pb.n_int
-        self.jmap = jf.map(N, "thread", pb.threads) if pb.threads > 1 else jf.map(N)
-        self.hmap = None
+        self.jchunks = _chunked(jf, N, pb.threads)
+        self.hchunks = None
         if self.second_order:
             # the curvature Gauss-Newton leaves out, per interval: that of the end state
             # weighted by the continuity multipliers and of the outputs weighted by the
@@ -95,7 +95,7 @@ class StructuredDerivatives:
             cY = ca.SX.sym("cY", Y.shape[0], Y.shape[1])
             H, _ = ca.hessian(ca.dot(lam, xe) + ca.dot(ca.vec(cY), ca.vec(Y)), z)
             hf = ca.Function("interval_hess", [x, U, D, th, lam, cY], [ca.densify(H)])
-            self.hmap = hf.map(N, "thread", pb.threads) if pb.threads > 1 else hf.map(N)
+            self.hchunks = _chunked(hf, N, pb.threads)
         self._buffers()
         self.n_s = nx * N
         self.n_th = nth
@@ -104,29 +104,31 @@ class StructuredDerivatives:
         self._build_patterns()
 
     def _buffers(self) -> None:
-        """Evaluate the mapped Jacobian in place: numpy arrays bound to a CasADi buffer.
+        """Evaluate the mapped Jacobian in place: numpy arrays bound to CasADi buffers.
 
         ``Function.buffer`` reads its inputs from and writes its outputs to memory the
         caller owns (column-major), so an iterate costs no conversion to and from
-        ``casadi.DM``: those conversions took a third of the fit's time.  The fixed
-        inputs (commands, driven states) are bound once.
+        ``casadi.DM``: those conversions took a third of the fit's time.  A mapped
+        function's inputs and outputs are its intervals' side by side, so each chunk of
+        intervals (:func:`_chunked`) reads and writes one contiguous slice of the same
+        arrays.  The fixed inputs (commands, driven states) are written once.
         """
-        f = self.jmap
-        self._in = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self._out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        dense = all(f.nnz_in(i) == f.numel_in(i) for i in range(f.n_in())) and \
-            all(f.nnz_out(j) == f.numel_out(j) for j in range(f.n_out()))
-        if not dense:
-            self._buf = None  # a sparse input or output: evaluate through DM instead
-            return
+        jf, N = self.jchunks[0][2], self.pb.n_int
+        per_in = [jf.nnz_in(i) // (self.jchunks[0][1] - self.jchunks[0][0]) for i in range(jf.n_in())]
+        per_out = [jf.nnz_out(j) // (self.jchunks[0][1] - self.jchunks[0][0]) for j in range(jf.n_out())]
+        self._in = [np.zeros(k * N) for k in per_in]
+        self._out = [np.zeros(k * N) for k in per_out]
         pb = self.pb
         self._in[1][:] = np.asarray(pb.U, float).ravel(order="F")
         self._in[2][:] = np.asarray(pb.D, float).ravel(order="F")
-        self._buf, self._eval = f.buffer()
-        for i, a in enumerate(self._in):
-            self._buf.set_arg(i, memoryview(a))
-        for j, a in enumerate(self._out):
-            self._buf.set_res(j, memoryview(a))
+        self._evals = []
+        for a, b, fm in self.jchunks:
+            buf, ev = fm.buffer()
+            for i, (arr, k) in enumerate(zip(self._in, per_in)):
+                buf.set_arg(i, memoryview(arr[a * k:b * k]))
+            for j, (arr, k) in enumerate(zip(self._out, per_out)):
+                buf.set_res(j, memoryview(arr[a * k:b * k]))
+            self._evals.append((buf, ev))  # the buffer must live as long as its evaluation
 
     def _evaluate(self, w: np.ndarray) -> list[np.ndarray]:
         """The mapped Jacobian's outputs at ``w``, each flat in column-major order:
@@ -134,14 +136,12 @@ class StructuredDerivatives:
         pb = self.pb
         N = pb.n_int
         th_s = w[self.n_s:self.n_s + self.n_th]
-        if self._buf is None:
-            out = self.jmap(pb.split(w)[0], ca.DM(pb.U), ca.DM(pb.D), th_s)
-            return [np.asarray(o).ravel(order="F") for o in out]
         # node states in physical units, column-major (nx, N): w's own order, unscaled
         self._in[0][:] = w[:self.n_s] * np.tile(pb.x_scale, N)
         if th_s.size:
-            self._in[3][:] = np.tile(th_s, self._in[3].size // th_s.size)
-        self._eval()
+            self._in[3][:] = np.tile(th_s, N)
+        for _, ev in self._evals:
+            ev()
         return self._out
 
     # -- patterns ----------------------------------------------------------------------------
@@ -346,7 +346,7 @@ class StructuredDerivatives:
         nonlinearity enters beyond Gauss-Newton.
         """
         Hd, Hc, hzd, hdd = self._gn_blocks(w)
-        if self.hmap is None:
+        if self.hchunks is None:
             return self._assemble(Hd, Hc, hzd, hdd) * (obj_factor * self.pb.obj_scale)
         pb = self.pb
         N, Mn, nx, nz = pb.n_int, pb.steps_per_int, pb.nx, self.nz
@@ -366,7 +366,11 @@ class StructuredDerivatives:
         lam[:, pb.cont] = (np.asarray(lam_g, float).reshape(-1)[:n_c * nx].reshape(n_c, nx) / pb.x_scale).T
         X = self.S
         th_s = np.asarray(w[self.n_s:self.n_s + self.n_th], float)
-        H2 = np.asarray(self.hmap(X, ca.DM(pb.U), ca.DM(pb.D), th_s, lam, cY))
+        U, D = np.asarray(pb.U), np.asarray(pb.D)
+        nu_cols, nd_cols = U.shape[1] // N, D.shape[1] // N
+        H2 = np.hstack([np.asarray(fm(X[:, a:b], U[:, a * nu_cols:b * nu_cols], D[:, a * nd_cols:b * nd_cols], th_s,
+                                      lam[:, a:b], cY[:, a * Mn:b * Mn]))
+                        for a, b, fm in self.hchunks])
         H2 = H2.reshape(nz, N, nz).transpose(1, 0, 2)
         sc = np.concatenate([pb.x_scale, np.ones(self.n_th)])  # node variables are scaled
         Hd += H2 * sc[None, :, None] * sc[None, None, :]
@@ -379,6 +383,26 @@ class StructuredDerivatives:
     def jacobian(self, w: np.ndarray) -> sp.csc_matrix:
         """The constraint Jacobian as a scipy sparse matrix."""
         return self.j_pattern.scipy(self.jacobian_values(w))
+
+
+#: Intervals per call of a mapped interval function.  CasADi keeps every output's
+#: pattern explicitly, a row index per entry even when dense: mapped over all 3582
+#: intervals of the vehicle stage on logs/, the outputs' Jacobian alone took 88 MB and
+#: the map 0.45 s to build, for every problem of the fit; chunks of this many intervals
+#: take 6 MB and a few milliseconds, at the same cost per iterate.
+MAP_CHUNK_INTERVALS = 256
+
+
+def _chunked(fn: ca.Function, n: int, threads: int) -> list[tuple[int, int, ca.Function]]:
+    """``fn`` mapped over ``n`` intervals in chunks: ``(first, end, mapped function)``
+    per chunk (the full chunks share one function, the last may be shorter)."""
+    def mapped(k: int) -> ca.Function:
+        return fn.map(k, "thread", threads) if threads > 1 else fn.map(k)
+
+    k = min(MAP_CHUNK_INTERVALS, n)
+    full = mapped(k)
+    rest = mapped(n % k) if n % k else None
+    return [(a, min(a + k, n), full if a + k <= n else rest) for a in range(0, n, k)]
 
 
 def interval_gram(A: sp.spmatrix, om: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:

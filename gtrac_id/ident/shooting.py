@@ -32,6 +32,7 @@ import signal
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
@@ -365,6 +366,10 @@ class _ChannelData:
     quantum: np.ndarray  # (n,) one bit where the channel is undithered (Channel.quantum), else 0
 
 
+#: The one problem whose derivatives are kept (:meth:`ShootingProblem.structured_derivatives`).
+_derivatives_holder: weakref.ref | None = None
+
+
 class ShootingProblem:
     """The NLP for a set of experiments, segments, free parameters and channels.
 
@@ -451,6 +456,7 @@ class ShootingProblem:
         self._channels()
         self.threads = max(1, int(threads))
         self._build_nlp()
+        self.derivatives: StructuredDerivatives | None = None
         self.build_seconds = time.perf_counter() - t_build
 
     # -- data layout ---------------------------------------------------------------------
@@ -632,6 +638,33 @@ class ShootingProblem:
         d = self.delay_s + (float(w[n_s + n_th]) * DELAY_SCALE_S if self.free_delay else 0.0)
         return S, theta, d
 
+    def structured_derivatives(self, second_order: bool | None = None) -> StructuredDerivatives:
+        """The problem's :class:`~gtrac_id.ident.gauss_newton.StructuredDerivatives`,
+        built once and shared by its solves, identifiability and covariance
+        (``second_order``: built with or without it; None: either).
+
+        Only one problem's derivatives are kept at a time: building them frees those of
+        the problem that held them before (and what its covariance kept with them), which
+        builds its own again when asked.  On the vehicle stages of logs/ each took about
+        300 MB, and a fit builds seven problems.
+        """
+        global _derivatives_holder
+        sd = self.derivatives
+        if sd is not None and (second_order is None or sd.second_order == second_order):
+            return sd
+        held = _derivatives_holder() if _derivatives_holder is not None else None
+        if held is not None:
+            held.release_derivatives()
+        self.release_derivatives()  # before the new ones are built, not after
+        self.derivatives = StructuredDerivatives(self, second_order=bool(second_order))
+        _derivatives_holder = weakref.ref(self)
+        return self.derivatives
+
+    def release_derivatives(self) -> None:
+        """Free the derivatives and what the covariance kept with them (built again when needed)."""
+        self.derivatives = None
+        self.__dict__.pop("_information_memo", None)
+
     def solve(
         self,
         w0: np.ndarray | None = None,
@@ -664,8 +697,7 @@ class ShootingProblem:
         }
         keep = None
         if hessian in ("gauss-newton", "newton", "limited-memory", "lbfgs"):
-            self.derivatives = StructuredDerivatives(self, second_order=hessian == "newton")
-            keep = callbacks(self.derivatives)
+            keep = callbacks(self.structured_derivatives(second_order=hessian == "newton"))
             opts["grad_f"], opts["jac_g"] = keep["grad_f"], keep["jac_g"]
             if hessian in ("gauss-newton", "newton"):
                 opts["hess_lag"] = keep["hess_lag"]

@@ -41,7 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from gtrac_id.ident.experiments import cell_mean_weights
-from gtrac_id.ident.gauss_newton import StructuredDerivatives, interval_gram
+from gtrac_id.ident.gauss_newton import interval_gram
 from gtrac_id.model.powertrain import ENGINE_REFERENCE_TORQUE_NM
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -135,8 +135,7 @@ def _information_parts(pb: "ShootingProblem", w: np.ndarray):
     if memo is not None and memo[0] == key:
         memo[1][1]._point(np.asarray(w, float))  # the derivatives back at this point (if moved since)
         return memo[1]
-    sd = getattr(pb, "derivatives", None) or StructuredDerivatives(pb)
-    pb.derivatives = sd
+    sd = pb.structured_derivatives()
     sd._point(np.asarray(w, float))
     nx, N, Mn = pb.nx, pb.n_int, pb.steps_per_int
     n_th = len(pb.space.names)
