@@ -3,6 +3,7 @@ changes the output (content, tool version, DBC, options) misses."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -19,6 +20,9 @@ from gtrac_id.fleet.cache import DecodeCache, code_fingerprint, content_hash
 from gtrac_id.cli import main
 from gtrac_id.decoding.pipeline import ChannelStream, DecodeOptions, decode_to_file
 from gtrac_id.report.collect import decode_summary
+from gtrac_id.ident.experiments import load_experiment
+from gtrac_id.sim.logs import REPLAY_SIGNALS
+from retiming import Retiming, retime
 from scale_helpers import write_synthetic
 
 EEC1_USER_DBC = (
@@ -58,8 +62,10 @@ def _no_decoding(monkeypatch):
     monkeypatch.setattr(gtrac_id.decoding.pipeline, "ChannelStream", refuse)
     monkeypatch.setattr(gtrac_id.decoding.pipeline, "decode_to_file", refuse)
     import gtrac_id.analysis.logdata as logdata
+    import gtrac_id.sim.logs as sim_logs
 
     monkeypatch.setattr(logdata, "read_log_data", refuse)
+    monkeypatch.setattr(sim_logs, "read_log_data", refuse)
 
 
 @pytest.mark.parametrize("name, kw", [
@@ -198,3 +204,52 @@ def test_summary_only_stream_is_what_the_cache_stores(log, tmp_path):
     for _ in stream.iter_parts():
         pass
     assert DecodeCache(tmp_path / "c").summary(log) == json.loads(json.dumps(stream.summary))
+
+
+SAMPLE_LOG = Path(__file__).resolve().parents[1] / "logs" / "real" / "turn_35_-12.asc.gz"
+
+
+def _same_experiment(a, b) -> None:
+    assert [f.name for f in dataclasses.fields(a)] == [f.name for f in dataclasses.fields(b)]
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "channels":
+            assert list(x) == list(y)
+            for name in x:
+                assert dataclasses.astuple(x[name])[0] == dataclasses.astuple(y[name])[0]
+                np.testing.assert_array_equal(x[name].t, y[name].t, err_msg=name)
+                np.testing.assert_array_equal(x[name].y, y[name].y, err_msg=name)
+                assert (x[name].sigma, x[name].quantum) == (y[name].sigma, y[name].quantum), name
+        elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert x == y, f.name
+
+
+def test_the_fit_reads_its_logs_from_the_cache(tmp_path, monkeypatch):
+    """A log as a USB logger stamps it (jitter, bursts, drops, 10 us ticks, a clock from
+    zero): the experiment the fit reads from a cold and a warm cache is the one it decodes."""
+    log = tmp_path / "turn.asc"
+    retime(SAMPLE_LOG, log, Retiming(jitter_s=0.001, burst_max=4, drop_fraction=0.01, drop_run=5,
+                                     quantum_s=1e-5, clock="zero", seed=3))
+    ref = load_experiment(log)
+    cache = DecodeCache(tmp_path / "cache")
+    _same_experiment(load_experiment(log, cache=cache), ref)
+    assert (cache.hits, cache.misses) == (0, 2)  # the channel table and the commands' samples
+    _no_decoding(monkeypatch)
+    _same_experiment(load_experiment(log, cache=cache), ref)
+    assert (cache.hits, cache.misses) == (2, 2)
+    # the metrics' selection and the replay's are separate entries of the same log
+    assert cache.logdata_key(log) != cache.logdata_key(log, signals=REPLAY_SIGNALS)
+
+
+def test_fit_cli_second_run_reads_the_cache(tmp_path, monkeypatch, capsys):
+    log = tmp_path / "turn.asc.gz"
+    shutil.copy(SAMPLE_LOG, log)
+    args = ["fit", str(log), "--stages", "steering", "-q", "--jobs", "1", "--cache", str(tmp_path / "cache")]
+    assert main([*args, "-o", str(tmp_path / "p1.json")]) == 0
+    _no_decoding(monkeypatch)
+    assert main([*args, "-o", str(tmp_path / "p2.json")]) == 0
+    capsys.readouterr()
+    p1, p2 = (json.loads((tmp_path / n).read_text())["parameters"] for n in ("p1.json", "p2.json"))
+    assert p1 == p2 and p1

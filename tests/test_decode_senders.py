@@ -115,19 +115,24 @@ def test_another_node_at_0x80_and_no_claim_of_the_automation_computer(tmp_path):
     assert dec.counts.unknown_frames == 2
 
 
-def test_every_path_that_decodes_a_log_applies_the_rule(tmp_path):
-    """metrics / analysis (read_log_data) and the replay (simulation._log_samples) decode
-    through the LogDecoder: no other sender's 0xFF10..0xFF13 reaches them."""
+def test_every_path_that_decodes_a_log_applies_the_rule(tmp_path, monkeypatch):
+    """metrics / analysis (read_log_data) and the replay (the fit's, simulate --replay's,
+    the twin's: replay_commands, through read_log_data) decode through the LogDecoder: no
+    other sender's 0xFF10..0xFF13 reaches them."""
+    import gtrac_id.sim.logs as sim_logs
     from gtrac_id.analysis.logdata import read_log_data
-    from gtrac_id.sim.logs import _log_samples
 
     path = _log(tmp_path)
     data = read_log_data(path, signals=None)
     assert data.messages[65296]["source_address"].tolist() == [0x13]
     assert data.messages[65297]["source_address"].tolist() == [0x80, 0x81, 0x81]
-    samples = _log_samples(path, (65296, 65297, 65299))
-    assert samples[65296]["FrontAxleAngle"].tolist() == [10.0]
-    assert samples[65297]["FrontAxleAngleCmd"].shape == (3,) and samples[65299]["Counter"].shape == (1,)
+    read = []
+    monkeypatch.setattr(sim_logs, "read_log_data", lambda *a, **k: read.append(k) or read_log_data(*a, **k))
+    cmd, start = sim_logs.replay_commands(path)
+    assert read == [{"signals": sim_logs.REPLAY_SIGNALS}]
+    steer_at = [1700000000 + 0.01 * i for i in (4, 8, 11)]  # the accepted senders' SteerCommands
+    np.testing.assert_allclose(cmd["time_abs_s"], steer_at, rtol=0, atol=1e-6)
+    assert cmd["front_axle_angle_cmd_deg"].tolist() == [5.0] * 3 and start["front_deg"] == 10.0
 
 
 def test_the_decoder_and_the_twin_agree_on_the_command_source():

@@ -129,6 +129,13 @@ def direct_experiment(params: Params, seed: int):
     return experiment_from_run("direct", chans, cmds, reference_torque_nm=540.0, speed_cmd_offset_s=offset)
 
 
+#: The whole fits (10-30 s each): with the slow tests (``GTRAC_ID_SLOW_TESTS=1``, which
+#: ``.ci/run`` sets), so that the README's test command keeps within its minutes; the
+#: steering stage, the CLI's errors and the fit's plumbing stay in the quick tests.
+slow = pytest.mark.skipif(os.environ.get("GTRAC_ID_SLOW_TESTS") != "1",
+                          reason="a whole fit takes 10-30 s: set GTRAC_ID_SLOW_TESTS=1")
+
+
 def _check_goals(values: dict, tag: str) -> None:
     for name, (rel, ab) in GOALS.items():
         v, t = values[name], getattr(TRUE, name)
@@ -146,10 +153,12 @@ def direct_fit():
     return fit([exp], FitOptions(fixed=dict(FIXES), progress=False))
 
 
+@slow
 def test_direct_fit_meets_the_accuracy_goals(direct_fit):
     _check_goals({n: getattr(direct_fit.params, n) for n in GOALS}, "direct")
 
 
+@slow
 def test_direct_fit_truth_lies_within_about_three_std(direct_fit):
     r = direct_fit
     z = {}
@@ -165,11 +174,13 @@ def test_direct_fit_truth_lies_within_about_three_std(direct_fit):
     assert 0.7 < r.solver["residual_variance"] < 1.3
 
 
+@slow
 def test_direct_fit_estimates_no_command_delay(direct_fit):
     # the simulated tractor acts on each command from its next 1 ms step: 0.9 ms after it
     assert abs(direct_fit.solver["command_delay_s"] - 0.0009) < 0.0005
 
 
+@slow
 def test_friction_coefficient_is_reported_unidentifiable_and_held(direct_fit):
     r = direct_fit
     assert "tyre_friction_coeff" in r.identifiability["held"]
@@ -181,6 +192,7 @@ def test_friction_coefficient_is_reported_unidentifiable_and_held(direct_fit):
     assert "tyre_friction_coeff" not in doc["correlation"]["names"]
 
 
+@slow
 def test_mass_scale_without_the_efficiency_is_named_and_held():
     """With the driveline efficiency free, mass, inertia, stiffnesses and efficiency can be
     scaled together without changing a single output: the fit must say so, hold one
@@ -231,6 +243,7 @@ def log_fit(tmp_path_factory):
     return json.loads(out.read_text())
 
 
+@slow
 def test_cli_contract_writes_every_parameter_with_fixed_values_exact(log_fit):
     from gtrac_id.model.params import PARAM_INFO, PARAM_NAMES, parse_params_document
 
@@ -255,10 +268,12 @@ def test_cli_contract_writes_every_parameter_with_fixed_values_exact(log_fit):
     assert len(fit["logs"]) == 1 and set(fit["per_log"]) == set(fit["logs"])
 
 
+@slow
 def test_log_fit_meets_the_accuracy_goals(log_fit):
     _check_goals({n: e["value"] for n, e in log_fit["parameters"].items()}, "log")
 
 
+@slow
 def test_log_fit_truth_lies_within_about_three_std(log_fit):
     """Through the bus too the reported uncertainty covers the truth: the noise-free
     DriveSpeedRatio's rounding (a bias over each hold, not noise) is in the covariance
@@ -270,6 +285,7 @@ def test_log_fit_truth_lies_within_about_three_std(log_fit):
     assert np.mean(np.abs(list(z.values())) < 2.0) >= 0.6, z
 
 
+@slow
 def test_log_fit_residuals_are_at_the_noise_level(log_fit):
     from gtrac_id.bus.encode_channels import ChannelNoise
 
@@ -292,12 +308,6 @@ def test_log_fit_residuals_are_at_the_noise_level(log_fit):
 #: in runs of up to 10, a 3 s overflow, 1 ms ticks (PCAN-View TRC 1.1).
 LOGGER = dict(jitter_s=0.002, burst_max=8, drift_ppm=200.0, drop_fraction=0.02, drop_run=10, gaps=((60.0, 3.0),),
               quantum_s=0.001, clock="zero", seed=5)
-
-
-#: The re-timed fit takes half a minute: with the slow tests (``GTRAC_ID_SLOW_TESTS=1``,
-#: which ``.ci/run`` sets), so that the README's test command keeps within its minutes.
-slow = pytest.mark.skipif(os.environ.get("GTRAC_ID_SLOW_TESTS") != "1",
-                          reason="a fit of a re-timed log takes half a minute: set GTRAC_ID_SLOW_TESTS=1")
 
 
 @pytest.fixture(scope="module")
@@ -431,6 +441,7 @@ def test_manifest_without_real_logs_is_one_line(tmp_path, capsys):
     assert "no log of kind 'real'" in _one_line_error(capsys)
 
 
+@slow
 def test_validation_simulates_held_out_logs(direct_fit):
     """Cross-validation: a fresh run (another noise draw) simulated open loop with the
     fitted parameters matches its measurements at the noise level; the defaults do not."""
@@ -446,6 +457,7 @@ def test_validation_simulates_held_out_logs(direct_fit):
         assert default[name] > 2.0 * fitted[name], (name, default[name], fitted[name])
 
 
+@slow
 def test_kinematic_model_fit_recovers_its_parameters():
     """``--model kinematic``: a run simulated with the kinematic model (no tyres, no yaw
     inertia) gives back its steering and powertrain parameters, the truth within 3 std."""
@@ -538,7 +550,7 @@ def test_a_fit_that_does_not_converge_says_so():
     """A solve cut off by its iteration limit is reported, never passed off as an optimum."""
     from gtrac_id.ident import FitOptions, fit
 
-    r = fit([direct_experiment(TRUE, seed=11)], FitOptions(fixed=dict(FIXES), progress=False, max_iter=2))
+    r = fit([direct_experiment(TRUE, seed=11)], FitOptions(stages=("steering",), progress=False, max_iter=2))
     assert not r.solver["stages"][-1]["success"]
     assert any("without converging" in w and "--max-iter" in w for w in r.warnings), r.warnings
 

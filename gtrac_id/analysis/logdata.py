@@ -77,7 +77,8 @@ class LogData:
         PGN -> ``time_s`` (log time, s, sorted) and the selected DBC signals (physical
         units, NaN where missing) and canonical channels the message carries (snake_case
         names; ``x_m``/``y_m`` beside positions); arrays of shape (n,), float64.  Without
-        a selection: every signal and channel, and ``source_address``.
+        a selection: every signal and channel, and ``source_address`` (also where the
+        selection names it).
     frame : LocalFrame or None
         The reference of ``x_m``/``y_m`` (decode's local frame), None without positions.
     time_span_s : tuple of float
@@ -255,7 +256,8 @@ def read_log_data(path: str | Path, *, channel: str | None = None,
         PGN -> the DBC signals and canonical channels to keep (``time_s`` always;
         ``x_m``/``y_m`` beside ``lat_deg``/``lon_deg``); messages not named are dropped.
         Default :data:`ANALYSIS_SIGNALS`, all that the metrics and the report read;
-        None keeps every signal and channel of every message, and ``source_address``.
+        None keeps every signal and channel of every message.  ``source_address`` (each
+        sample's sender) is kept where it is named, and always with None.
     chunk_frames : int, optional
         Frames per chunk read (default the readers'); the result does not depend on it.
 
@@ -278,9 +280,7 @@ def read_log_data(path: str | Path, *, channel: str | None = None,
             want = None if selection is None else selection.get(ms.pgn)
             if selection is not None and want is None:
                 continue
-            item = {"time_s": ms.time_s}
-            if selection is None:
-                item["source_address"] = ms.source_address
+            item = {"time_s": ms.time_s, "source_address": ms.source_address}
             item.update(ms.signals)
             item.update((k, v) for k, v in chans.items() if k not in _XY)  # x_m/y_m: below, whole
             keys = [k for k in item if want is None or k == "time_s" or k in want]

@@ -50,7 +50,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
                    help="IPOPT iterations per solve (default 100)")
     p.add_argument("--verbose", action="store_true", help="show IPOPT's output")
     p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
-    add_runner_arguments(p, cache=False)  # --jobs, --scheduler, --dask: the reading of the logs
+    add_runner_arguments(p)  # --jobs, --scheduler, --dask, --cache: the reading of the logs
     return p
 
 

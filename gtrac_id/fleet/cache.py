@@ -52,7 +52,8 @@ Layout under DIR (nothing is ever written beside the logs)::
     CACHEDIR.TAG                      backup tools skip the folder (bford.org/cachedir)
     channels/ab/<key>.parquet         the native-rate channel table, as decode writes it
     channels/ab/<key>.json            its summary (written last: the entry's commit mark)
-    logdata/ab/<key>.parquet          every message's samples and signals, for metrics/report
+    logdata/ab/<key>.parquet          each message's samples of a selection of signals, for
+                                      metrics/report (ANALYSIS_SIGNALS) and fit (REPLAY_SIGNALS)
     files/ab/<identity>.json          a log's content hash, under its identity (above)
 
 Entries are written to a temporary name in their folder and renamed into place, so
@@ -77,12 +78,12 @@ import os
 import platform
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 import gtrac_id
-from gtrac_id.analysis.logdata import LogData, read_log_data
+from gtrac_id.analysis.logdata import ANALYSIS_SIGNALS, LogData, read_log_data
 from gtrac_id.can.dbc import project_dbc_path, read_dbc_bytes
 from gtrac_id.decoding.pipeline import (
     ChannelStream,
@@ -312,10 +313,13 @@ class DecodeCache:
         path = self._check(path)
         return self._key("channels", path, {"dbc": dbc_fingerprint(options.dbc), **_options_doc(options)})
 
-    def logdata_key(self, path: str | Path, channel: str | None = None) -> str:
-        """The key of a log's :class:`~gtrac_id.analysis.logdata.LogData` (project DBC)."""
+    def logdata_key(self, path: str | Path, channel: str | None = None,
+                    signals: Mapping[int, Sequence[str]] | None = None) -> str:
+        """The key of a log's :class:`~gtrac_id.analysis.logdata.LogData` (project DBC)
+        with the selection ``signals`` (default :data:`~gtrac_id.analysis.logdata.ANALYSIS_SIGNALS`)."""
         path = self._check(path)
-        return self._key("logdata", path, {"dbc": dbc_fingerprint(), "channel": channel})
+        kept = {str(p): list(names) for p, names in sorted((signals or ANALYSIS_SIGNALS).items())}
+        return self._key("logdata", path, {"dbc": dbc_fingerprint(), "channel": channel, "signals": kept})
 
     def _entry(self, kind: str, key: str, suffix: str) -> Path:
         return self.root / kind / key[:2] / f"{key}{suffix}"
@@ -433,12 +437,40 @@ class DecodeCache:
         write_from_table(table, out, rate_hz=rate_hz, compression=compression, kind=kind, inputs=(path,))
         return summary
 
+    def channel_table(self, path: str | Path, columns: Sequence[str] | None = None):
+        """A log's native-rate channel table as :func:`gtrac_id.decoding.pipeline.decode`
+        returns it (project DBC, default options), from the cache or decoded (then cached).
+
+        Parameters
+        ----------
+        path : str or Path
+            The log.
+        columns : sequence of str, optional
+            Only these columns (those the table has); default every column.
+
+        Returns
+        -------
+        pandas.DataFrame
+            ``time_s`` (s), the canonical channels (float64), ``pgn``, ``source_address``
+            and the UTC ``time`` of an epoch clock, one row per decoded message sample.
+        """
+        import pyarrow.parquet as pq
+
+        table, _ = self.channels(path)
+        parquet = pq.ParquetFile(table)
+        names = parquet.schema_arrow.names
+        wanted = None if columns is None else [c for c in columns if c in names]
+        return parquet.read(columns=wanted).to_pandas()
+
     # -- log data (metrics, report) -------------------------------------------------
-    def log_data(self, path: str | Path, channel: str | None = None):
-        """A log's :class:`~gtrac_id.analysis.logdata.LogData`, from the cache or by
-        :func:`~gtrac_id.analysis.logdata.read_log_data` (then cached)."""
+    def log_data(self, path: str | Path, channel: str | None = None,
+                 signals: Mapping[int, Sequence[str]] | None = None):
+        """A log's :class:`~gtrac_id.analysis.logdata.LogData` with the selection
+        ``signals`` (default :data:`~gtrac_id.analysis.logdata.ANALYSIS_SIGNALS`), from the
+        cache or by :func:`~gtrac_id.analysis.logdata.read_log_data` (then cached)."""
         path = self._check(path)
-        key = self.logdata_key(path, channel)
+        signals = signals or ANALYSIS_SIGNALS
+        key = self.logdata_key(path, channel, signals)
         entry = self._entry("logdata", key, ".parquet")
         if entry.is_file():
             try:
@@ -449,7 +481,7 @@ class DecodeCache:
                 self.hits += 1
                 return data
         self.misses += 1
-        data = read_log_data(path, channel=channel)
+        data = read_log_data(path, channel=channel, signals=signals)
         self._prepare(entry.parent)
         _write_log_data(data, entry)
         return data
@@ -548,7 +580,7 @@ def _is_epoch_table(src) -> bool:
 
 # -- LogData as parquet: one row per message, every signal a list<float64> column -----
 
-_LOGDATA_SCHEMA = b"gtrac-id/logdata/1"
+_LOGDATA_SCHEMA = b"gtrac-id/logdata/2"  # 2: the selection kept
 
 
 def _list_column(values: list) -> Any:
@@ -585,6 +617,7 @@ def _write_log_data(data: Any, path: Path) -> None:
         "keys": {str(p): list(data.messages[p]) for p in pgns},  # each message's own order
         "frame": None if frame is None else [frame.lat0_deg, frame.lon0_deg, frame.height0_m],
         "time_span_s": list(data.time_span_s),
+        "selection": None if data.selection is None else {str(p): list(v) for p, v in data.selection.items()},
     }
     table = pa.Table.from_arrays(list(cols.values()), names=list(cols))
     table = table.replace_schema_metadata({b"schema": _LOGDATA_SCHEMA, b"logdata": json.dumps(meta).encode()})
@@ -618,4 +651,7 @@ def _read_log_data(entry: Path, log: Path):
     f = meta["frame"]
     frame = None if f is None else LocalFrame(float(f[0]), float(f[1]), float(f[2]))
     span = meta["time_span_s"]
-    return LogData(path=log, messages=messages, frame=frame, time_span_s=(float(span[0]), float(span[1])))
+    kept = meta["selection"]
+    selection = None if kept is None else {int(p): tuple(names) for p, names in kept.items()}
+    return LogData(path=log, messages=messages, frame=frame, time_span_s=(float(span[0]), float(span[1])),
+                   selection=selection)

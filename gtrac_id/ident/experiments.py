@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -711,7 +711,7 @@ def cell_means_of_samples(t: np.ndarray, y: np.ndarray, grid: np.ndarray, step: 
     return cell_mean_weights(t, grid, step) @ np.asarray(y, float)
 
 
-def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
+def load_experiment(path: str | Path, *, test: str | None = None, cache: Any = None) -> Experiment:
     """Decode a log into an :class:`Experiment`.
 
     Parameters
@@ -720,6 +720,9 @@ def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
         A CAN log in any format the decoder reads.
     test : str, optional
         Test name (from a manifest).
+    cache : gtrac_id.fleet.cache.DecodeCache, optional
+        Read the log's decoded samples from this decode cache (``--cache``), and put them
+        there on a miss; the experiment is the same.
 
     Returns
     -------
@@ -731,8 +734,11 @@ def load_experiment(path: str | Path, *, test: str | None = None) -> Experiment:
         The log cannot be read, has no commands to replay, or is too short.
     """
     path = Path(path)
-    cmd, start, frames = replay_commands(path, speed_frames=True)
-    table, _ = decode(path)
+    cmd, start, frames = replay_commands(path, speed_frames=True, cache=cache)
+    if cache is None:
+        table, _ = decode(path)
+    else:
+        table = cache.channel_table(path, ("time_s", *FIT_CHANNELS, "engine_reference_torque_nm"))
     t0 = float(start["t0_s"])
     frames = {"time_s": frames["time_abs_s"] - t0, "speed_cmd_mps": frames["speed_cmd_mps"],
               "max_accel_mps2": frames["max_accel_mps2"]}

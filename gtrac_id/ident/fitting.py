@@ -85,9 +85,9 @@ class _Skipped:
     reason: str
 
 
-def _load_one(args: tuple[str, str | None]) -> Experiment | _Skipped:
+def _load_one(args: tuple[str, str | None, Any]) -> Experiment | _Skipped:
     try:
-        return load_experiment(args[0], test=args[1])
+        return load_experiment(args[0], test=args[1], cache=args[2])
     except UsageError as exc:  # no commands, too short, nothing to compare: the others may still fit
         return _Skipped(args[0], exc.message)
 
@@ -97,9 +97,12 @@ def load_experiments(paths: Sequence[str | Path], *, tests: Sequence[str | None]
     """Decode logs into experiments, one task per log on ``runner`` (a
     :class:`gtrac_id.fleet.runner.Runner`: --jobs, --scheduler, --dask), else ``jobs`` local
     processes; progress over the logs' bytes on a terminal; results in the order of
-    ``paths``, a log the fit cannot use (no commands to replay, too short) as the reason."""
-    items = [(str(p), None if tests is None else tests[i]) for i, p in enumerate(paths)]
+    ``paths``, a log the fit cannot use (no commands to replay, too short) as the reason.
+    With the runner's decode cache (``--cache``) the decoded logs come from it (and go
+    into it on a miss)."""
     runner = runner or Runner(jobs=jobs, progress=None if progress else False)
+    cache = runner.decode_cache()
+    items = [(str(p), None if tests is None else tests[i], cache) for i, p in enumerate(paths)]
     return runner.map(_load_one, items, desc="reading logs")
 
 

@@ -12,17 +12,17 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
+from gtrac_id.analysis.logdata import read_log_data
 from gtrac_id.bus.encode_channels import DEFAULT_START_S, MESSAGE_OFFSETS_S, ChannelNoise, encode_run, sample_times
 from gtrac_id.can.dbc import load_database
 from gtrac_id.can.decode import decode_message
 from gtrac_id.can.encode import BUS_SCHEDULE, encode_message
-from gtrac_id.can.io import read_log, write_log
-from gtrac_id.can.stream import LogDecoder
-from gtrac_id.errors import UnreadableLogError, UsageError
+from gtrac_id.can.io import write_log
+from gtrac_id.errors import UsageError
 from gtrac_id.geo import LocalFrame
 from gtrac_id.model.integrate import initial_state, limit_acceleration, simulate
 from gtrac_id.model.params import Params
@@ -38,6 +38,7 @@ __all__ = [
     "write_scenario_log",
     "message_phase",
     "command_period_s",
+    "REPLAY_SIGNALS",
     "replay_commands",
     "replay_inputs",
     "write_replay_log",
@@ -292,34 +293,45 @@ def with_fixes(params, fixes: Mapping[str, float]):
     return dataclasses.replace(params, **dict(fixes)) if fixes else params
 
 
-def _log_samples(path: Path, pgns: tuple[int, ...],
-                 timing: dict[int, list] | None = None) -> dict[int, dict[str, np.ndarray]]:
-    """Every decoded sample of the given PGNs in a log: pgn -> {time_s, signals...}.
+#: What a replay reads of a log (:func:`replay_commands`): PGN -> the raw DBC signals of
+#: the automation computer's commands and of the state the log starts in.
+REPLAY_SIGNALS: dict[int, tuple[str, ...]] = {
+    65297: ("FrontAxleAngleCmd", "RearAxleAngleCmd", "SteerModeCmd", "CommandStatus"),
+    65298: ("TargetSpeed", "Direction", "MaxAcceleration"),
+    65296: ("FrontAxleAngle", "RearAxleAngle"),
+    65097: ("GroundBasedMachineSpeed",),
+    129026: ("SOG",),
+    127250: ("Heading",),
+    129025: ("Latitude", "Longitude"),
+    129029: ("Latitude", "Longitude", "Altitude"),
+    61444: ("EngSpeed",),
+}
+
+
+def _timed_selection() -> dict[int, tuple[str, ...]]:
+    """:data:`REPLAY_SIGNALS` and the sender of every message of the bus schedule."""
+    kept = dict(REPLAY_SIGNALS)
+    for pgn in BUS_SCHEDULE:
+        kept[pgn] = kept.get(pgn, ()) + ("source_address",)
+    return kept
+
+
+def _log_samples(path: Path, timing: dict[int, np.ndarray] | None = None,
+                 cache: Any = None) -> dict[int, dict[str, np.ndarray]]:
+    """The samples of :data:`REPLAY_SIGNALS` in a log: pgn -> {time_s, signals...}, in
+    time order, read by :func:`gtrac_id.analysis.logdata.read_log_data` (the decode's own
+    pipeline) or from ``cache`` (a :class:`gtrac_id.fleet.cache.DecodeCache`).
 
     ``timing``, if given, receives per PGN of the bus schedule the sample times (epoch s)
-    sent from that message's scheduled source address, as a list of arrays.
+    sent from that message's scheduled source address.
     """
-    decoder = LogDecoder(load_database())
-    parts: dict[int, list] = {p: [] for p in pgns}
-    for chunk in read_log(path):
-        for ms in decoder.feed(chunk):
-            if ms.pgn in parts:
-                parts[ms.pgn].append({"time_s": ms.time_s, **ms.signals})
-            if timing is not None and ms.pgn in BUS_SCHEDULE:
-                sel = ms.source_address == BUS_SCHEDULE[ms.pgn].source_address
-                timing.setdefault(ms.pgn, []).append(ms.time_s[sel])
-    out = {}
-    for pgn, items in parts.items():
-        if items:
-            m = {k: np.concatenate([it[k] for it in items]) for k in items[0]}
-            t = m["time_s"]
-            if t.size > 1 and not np.all(t[1:] >= t[:-1]):  # a log not in time order
-                order = np.argsort(t, kind="stable")
-                m = {k: v[order] for k, v in m.items()}
-            out[pgn] = m
-    if decoder.counts.frames == 0:
-        raise UnreadableLogError("no readable CAN frame in this file", path)
-    return out
+    kept = REPLAY_SIGNALS if timing is None else _timed_selection()
+    data = read_log_data(path, signals=kept) if cache is None else cache.log_data(path, signals=kept)
+    if timing is not None:
+        for pgn, m in data.messages.items():
+            if pgn in BUS_SCHEDULE and "source_address" in m:
+                timing[pgn] = m["time_s"][m["source_address"] == BUS_SCHEDULE[pgn].source_address]
+    return {pgn: m for pgn, m in data.messages.items() if pgn in REPLAY_SIGNALS}
 
 
 #: message_phase: the first line is fitted over this many nominal periods (a clock 1000 ppm
@@ -435,23 +447,24 @@ def _replay_inputs(path: Path) -> tuple[dict[str, np.ndarray], dict[str, float],
                                         dict[str, np.ndarray]]:
     """:func:`replay_inputs` and the GTRAC_SpeedCommand frames themselves (``time_abs_s``,
     ``speed_cmd_mps`` signed, ``max_accel_mps2``), each at its own logged time."""
-    timing: dict[int, list] = {}
+    timing: dict[int, np.ndarray] = {}
     speed_frames: dict[str, np.ndarray] = {}
     cmd, start = _replay_commands(path, timing, speed_frames)
     phases = {}
-    for pgn, parts in timing.items():
-        t = np.concatenate(parts)
+    for pgn, t in timing.items():
         if t.size:
             phases[pgn] = message_phase(t, BUS_SCHEDULE[pgn].period_s)
     return cmd, start, phases, speed_frames
 
 
-def replay_commands(path: str | Path, *, speed_frames: bool = False):
+def replay_commands(path: str | Path, *, speed_frames: bool = False, cache: Any = None):
     """The automation computer's commands in a log, and the state the log starts in.
 
     With ``speed_frames`` the GTRAC_SpeedCommand frames themselves come third, each at
     its own logged time (``time_abs_s``, ``speed_cmd_mps`` signed, ``max_accel_mps2``):
-    a logger's bursts can stamp a cycle's two command frames a period apart.
+    a logger's bursts can stamp a cycle's two command frames a period apart.  With
+    ``cache`` (a :class:`gtrac_id.fleet.cache.DecodeCache`) the log's samples come from
+    the decode cache (and go into it on a miss).
 
     Returns
     -------
@@ -471,9 +484,9 @@ def replay_commands(path: str | Path, *, speed_frames: bool = False):
         SpeedCommand, s.
     """
     if not speed_frames:
-        return _replay_commands(Path(path))
+        return _replay_commands(Path(path), cache=cache)
     frames: dict[str, np.ndarray] = {}
-    cmd, start = _replay_commands(Path(path), None, frames)
+    cmd, start = _replay_commands(Path(path), None, frames, cache)
     return cmd, start, frames
 
 
@@ -507,10 +520,10 @@ def _first_value(s: dict, pgn: int, name: str, default: float = 0.0, steady_unti
     return float(v[ok[0]])
 
 
-def _replay_commands(path: Path, timing: dict[int, list] | None = None,
-                     speed_frames: dict[str, np.ndarray] | None = None
+def _replay_commands(path: Path, timing: dict[int, np.ndarray] | None = None,
+                     speed_frames: dict[str, np.ndarray] | None = None, cache: Any = None,
                      ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    s = _log_samples(path, (65297, 65298, 65296, 65097, 129026, 127250, 129025, 129029, 61444), timing)
+    s = _log_samples(path, timing, cache)
     if 65297 not in s or 65298 not in s:
         raise UsageError("the log has no GTRAC_SteerCommand and GTRAC_SpeedCommand to replay", path)
     steer, speed = s[65297], s[65298]
