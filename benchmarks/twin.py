@@ -77,6 +77,7 @@ import can  # noqa: E402
 
 from gtrac_id.can import j1939  # noqa: E402
 from gtrac_id.twin import Driver, Recorder, Twin, TwinNode  # noqa: E402
+from twin_helpers import FailingBus  # noqa: E402
 
 FAST_PGNS = (61444, 61449, 65296, 65299)
 
@@ -387,34 +388,11 @@ def claim_latencies() -> dict:
             "moved_ms": (moved - t_lo) * 1e3}
 
 
-class _FailingBus(can.BusABC):
-    """Sending fails after ``good`` frames (as tests/test_twin_live.py's FailingBus)."""
-
-    def __init__(self, channel: str, good: int = 20) -> None:
-        self.inner = can.Bus(interface="virtual", channel=channel)
-        self.good = good
-        self.channel_info = f"failing bus {channel}"
-        super().__init__(channel=channel)
-
-    def send(self, msg, timeout=None):
-        if self.good <= 0:
-            raise can.CanOperationError("Transmit buffer full")
-        self.good -= 1
-        self.inner.send(msg, timeout)
-
-    def _recv_internal(self, timeout):
-        return self.inner._recv_internal(timeout)
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
-
-
 def bus_error_give_up(repeats: int = 3) -> dict:
     """Wall time from the twin's start to the end of its loop on a failing bus, s."""
     out = []
     for _ in range(repeats):
-        bus = _FailingBus(f"bench-{uuid.uuid4().hex[:8]}")
+        bus = FailingBus(f"bench-{uuid.uuid4().hex[:8]}")
         twin = Twin(bus).start()
         t0 = time.monotonic()
         twin.wait(30.0)

@@ -19,6 +19,7 @@ import os
 
 import pytest
 from foreign_truth import FOREIGN_ENGINE, FOREIGN_PARAMS, write_foreign_log
+from twin_goals import check_replayed_twins
 
 from gtrac_id.cli import main
 from gtrac_id.model.scenarios import list_scenarios
@@ -81,22 +82,5 @@ def test_what_the_bus_measures_directly_comes_back(foreign):
 
 
 def test_the_fitted_twin_reproduces_the_foreign_tractor_s_tests(foreign, tmp_path):
-    checked = {"table1": 0, "radius": 0, "t90": 0}
-    for real in sorted(foreign["logs"].glob("*.log")):
-        twin, out = tmp_path / f"{real.stem}.twin.log", tmp_path / f"{real.stem}.json"
-        assert main(["simulate", "--params", str(foreign["params"]), "--replay", str(real), "-o", str(twin)]) == 0
-        assert main(["compare", str(real), str(twin), "--no-manifest", "--json", str(out)]) == 0
-        for c in json.loads(out.read_text())["comparisons"]:
-            for row in c["table1"]:
-                tol = max(1e-3 * abs(row["real_mean_deg"]), 0.01)
-                assert abs(row["difference_deg"]) <= tol, (real.name, row)
-                checked["table1"] += 1
-            radius = c["figures"].get("turn_radius_m") or {}
-            if radius.get("real") is not None:
-                assert abs(radius["difference"]) <= max(0.005 * radius["real"], 0.02), (real.name, radius)
-                checked["radius"] += 1
-            r90, t90 = c["real"].get("time_to_90pct_top_speed_s"), c["twin"].get("time_to_90pct_top_speed_s")
-            if r90 is not None and t90 is not None:
-                assert abs(t90 - r90) <= 0.2, (real.name, r90, t90)
-                checked["t90"] += 1
+    checked = check_replayed_twins(sorted(foreign["logs"].glob("*.log")), foreign["params"], tmp_path)
     assert checked["table1"] >= 12 and checked["radius"] >= 5 and checked["t90"] == 1, checked

@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 import pytest
+from twin_goals import check_replayed_twins
 
 from gtrac_id.cli import main
 from gtrac_id.manifest import load_manifest
@@ -76,25 +77,7 @@ def test_fitted_twin_reproduces_the_real_tests(suite_fit, tmp_path):
     time to 90 % of top speed within 0.2 s."""
     params = tmp_path / "params.json"
     params.write_text(json.dumps(suite_fit))
-    checked = {"table1": 0, "radius": 0, "t90": 0}
-    for real in sorted((LOGS / "real").iterdir()):
-        if real.suffix == ".json":
-            continue
-        twin, out = tmp_path / f"{real.name}.twin.blf", tmp_path / f"{real.name}.json"
-        assert main(["simulate", "--params", str(params), "--replay", str(real), "-o", str(twin)]) == 0
-        assert main(["compare", str(real), str(twin), "--no-manifest", "--json", str(out)]) == 0
-        for c in json.loads(out.read_text())["comparisons"]:
-            for row in c["table1"]:
-                tol = max(1e-3 * abs(row["real_mean_deg"]), 0.011)
-                assert abs(row["difference_deg"]) <= tol, (real.name, row)
-                checked["table1"] += 1
-            radius = c["figures"].get("turn_radius_m") or {}
-            if radius.get("real") is not None:
-                assert abs(radius["difference"]) <= max(0.005 * radius["real"], 0.02), (real.name, radius)
-                checked["radius"] += 1
-            r90, t90 = c["real"].get("time_to_90pct_top_speed_s"), c["twin"].get("time_to_90pct_top_speed_s")
-            if r90 is not None and t90 is not None:
-                assert abs(t90 - r90) <= 0.2, (real.name, r90, t90)
-                checked["t90"] += 1
+    reals = [p for p in sorted((LOGS / "real").iterdir()) if p.suffix != ".json"]
+    checked = check_replayed_twins(reals, params, tmp_path, table1_floor_deg=0.011, twin_suffix=".blf")
     # five turn tests and the minimum radius (two axles each), their radii, one acceleration
     assert checked["table1"] >= 12 and checked["radius"] >= 4 and checked["t90"] == 1, checked

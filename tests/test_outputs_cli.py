@@ -340,6 +340,23 @@ def test_every_subcommand_help_works(capsys, name):
     assert out.startswith(f"usage: gtrac-id {name}") and err == ""
 
 
+#: What a subcommand's ``--help`` must not import (seconds of start-up: python-can's import
+#: loads asammdf and pandas, 1.5 s here).  ``export`` lists its targets with the model's
+#: parameter defaults and imports CasADi for them.
+HEAVY = ("casadi", "can", "matplotlib", "pandas", "pyarrow", "scipy", "distributed")
+
+
+@pytest.mark.parametrize("name", [c for c in COMMANDS if c != "export"])
+def test_a_subcommand_s_help_imports_no_heavy_stage(name):
+    probe = ("import contextlib, io, sys\n"
+             "from gtrac_id.cli import main\n"
+             "with contextlib.redirect_stdout(io.StringIO()):\n"
+             f"    status = main([{name!r}, '--help'])\n"
+             f"print(status, [m for m in {HEAVY!r} if m in sys.modules])\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=600, check=True).stdout
+    assert out.split() == ["0", "[]"], out
+
+
 @pytest.mark.parametrize("args, option", [
     (["fit", SMALL, "--max-iter", "-1"], "--max-iter"),
     (["fit", SMALL, "--max-iter", "0"], "--max-iter"),

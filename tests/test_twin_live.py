@@ -35,7 +35,7 @@ from gtrac_id.sim.logs import write_scenario_log
 from gtrac_id.twin import Driver, Recorder, Twin
 from gtrac_id.twin.bus import fifo_policy, raise_thread_priority
 from gtrac_id.twin.node import MAX_LEAD_S
-from twin_helpers import claim, short_turn, speed_cmd, steer_cmd
+from twin_helpers import FailingBus, claim, short_turn, speed_cmd, steer_cmd
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -533,29 +533,6 @@ def test_clean_shutdown_leaves_the_bus_to_its_owner():
     assert frames and max(m.timestamp for m in frames) <= t_stopped
     tbus.send(can.Message(arbitration_id=0x18FF0080, data=b"\0" * 8))  # still the caller's, still open
     tbus.shutdown()
-
-
-class FailingBus(can.BusABC):
-    """A bus whose transmit path breaks after a few frames, like a socketcan bus gone off."""
-
-    def __init__(self, channel: str, good_frames: int = 20) -> None:
-        self.inner = can.Bus(interface="virtual", channel=channel)
-        self.good = good_frames
-        self.channel_info = f"failing bus {channel}"
-        super().__init__(channel=channel)
-
-    def send(self, msg, timeout=None):
-        if self.good <= 0:
-            raise can.CanOperationError("Transmit buffer full")
-        self.good -= 1
-        self.inner.send(msg, timeout)
-
-    def _recv_internal(self, timeout):
-        return self.inner._recv_internal(timeout)
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
 
 
 def test_a_bus_error_ends_the_twin_with_a_one_line_error():

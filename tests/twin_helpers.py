@@ -3,6 +3,7 @@ sends them, and the twin's node run in virtual time."""
 
 from __future__ import annotations
 
+import can
 import numpy as np
 
 from gtrac_id.can import j1939
@@ -124,3 +125,26 @@ def short_turn(front: float = 20.0, rear: float = 0.0, speed: float = 2.0, durat
          hold("speed_cmd_mps", t_up, duration, speed), hold("front_axle_angle_cmd_deg", 1.0, duration, front),
          hold("rear_axle_angle_cmd_deg", 1.0, duration, rear), hold("command_status", 0, duration, 1)),
     )
+
+
+class FailingBus(can.BusABC):
+    """A bus whose transmit path breaks after a few frames, like a socketcan bus gone off."""
+
+    def __init__(self, channel: str, good_frames: int = 20) -> None:
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.good = good_frames
+        self.channel_info = f"failing bus {channel}"
+        super().__init__(channel=channel)
+
+    def send(self, msg, timeout=None):
+        if self.good <= 0:
+            raise can.CanOperationError("Transmit buffer full")
+        self.good -= 1
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self.inner._recv_internal(timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()

@@ -6,14 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from gtrac_id.commands.bus_options import add_bus_options, check_duration
+
 # The bus, the twin and the model are imported inside the functions that use them, on
 # purpose: importing this module stays cheap (the CLI imports only the command that
-# runs; `--help` still imports gtrac_id.twin for the bus options).
+# runs; `--help` imports neither: the bus
+# options are in gtrac_id.commands.bus_options).
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
-    from gtrac_id.twin.bus import add_bus_options
-
     p = argparse.ArgumentParser(
         prog=prog,
         description="Claim the automation computer's address (0x80) and send a scenario's GTRAC_SteerCommand and "
@@ -41,7 +42,7 @@ def _second_bus(args):
 def run(args: argparse.Namespace) -> int:
     from gtrac_id.errors import UsageError
     from gtrac_id.model.scenarios import resolve_scenario
-    from gtrac_id.twin.bus import check_duration, open_bus
+    from gtrac_id.twin.bus import open_bus
     from gtrac_id.twin.driver import Driver
 
     check_duration(args.duration)

@@ -6,14 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from gtrac_id.commands.bus_options import add_bus_options, check_duration
+
 # The bus and the recorder (gtrac_id.twin) are imported inside the functions that use
 # them, on purpose: importing this module stays cheap (the CLI imports only the command
-# that runs; `--help` still imports gtrac_id.twin for the bus options).
+# that runs; `--help` imports neither: the bus
+# options are in gtrac_id.commands.bus_options).
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
-    from gtrac_id.twin.bus import add_bus_options
-
     p = argparse.ArgumentParser(
         prog=prog,
         description="Record every frame of a CAN bus to a log the decoder reads: .log (candump), .asc, .blf "
@@ -26,7 +27,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gtrac_id.twin.bus import check_duration, describe_bus, open_bus, sigterm_as_interrupt, wait_until
+    from gtrac_id.twin.bus import describe_bus, open_bus, sigterm_as_interrupt, wait_until
     from gtrac_id.twin.recorder import Recorder
 
     check_duration(args.duration)

@@ -7,17 +7,17 @@ import json
 import sys
 from pathlib import Path
 
+from gtrac_id.commands.bus_options import add_bus_options, check_duration
+
 from gtrac_id.argtypes import integer, number
 
 # The bus, the twin and the model (gtrac_id.twin, gtrac_id.model: CasADi) are imported
 # inside the functions that use them, on purpose: importing this module stays cheap (the
-# CLI imports only the command that runs; `--help` still imports gtrac_id.twin for the
-# bus options).
+# CLI imports only the command that runs; `--help` imports neither: the bus options are
+# in gtrac_id.commands.bus_options).
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
-    from gtrac_id.twin.bus import add_bus_options
-
     p = argparse.ArgumentParser(
         prog=prog,
         description="Run the built-in tractor model in real time as the G-trac's nodes (engine 0x00, transmission "
@@ -67,7 +67,7 @@ def summary_line(stats: dict, why: str) -> str:
 def run(args: argparse.Namespace) -> int:
     from gtrac_id.model import load_params, parse_fix
     from gtrac_id.sim.logs import with_fixes
-    from gtrac_id.twin.bus import check_duration, describe_bus, open_bus, sigterm_as_interrupt, wait_until
+    from gtrac_id.twin.bus import describe_bus, open_bus, sigterm_as_interrupt, wait_until
     from gtrac_id.twin.twin import Twin, resolve_params
 
     check_duration(args.duration)

@@ -26,13 +26,12 @@ from typing import Any, Iterator
 
 import can
 
-from gtrac_id.argtypes import integer, number
-from gtrac_id.errors import BusError, GtracError, UsageError
+from gtrac_id.errors import BusError, GtracError
 from gtrac_id.outputs import clear_interrupt
 from gtrac_id.twin.claims import Frame
 
-__all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error", "add_bus_options",
-           "check_duration", "sigterm_as_interrupt", "wait_until", "raise_thread_priority", "fifo_policy"]
+__all__ = ["open_bus", "describe_bus", "one_line", "BusClock", "BusWorker", "to_message", "bus_error",
+           "sigterm_as_interrupt", "wait_until", "raise_thread_priority", "fifo_policy"]
 
 
 _gc_lock = threading.Lock()
@@ -311,25 +310,6 @@ class BusWorker:
             return self.bus.recv(timeout=min(max(wait, 0.0), cap_s))
         except (can.CanError, OSError) as exc:
             raise bus_error(exc, self.bus, "receiving") from None
-
-
-def add_bus_options(parser, *, interface_required: bool = True) -> None:
-    """The options every live command takes: --interface, --channel, --bitrate, --duration."""
-    parser.add_argument("--interface", required=interface_required, metavar="NAME",
-                        help="python-can interface: socketcan, virtual, pcan, kvaser, vector, ... "
-                             "(virtual works only inside one process)")
-    parser.add_argument("--channel", required=True, metavar="NAME",
-                        help="the interface's channel: vcan0, can0, PCAN_USBBUS1, any name for virtual")
-    parser.add_argument("--bitrate", type=integer(1), default=None, metavar="BIT/S",
-                        help="bitrate for interfaces that set it (pcan, kvaser, ...; socketcan's is set by the system)")
-    parser.add_argument("--duration", type=number(above=0.0), default=None, metavar="S",
-                        help="stop after this many seconds")
-
-
-def check_duration(duration: float | None) -> None:
-    """--duration must be a positive number of seconds."""
-    if duration is not None and not duration > 0:
-        raise UsageError(f"--duration {duration:g}: must be > 0 seconds")
 
 
 @contextlib.contextmanager
