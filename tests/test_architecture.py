@@ -217,3 +217,15 @@ def test_the_checks_can_fail():
     assert _cycles({"x": {"y"}, "y": {"z"}, "z": {"x"}, "w": {"x"}}) == [["x", "y", "z"]]
     assert _cycles({"x": {"y"}, "y": {"z"}}) == []
     assert _layer("gtrac_id.commands.fit") > _layer("gtrac_id.fleet.runner") > _layer("gtrac_id.can.dbc")
+
+
+def test_ci_runs_every_file_with_slow_tests():
+    """A test behind ``GTRAC_ID_SLOW_TESTS=1`` runs only where ``.ci/run``'s slow step
+    names its file: a file of slow tests it does not name would never run."""
+    tests = Path(__file__).resolve().parent
+    ci = (tests.parent / ".ci" / "run").read_text()
+    step = next(line for line in ci.splitlines() if "GTRAC_ID_SLOW_TESTS=1" in line and "pytest" in line)
+    named = set(step.split())
+    gated = sorted(p.relative_to(tests.parent).as_posix() for p in tests.glob("test_*.py")
+                   if p.name != Path(__file__).name and "GTRAC_ID_SLOW_TESTS" in p.read_text())
+    assert gated and [f for f in gated if f not in named] == []

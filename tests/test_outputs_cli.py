@@ -586,7 +586,15 @@ def test_interrupted_simulate_leaves_the_previous_log(tmp_path, sig, moment):
     watch, delay = (tmp_path, None) if moment == "writing" else (None, 1.2)
     status, _, err, after = interrupted_run(["simulate", "--scenario", "identification", "-o", out], tmp_path,
                                             sig, watch=watch, delay=delay)
-    assert_interrupted(status, err, tmp_path, {out: b"previous log\n"})
+    if out.read_bytes() == b"previous log\n":
+        assert_interrupted(status, err, tmp_path, {out: b"previous log\n"})
+    else:  # the signal fell after the log was renamed into place: then it is the whole log
+        assert_interrupted(status, err, tmp_path, {})
+        from gtrac_id.can.io import read_log
+
+        whole = tmp_path / "whole" / "x.asc"
+        assert main(["simulate", "--scenario", "identification", "-o", str(whole)]) == 0
+        assert sum(map(len, read_log(out))) == sum(map(len, read_log(whole)))
     assert after < HANG_S
 
 
