@@ -29,3 +29,4 @@ def shared_data() -> Path:
     if SHARED_DATA is None:
         pytest.skip("../shared/data is absent (a newcomer's clone); CI runs these tests")
     return SHARED_DATA
+

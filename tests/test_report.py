@@ -20,28 +20,32 @@ import pytest
 
 from gtrac_id.cli import main
 from report_helpers import LOGS, REPO, parse_report, table_dicts
+from run_once import made_once
 
 SECTIONS = ["Summary", "Table 1: mean axle angles of the turn tests", "Turn tests", "Minimum turn radius",
             "Acceleration", "Other logs", "Data: frame accounting and nodes of every log"]
 TURNS = ["turn_10_10", "turn_20_0", "turn_35_0", "turn_20_-6", "turn_35_-12"]
 
 
+def _make_suite(folder: Path) -> None:
+    assert main(["report", str(LOGS), "-o", str(folder / "validation.html"), "-q"]) == 0
+    assert main(["metrics", str(LOGS), "--json", str(folder / "metrics.json")]) == 0
+    assert main(["compare", str(LOGS / "real"), str(LOGS / "twin"), "--json", str(folder / "compare.json")]) == 0
+
+
 @pytest.fixture(scope="session")
 def suite(tmp_path_factory):
-    """The report of logs/ (HTML + PDF), and the metrics and compare documents of logs/."""
-    out = tmp_path_factory.mktemp("report") / "validation.html"
-    assert main(["report", str(LOGS), "-o", str(out), "-q"]) == 0
-    metrics = out.parent / "metrics.json"
-    assert main(["metrics", str(LOGS), "--json", str(metrics)]) == 0
-    compare = out.parent / "compare.json"
-    assert main(["compare", str(LOGS / "real"), str(LOGS / "twin"), "--json", str(compare)]) == 0
-    doc = json.loads(metrics.read_text())
+    """The report of logs/ (HTML + PDF), and the metrics and compare documents of logs/
+    (made once per run for every worker)."""
+    folder = made_once(tmp_path_factory, "report-suite", _make_suite)
+    out = folder / "validation.html"
+    doc = json.loads((folder / "metrics.json").read_text())
     by_key = {}
     for e in doc["tests"]:
         kind = "twin" if "/twin/" in e["log"] else "real"
         by_key[(e["name"], kind)] = e
     return {"html": out, "parsed": parse_report(out), "metrics": by_key,
-            "compare": {c["name"]: c for c in json.loads(compare.read_text())["comparisons"]}}
+            "compare": {c["name"]: c for c in json.loads((folder / "compare.json").read_text())["comparisons"]}}
 
 
 def _close(text: str, value: float | None, digits: int) -> bool:
@@ -224,17 +228,21 @@ def _params_document(path: Path) -> dict:
     return doc
 
 
-@pytest.fixture(scope="module")
-def replayed(tmp_path_factory):
-    """Two real logs without a manifest (so: real), twins simulated from the true parameters."""
-    d = tmp_path_factory.mktemp("replay")
+def _make_replayed(d: Path) -> None:
     for name in ("turn_35_-12.asc.gz", "acceleration.log.gz"):
         shutil.copy(LOGS / "real" / name, d / name)
-    doc = _params_document(d / "fit.json")
-    out = d / "out" / "r.html"
-    assert main(["report", str(d / "turn_35_-12.asc.gz"), str(d / "acceleration.log.gz"), "-o", str(out),
+    _params_document(d / "fit.json")
+    assert main(["report", str(d / "turn_35_-12.asc.gz"), str(d / "acceleration.log.gz"), "-o", str(d / "out" / "r.html"),
                  "--params", str(d / "fit.json"), "--pdf", "-q"]) == 0
-    return {"html": out, "parsed": parse_report(out), "doc": doc, "dir": d}
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    """Two real logs without a manifest (so: real), twins simulated from the true
+    parameters (made once per run for every worker)."""
+    d = made_once(tmp_path_factory, "report-replayed", _make_replayed)
+    out = d / "out" / "r.html"
+    return {"html": out, "parsed": parse_report(out), "doc": json.loads((d / "fit.json").read_text()), "dir": d}
 
 
 def test_twins_simulated_with_the_true_parameters_pass(replayed):
