@@ -10,7 +10,9 @@ Each figure is a fresh ``gtrac-id`` process, as a user runs it, the best of ``--
 * **warm**: the same command again, a new OUT each time, on the filled cache;
 * **no cache**: the same command without ``--cache`` (the outputs' reference);
 * **floor**: ``gtrac-id decode --help`` (Python's start-up and the command line's
-  imports) and ``python -c pass``: what no cache can save.
+  imports) and ``python -c pass``: what no cache can save;
+* **the fit's reading** of ``logs/real`` (``load_experiments``, ``fit --cache``) without
+  the cache, cold and warm, each in a fresh process, with a digest of the experiments.
 
 Every output file of a cold, a warm and a no-cache run must be the same, byte for byte.
 
@@ -115,6 +117,50 @@ def time_split(logs_dir: Path, out: Path, cache_dir: Path) -> dict:
     return res
 
 
+#: The fit's reading of the sample logs in a child process (``load_experiments``, --jobs 1,
+#: with the cache folder of argv[2] if given); prints a digest of the experiments.
+FIT_READ = """
+import hashlib, sys
+from pathlib import Path
+from gtrac_id.fleet.runner import Runner
+from gtrac_id.ident.fitting import load_experiments
+logs = sorted(p for p in Path(sys.argv[1]).iterdir() if p.suffix != ".json")
+cache = Path(sys.argv[2]) if len(sys.argv) > 2 else None
+h = hashlib.sha256()
+for e in load_experiments(logs, runner=Runner(jobs=1, progress=False, cache=cache)):
+    h.update(e.t_grid.tobytes() + e.u.tobytes())
+    for name, c in e.channels.items():
+        h.update(name.encode() + c.t.tobytes() + c.y.tobytes())
+print(h.hexdigest())
+"""
+
+
+def fit_reading(work: Path, repeats: int) -> dict:
+    """The fit's reading of logs/real: without the cache, into an empty cache (cold) and
+    from the filled one (warm), each the best of ``repeats`` fresh processes; whether the
+    three give the same experiments."""
+    logs = REPO / "logs" / "real"
+    cache = work / "fit_cache"
+    times: dict[str, list[float]] = {"no_cache": [], "cold": [], "warm": []}
+    digests = set()
+
+    def child(*extra: str) -> float:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", FIT_READ, str(logs), *extra], capture_output=True, text=True,
+                              env=CHILD_ENV, check=True)
+        digests.add(proc.stdout.strip())
+        return time.perf_counter() - t0
+
+    for _ in range(repeats):
+        times["no_cache"].append(child())
+        shutil.rmtree(cache, ignore_errors=True)
+        times["cold"].append(child(str(cache)))
+        times["warm"].append(child(str(cache)))
+    best = {k: min(v) for k, v in times.items()}
+    return {**{f"{k}_s": v for k, v in best.items()}, "ratio_cold_over_warm": best["cold"] / best["warm"],
+            "identical": len(digests) == 1}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--logs", type=int, default=24)
@@ -184,7 +230,12 @@ def main() -> None:
           f"{split['process_wall_s']:.3f} s wall):")
     for label, s in split["split_s"].items():
         print(f"  {label:<44} {s:7.3f} s")
-    print(f"load average {load0:.2f} -> {res['load_average'][1]:.2f}")
+    fit = res["fit_reading"] = fit_reading(work, args.repeats)
+    print(f"the fit's reading of logs/real (--jobs 1): no cache {fit['no_cache_s']:.2f} s, cold {fit['cold_s']:.2f} s, "
+          f"warm {fit['warm_s']:.2f} s: cold/warm {fit['ratio_cold_over_warm']:.1f}x; the same experiments: "
+          f"{fit['identical']}")
+    identical = identical and fit["identical"]
+    print(f"load average {load0:.2f} -> {os.getloadavg()[0]:.2f}")
     (work / "cache_results.json").write_text(json.dumps(res, indent=2))
     if not identical:
         raise SystemExit("outputs differ")
