@@ -6,8 +6,14 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
+
+# No property test fails for taking long (Hypothesis's default: 200 ms per example): the
+# suite depends on no machine's speed.  A test's own @settings keep their other values.
+settings.register_profile("gtrac-id", deadline=None)
+settings.load_profile("gtrac-id")
 
 
 def _shared_data_dir() -> Path | None:
