@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
+
+# The tests start some hundred short gtrac-id processes; with PYTHONDONTWRITEBYTECODE (set
+# in some shells and sandboxes, this one's too) each of them compiles the package again.
+# The run caches bytecode (in __pycache__/, ignored by git) as Python does by default.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 
 # No property test fails for taking long (Hypothesis's default: 200 ms per example): the
 # suite depends on no machine's speed.  A test's own @settings keep their other values.
