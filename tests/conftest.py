@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -16,6 +17,14 @@ REPO = Path(__file__).resolve().parents[1]
 # The run caches bytecode (in __pycache__/, ignored by git) as Python does by default.
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 sys.dont_write_bytecode = False
+
+# A run started in the background by a shell without job control (`pytest &` in a script,
+# nohup, some CI runners) inherits SIGINT ignored, and Python then installs no
+# KeyboardInterrupt handler: the tests of Ctrl-C would see nothing happen (the test of
+# the twin's Ctrl-C ran its whole 60 s), and the gtrac-id processes they start would
+# inherit it too.  They test what a terminal gives a user: Python's default handler.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # No property test fails for taking long (Hypothesis's default: 200 ms per example): the
 # suite depends on no machine's speed.  A test's own @settings keep their other values.
