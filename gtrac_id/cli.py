@@ -102,6 +102,27 @@ def _one_line_usage_errors(parser: argparse.ArgumentParser, name: str) -> None:
     parser.error = error  # type: ignore[method-assign]
 
 
+def _interrupted(*, as_program: bool) -> int:
+    """The end of a command stopped by Ctrl-C or SIGTERM: one line, status 130."""
+    if as_program:
+        _hold_signals()  # a second Ctrl-C while the program ends: no traceback
+    print("error: interrupted", file=sys.stderr)
+    return 130
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is behind ``exc``: Python wraps one raised while a
+    class is being made (``__set_name__``, as in an import that Ctrl-C falls in) in a
+    RuntimeError whose cause it is; other code re-raises it as its own error."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _interrupt_seen() -> bool:
     return outputs.interrupted()
 
@@ -206,10 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
-        if argv is None:
-            _hold_signals()  # a second Ctrl-C while the program ends: no traceback
-        print("error: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(as_program=argv is None)
     except BrokenPipeError:
         return 0
     except OSError as exc:  # a full disk, a folder that cannot be made: not a bug
@@ -220,6 +238,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug of ours: still one line, unless --debug
         if debug:
             raise
+        if _caused_by_interrupt(exc):
+            return _interrupted(as_program=argv is None)
         print(f"error: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
         return 1
 

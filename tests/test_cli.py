@@ -194,3 +194,29 @@ def test_decode_program_prints_its_whole_summary_before_it_exits(tmp_path, capsy
 
     a, b = pd.read_parquet(tmp_path / "a.parquet"), pd.read_parquet(tmp_path / "b.parquet")
     assert len(a) > 1000 and a.equals(b)
+
+
+def test_ctrl_c_inside_a_class_definition_is_an_interrupt(monkeypatch, capsys):
+    """Ctrl-C that falls in an import while a class is made: Python hands it on as
+    ``RuntimeError: Error calling __set_name__`` (its cause the KeyboardInterrupt); the
+    command still ends as interrupted, 130 and one line, not as an internal error."""
+    import gtrac_id.commands.decode as decode_command
+
+    class Interrupting:
+        def __set_name__(self, owner, name):
+            raise KeyboardInterrupt
+
+    def run(args):
+        type("Made", (), {"field": Interrupting()})  # as `class Made: field = Interrupting()`
+        return 0
+
+    monkeypatch.setattr(decode_command, "run", run)
+    assert main(["decode", "x.log"]) == 130
+    assert capsys.readouterr().err == "error: interrupted\n"
+
+    def bug(args):
+        raise RuntimeError("a bug of ours")
+
+    monkeypatch.setattr(decode_command, "run", bug)
+    assert main(["decode", "x.log"]) == 1
+    assert "internal error: RuntimeError: a bug of ours" in capsys.readouterr().err
