@@ -64,11 +64,11 @@ def same_outputs(a: Path, b: Path) -> bool:
 # -- the warm run's time split (in a child process: --profile-warm) --------------------
 
 _STEPS = {
-    "key: logs' content check": ("gtrac_id/fleet/cache.py", ("content_hash", "_content_of")),
-    "key: code fingerprint": ("gtrac_id/fleet/cache.py", ("code_fingerprint",)),
-    "key: DBC fingerprint": ("gtrac_id/fleet/cache.py", ("dbc_fingerprint",)),
-    "look-up: entry check": ("gtrac_id/fleet/cache.py", ("_readable_parquet", "_read_summary", "_lookup")),
-    "output: cached table to OUT": ("gtrac_id/fleet/cache.py", ("write_from_table",)),
+    "key: logs' content check": ("gtrac_id/fleet/cache_keys.py", ("content_hash", "remembered")),
+    "key: code fingerprint": ("gtrac_id/fleet/cache_keys.py", ("code_fingerprint",)),
+    "key: DBC fingerprint": ("gtrac_id/fleet/cache_keys.py", ("dbc_fingerprint",)),
+    "look-up: entry check": ("gtrac_id/fleet/cache_keys.py", ("readable_parquet", "read_summary")),
+    "output: cached table to OUT": ("gtrac_id/fleet/cache_keys.py", ("copy_table",)),
     "  of which fsync (outputs' durability)": ("~", ("<built-in method posix.fsync>",)),
     "runner + tasks (all the per-log work)": ("gtrac_id/fleet/runner.py", ("map",)),
 }
@@ -101,7 +101,8 @@ def profile_warm(argv: list[str]) -> None:
             if (fname == file or fname.replace(os.sep, "/").endswith(file)) and func in funcs:
                 cum = max(cum, ct) if label.startswith("runner") else cum + ct
         split[label] = cum
-    print(json.dumps({"rc": rc, "in_process_s": total, "split_s": split}))
+    heavy = sorted(m for m in ("numpy", "pyarrow") if m in sys.modules)  # what a warm run should not import
+    print(json.dumps({"rc": rc, "in_process_s": total, "split_s": split, "imported": heavy}))
 
 
 def time_split(logs_dir: Path, out: Path, cache_dir: Path) -> dict:
@@ -223,8 +224,8 @@ def main() -> None:
           f"(--jobs 1: {res['warm_jobs1_s']:.3f} s): cold/warm {res['ratio_cold_over_warm']:.1f}x "
           f"(--jobs 1: {res['ratio_cold_over_warm_jobs1']:.1f}x)")
     print(f"floor: 'python -c pass' {floor_python:.3f} s, 'gtrac-id decode --help' {floor_help:.3f} s, "
-          f"importing the decode path (numpy, pyarrow) {floor_imports:.3f} s; warm --jobs 1 minus that "
-          f"{res['warm_jobs1_s'] - floor_imports:.3f} s")
+          f"importing the decode path (numpy, pyarrow) {floor_imports:.3f} s, which the warm run "
+          f"{'imports: ' + ', '.join(split['imported']) if split['imported'] else 'does not import'}")
     print(f"outputs identical (no cache, cold, warm, byte for byte): {identical}")
     print(f"warm run split (--jobs 1, in one process under cProfile, {split['in_process_s']:.3f} s in Python, "
           f"{split['process_wall_s']:.3f} s wall):")

@@ -50,7 +50,7 @@ __all__ = [
 _LAZY = {
     "decode": "gtrac_id.decoding.pipeline",
     "decode_to_file": "gtrac_id.decoding.pipeline",
-    "DecodeOptions": "gtrac_id.decoding.pipeline",
+    "DecodeOptions": "gtrac_id.decoding.options",
     "read_log": "gtrac_id.can.io",
     "load_database": "gtrac_id.can.dbc",
     "load_manifest": "gtrac_id.manifest",

@@ -6,20 +6,17 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from scale_helpers import write_synthetic
 
-import gtrac_id.fleet.cache as cache_mod
+import gtrac_id.fleet.cache_keys as cache_keys
 from gtrac_id.decoding.pipeline import decode_to_file
-from gtrac_id.fleet.cache import (
-    SAMPLE_BLOCK,
-    DecodeCache,
-    copy_file,
-    file_identity,
-    sampled_digest,
-)
+from gtrac_id.fleet.cache import DecodeCache
+from gtrac_id.fleet.cache_keys import SAMPLE_BLOCK, copy_file, file_identity, readable_parquet, sampled_digest
 
 
 @pytest.fixture(scope="module")
@@ -37,13 +34,13 @@ def log(source, tmp_path) -> Path:
 def hashed(monkeypatch) -> list:
     """The files hashed whole, in order."""
     calls: list = []
-    real = cache_mod.content_hash
+    real = cache_keys.content_hash
 
     def counting(path):
         calls.append(Path(path))
         return real(path)
 
-    monkeypatch.setattr(cache_mod, "content_hash", counting)
+    monkeypatch.setattr(cache_keys, "content_hash", counting)
     return calls
 
 
@@ -87,7 +84,7 @@ def test_a_stale_record_whose_blocks_differ_is_not_trusted(log, tmp_path, hashed
     data = bytearray(log.read_bytes())
     data[-2] = ord("0") if data[-2] != ord("0") else ord("1")  # in the last block
     log.write_bytes(bytes(data))
-    monkeypatch.setattr(cache_mod, "file_identity", lambda path, st=None: ident)  # as if nothing showed
+    monkeypatch.setattr(cache_keys, "file_identity", lambda path, st=None: ident)  # as if nothing showed
     warm = DecodeCache(root)
     warm.channels_key(log)
     assert hashed == [log, log]
@@ -157,3 +154,83 @@ def test_copy_file_is_exact_and_a_file_of_its_own(tmp_path, monkeypatch, kernel)
         os.close(fd)
     assert dst.read_bytes() == src.read_bytes()
     assert not os.path.samefile(src, dst) and os.stat(src).st_nlink == 1
+
+
+def test_the_versions_in_the_key_are_those_the_modules_report():
+    """The key names numpy and pyarrow by their metadata (no import): the same versions."""
+    import numpy
+    import pyarrow
+
+    assert cache_keys.installed_version("numpy") == numpy.__version__
+    assert cache_keys.installed_version("pyarrow") == pyarrow.__version__
+
+
+def test_readable_parquet_tells_a_whole_table_from_a_damaged_one(log, tmp_path):
+    table, _ = DecodeCache(tmp_path / "cache").channels(log)
+    assert readable_parquet(table)
+    data = table.read_bytes()
+    for name, damaged in [("truncated", data[: len(data) // 2]), ("no tail", data[:-1]), ("empty", b""),
+                          ("other bytes", b"x" * len(data)), ("footer too long", data[:-8] + b"\xff\xff\xff\x7fPAR1")]:
+        bad = tmp_path / name
+        bad.write_bytes(damaged)
+        assert not readable_parquet(bad), name
+    assert not readable_parquet(tmp_path / "missing")
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """The real entry point, with Python's import log on stderr (``-X importtime``)."""
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}
+    exe = Path(sys.executable).with_name("gtrac-id")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+def _imported(stderr: str) -> set[str]:
+    return {line.rsplit("|", 1)[1].strip() for line in stderr.splitlines() if line.startswith("import time:")}
+
+
+def test_a_warm_decode_imports_no_numpy_and_writes_the_same_files(source, tmp_path):
+    """Every log in the cache: the outputs are copies, made without numpy, pyarrow or the
+    decode path, the same bytes and summary as the cold run's.  A log added to the folder
+    is decoded (and then numpy is imported), the others still copied."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy2(source, logs / "a.log")
+    write_synthetic(logs / "b.blf", duration_s=6.0)
+    runs = {}
+    for name in ("cold", "warm"):
+        r = _cli("decode", "logs", "-o", name, "--cache", "cache", "--summary-json", f"{name}.json", "-q",
+                 cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-2000:]
+        runs[name] = _imported(r.stderr)
+    assert {"numpy", "pyarrow"} <= runs["cold"]
+    assert not {m for m in runs["warm"] if m.split(".")[0] in ("numpy", "pyarrow")}, "the warm run imported them"
+    assert not {m for m in runs["warm"] if m.startswith(("gtrac_id.decoding.pipeline", "gtrac_id.fleet.tasks"))}
+    for out in ("a.parquet", "b.parquet"):
+        assert (tmp_path / "cold" / out).read_bytes() == (tmp_path / "warm" / out).read_bytes()
+    assert (tmp_path / "cold.json").read_bytes() == (tmp_path / "warm.json").read_bytes()
+
+    write_synthetic(logs / "c.log", duration_s=4.0)  # a new log: decoded; a, b: copies
+    r = _cli("decode", "logs", "-o", "mixed", "--cache", "cache", "--summary-json", "mixed.json", "-q",
+             "--jobs", "1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "numpy" in _imported(r.stderr)
+    ref = _cli("decode", "logs", "-o", "ref", "--summary-json", "ref.json", "-q", "--jobs", "1", cwd=tmp_path)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    for out in ("a.parquet", "b.parquet", "c.parquet"):
+        assert (tmp_path / "mixed" / out).read_bytes() == (tmp_path / "ref" / out).read_bytes()
+    assert (tmp_path / "mixed.json").read_bytes() == (tmp_path / "ref.json").read_bytes()
+
+
+def test_a_warm_decode_of_a_moved_log_still_hits(source, tmp_path):
+    """A log the cache has no record of under its new identity (moved): the quick look-up
+    does not hash it, the decode path does, once, and finds its entry."""
+    (tmp_path / "logs").mkdir()
+    shutil.copy2(source, tmp_path / "logs" / "a.log")
+    assert _cli("decode", "logs", "-o", "cold", "--cache", "cache", "-q", cwd=tmp_path).returncode == 0
+    (tmp_path / "moved").mkdir()
+    os.replace(tmp_path / "logs" / "a.log", tmp_path / "moved" / "a.log")
+    r = _cli("decode", "moved", "-o", "warm", "--cache", "cache", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "cold" / "a.parquet").read_bytes() == (tmp_path / "warm" / "a.parquet").read_bytes()
+    entries = list((tmp_path / "cache" / "channels").rglob("*.parquet"))
+    assert len(entries) == 1  # no second entry: the moved log hit the first

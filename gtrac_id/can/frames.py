@@ -18,6 +18,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from gtrac_id.can import DEFAULT_CHUNK_FRAMES
+
 __all__ = [
     "FLAG_EXTENDED",
     "FLAG_REMOTE",
@@ -35,12 +37,6 @@ FLAG_REMOTE = 0x02  # remote transmission request
 FLAG_ERROR = 0x04  # error frame
 FLAG_FD = 0x08  # CAN FD frame (as the log format marks it)
 
-#: Frames per chunk that readers aim for: big enough that numpy's per-call overhead
-#: vanishes, small enough that a chunk of (n, 8) data and its parse buffers stay at a few
-#: MB and that the decode and writer threads overlap from the first chunk to the last
-#: (measured on a 1M-frame candump decode: 65536 beats 32768, 49152, 98304 and 131072
-#: by 2-10 %; on BLF it ties with 131072).
-DEFAULT_CHUNK_FRAMES = 65_536
 
 
 @dataclass

@@ -8,9 +8,11 @@ import math
 import os
 import sys
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 from gtrac_id.errors import UsageError
+from gtrac_id.fleet.cache_keys import CACHE_COMPRESSION, CacheIndex
 from gtrac_id.fleet.runner import LogFailure, add_runner_arguments, runner_from_args
 
 # The decode pipeline, the runner's tasks and the dataset are imported inside the
@@ -130,12 +132,8 @@ def _print_summary(s: dict, out) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from functools import partial
-
-    from gtrac_id.fleet.tasks import decode_log, log_labels
     from gtrac_id.can.discover import find_logs
-    from gtrac_id.decoding.pipeline import DecodeOptions, parse_source_option
-
+    from gtrac_id.decoding.options import DecodeOptions, parse_source_option
     from gtrac_id.outputs import check_not_input, protect_inputs, replace_atomically
 
     rate = args.rate
@@ -143,29 +141,37 @@ def run(args: argparse.Namespace) -> int:
     sources = dict(parse_source_option(s) for s in args.source)
     options = DecodeOptions(dbc=tuple(args.dbc), channel=args.channel, sources=sources)
     runner = runner_from_args(args)
-    cache = runner.decode_cache()
     if args.dataset:
         from gtrac_id.fleet.dataset import decode_to_dataset
+        from gtrac_id.fleet.tasks import log_labels
 
         root = _dataset_root(args, rate)
         manifest = _manifest(args)
-        task = partial(decode_to_dataset, root=root, options=options, manifest=manifest,
-                       cache=cache, compression=args.compression, base=os.getcwd())
         items = list(zip(logs, log_labels(logs)))
         outputs = []
+
+        def task():
+            return partial(decode_to_dataset, root=root, options=options, manifest=manifest,
+                           cache=runner.decode_cache(), compression=args.compression, base=os.getcwd())
     else:
         outputs = _output_paths(logs, args.output, args.output_format)
         if any(o is not None and o.suffix.lower() == ".mcap" for o in outputs) and rate is not None:
             raise UsageError("MCAP holds the native-rate samples: --rate HZ is for parquet and CSV")
-        task = partial(decode_log, rate_hz=rate, options=options, compression=args.compression, cache=cache,
-                       base=os.getcwd(), kind=f".{args.output_format}")
         items = list(zip(logs, outputs))
+
+        def task():
+            # deferred: the decode path (numpy, pyarrow: 0.2 s), for the logs the cache lacks
+            from gtrac_id.fleet.tasks import decode_log
+
+            return partial(decode_log, rate_hz=rate, options=options, compression=args.compression,
+                           cache=runner.decode_cache(), base=os.getcwd(), kind=f".{args.output_format}")
     inputs = [*logs, *args.dbc, args.manifest]
     # no output may be an input (the same file, also through links): one line, before any work
     for out in [*outputs, args.summary_json]:
         if out is not None:
             check_not_input(out, inputs)
-    results = _map_decodes(runner, cache, task, items, options)
+    copies = not args.dataset and rate is None and args.compression == CACHE_COMPRESSION
+    results = _map_decodes(runner, task, items, options, copies=copies)
     summaries = [r for r in results if not isinstance(r, LogFailure)]
     if args.dataset:
         from gtrac_id.fleet.dataset import update_index
@@ -199,21 +205,40 @@ def _failure_text(error: BaseException) -> str:
     return os_error_line(error) if isinstance(error, OSError) else str(error)
 
 
-def _map_decodes(runner, cache, task, items: list, options) -> list:
-    """Run ``task`` on every (log, output) item: logs the cache holds in this process (a
-    copy of their outputs costs less than starting a pool), the rest on the runner; a
-    folder too small for a pool decodes in this process too (cheap, fleet.runner.pool_pays).
-    Results in the order of ``items``."""
-    if cache is None or runner.scheduler is not None:
-        return runner.map(task, items, desc="decode", cheap=True)
-    hit = [cache.has_channels(log, options) for log, _ in items]
-    if not any(hit):
-        return runner.map(task, items, desc="decode", cheap=True)
+def _map_decodes(runner, task, items: list, options, *, copies: bool) -> list:
+    """Run ``task()`` (the per-log function, made on first need) on every (log, output)
+    item, in the order of ``items``: logs the cache holds in this process (a copy of
+    their outputs costs less than starting a pool), the rest on the runner; a folder too
+    small for a pool decodes in this process too (cheap, fleet.runner.pool_pays).
+
+    ``copies``: the outputs are native-rate parquet in the cache's codec, so that a hit
+    is a copy of the cached table (:meth:`~gtrac_id.fleet.cache_keys.CacheIndex.copy_hit`),
+    which needs neither numpy nor the decode path: a run whose logs are all in the cache
+    never imports them."""
+    if runner.cache is None or runner.scheduler is not None:
+        return runner.map(task(), items, desc="decode", cheap=True)
+    index = CacheIndex(runner.cache)
     here = replace(runner, jobs=1)
-    done = iter(here.map(task, [it for it, h in zip(items, hit) if h], desc="decode (cached)"))
+    if copies:
+        done = here.map(partial(_copied, index=index, options=options), items, desc="decode (cached)")
+        hit = [r is not None for r in done]
+        done = iter([r for r in done if r is not None])
+    else:
+        hit = [index.has_channels(log, options) for log, _ in items]
+        done = iter(here.map(task(), [it for it, h in zip(items, hit) if h], desc="decode (cached)")
+                    if any(hit) else [])
     rest = [it for it, h in zip(items, hit) if not h]
-    decoded = iter(runner.map(task, rest, desc="decode", cheap=True) if rest else [])
+    decoded = iter(runner.map(task(), rest, desc="decode", cheap=True) if rest else [])
     return [next(done) if h else next(decoded) for h in hit]
+
+
+def _copied(item: tuple, *, index, options) -> dict | None:
+    """One item's output copied from the cache, with its summary; None on a miss.
+    Native-rate parquet outputs only (and summaries): see :func:`_map_decodes`."""
+    out = item[1]
+    if out is not None and out.suffix.lower() != ".parquet":
+        return None  # a device or a name without a suffix: the decode's own rules (table_output)
+    return index.copy_hit(item, options)
 
 
 def _dataset_root(args: argparse.Namespace, rate: float | None) -> Path:

@@ -10,7 +10,6 @@ stays flat however long the log.
 from __future__ import annotations
 
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from gtrac_id.geo import LocalFrame, preferred_fixes
 from gtrac_id.can.dbc import Database, load_database
-from gtrac_id.can.frames import DEFAULT_CHUNK_FRAMES, FrameChunk
+from gtrac_id.can.frames import FrameChunk
 from gtrac_id.can.io import detect_format, read_log
 from gtrac_id.can.stream import LogDecoder, MessageSamples
 from gtrac_id.bus.channels import CANONICAL_CHANNELS, channels_of_message, resample, resample_chunks
@@ -33,6 +32,7 @@ from gtrac_id.decoding.rows import (
     empty_columns,
 )
 from gtrac_id.decoding.buffers import MatrixPool
+from gtrac_id.decoding.options import DecodeOptions, parse_source_option
 from gtrac_id.decoding.table_writer import TableWriter
 from gtrac_id.decoding.writer_process import (ProcessTableWriter, SharedChunkBuffers, claim_spare_core,
                                               process_writer_available)
@@ -75,43 +75,6 @@ def shared_database(dbc: Sequence[Path] = ()) -> Database:
     if key not in _DATABASES:
         _DATABASES[key] = load_database(dbc)
     return _DATABASES[key]
-
-
-def parse_source_option(text: str) -> tuple[int, int]:
-    """Parse ``--source PGN=SA`` (decimal or 0x-hex) into (pgn, source address)."""
-    try:
-        pgn_text, sa_text = text.split("=", 1)
-        pgn, sa = int(pgn_text, 0), int(sa_text, 0)
-    except ValueError:
-        raise UsageError(f"--source {text!r}: expected PGN=SA, e.g. 129025=0x1C") from None
-    if not (0 <= pgn < 1 << 18 and 0 <= sa <= 255):
-        raise UsageError(f"--source {text!r}: PGN must be 0..262143 and SA 0..255")
-    return pgn, sa
-
-
-@dataclass
-class DecodeOptions:
-    """Options of a decode.
-
-    Attributes
-    ----------
-    dbc : sequence of Path
-        Extra DBC files that add or override messages (by PGN).
-    channel : str or None
-        Keep only this bus of a multi-bus log (the name the log gives it).
-    sources : dict of int to int
-        PGN -> source address: take that PGN's channels only from that address.
-    chunk_frames : int
-        Frames per chunk read.
-    frame : LocalFrame or None
-        Reference of x_m/y_m; default the first valid fix of the log.
-    """
-
-    dbc: Sequence[Path] = ()
-    channel: str | None = None
-    sources: dict[int, int] = field(default_factory=dict)
-    chunk_frames: int = DEFAULT_CHUNK_FRAMES
-    frame: LocalFrame | None = None
 
 
 class ChannelStream:

@@ -12,9 +12,10 @@ Each entry is keyed by a SHA-256 of
   log, not the whole log;
 * the **tool**: gtrac-id's version and a hash of the source of every module on the
   decode path (``gtrac_id/can/``, ``gtrac_id/decoding/``, ``bus/channels.py``,
-  ``fleet/cache.py``, ``geo.py``, ``kernels.py``, ``analysis/logdata.py``), so an edited
-  checkout never reads entries of the old code, and the numpy and
-  pyarrow versions (pyarrow names itself in every parquet file);
+  ``fleet/cache.py``, ``fleet/cache_keys.py``, ``geo.py``, ``kernels.py``,
+  ``analysis/logdata.py``), so an edited checkout never reads entries of the old code,
+  and the numpy and pyarrow versions, from their installed metadata (pyarrow names
+  itself in every parquet file);
 * the **DBC**: the bytes of the project DBC and of every ``--dbc`` file, in order;
 * the **options that change the output**: ``--channel``, ``--source``, a user origin of
   x/y, the chunk size (chunks are parquet row groups).  ``--rate``, the output format and
@@ -61,7 +62,10 @@ concurrent runs (a pool, several machines on one shared folder) never see half a
 a damaged entry is a miss and is written again.  Nothing is evicted: delete the folder,
 or its oldest files (``find DIR -type f -atime +30 -delete``), whenever you like.
 
-A hit writes the output from the cached table: at the native rate in the cache's codec
+The keys, the look-up and the copy of a hit are in :mod:`gtrac_id.fleet.cache_keys`,
+which imports neither numpy nor pyarrow: ``decode --cache`` copies the logs the cache
+holds without importing the decode path (:class:`DecodeCache` adds the decode on a
+miss).  A hit writes the output from the cached table: at the native rate in the cache's codec
 by a kernel copy (``copy_file_range``, a reflink where the file system offers one),
 through :class:`gtrac_id.outputs.AtomicOutput` like every output, so it is a new file
 with its own inode and mtime.  It is not a hard link to the entry: the output would
@@ -71,37 +75,31 @@ then changed the output in place would change the cache entry with it.
 
 from __future__ import annotations
 
-import errno
-import hashlib
 import json
-import os
-import platform
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-import gtrac_id
 from gtrac_id.analysis.logdata import ANALYSIS_SIGNALS, LogData, read_log_data
-from gtrac_id.can.dbc import project_dbc_path, read_dbc_bytes
-from gtrac_id.decoding.pipeline import (
-    ChannelStream,
-    DecodeOptions,
-    decode_to_file,
-    resampled_tables,
-    table_output,
-)
+from gtrac_id.decoding.pipeline import ChannelStream, decode_to_file, resampled_tables, table_output
 from gtrac_id.decoding.rows import arrow_from_numpy, numpy_of, rows_from_arrow
 from gtrac_id.decoding.table_writer import TableWriter
-from gtrac_id.errors import UnreadableLogError
-from gtrac_id.geo import LocalFrame
-from gtrac_id.outputs import (
-    AtomicOutput,
-    check_not_input,
-    make_folder,
-    replace_atomically,
+from gtrac_id.fleet.cache_keys import (
+    CACHE_COMPRESSION,
+    CACHE_SCHEMA,
+    SAMPLE_BLOCK,
+    CacheIndex,
+    code_fingerprint,
+    content_hash,
+    copy_file,
+    copy_table,
+    dbc_fingerprint,
+    file_identity,
+    sampled_digest,
 )
+from gtrac_id.geo import LocalFrame
+from gtrac_id.outputs import AtomicOutput, check_not_input
 
 # pyarrow is imported where used: 50 ms of the start of a command that never opens the cache.
 
@@ -119,138 +117,10 @@ __all__ = [
     "write_from_table",
 ]
 
-#: Version of the cache's layout (part of every key).
-CACHE_SCHEMA = 1
-#: Codec of the cached tables: decode's default, so that a hit is a file copy.
-CACHE_COMPRESSION = "lz4"
-_HASH_BLOCK = 1 << 20
-#: Size of each of the three blocks (first, middle, last) a known log's check reads.
-SAMPLE_BLOCK = 64 << 10
-_TAG = "Signature: 8a477f597d28d172789f06886806bc55\n# gtrac-id decode cache (--cache); safe to delete.\n"
 
-# The modules whose code decides what a decoded table holds (below gtrac_id/).
-_CODE_DIRS = ("can", "decoding")
-_CODE_FILES = ("bus/channels.py", "fleet/cache.py", "geo.py", "kernels.py", "analysis/logdata.py")
-
-
-def content_hash(path: str | Path) -> str:
-    """SHA-256 of a file's bytes, read in 1 MiB blocks (hex).
-
-    Raises
-    ------
-    UnreadableLogError
-        The file is missing or cannot be read.
-    """
-    h = hashlib.sha256()
-    try:
-        with open(path, "rb") as f:
-            while block := f.read(_HASH_BLOCK):
-                h.update(block)
-    except OSError as exc:
-        raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
-    return h.hexdigest()
-
-
-def sampled_digest(path: str | Path, size: int) -> str:
-    """SHA-256 of a file's size and its first, middle and last :data:`SAMPLE_BLOCK` bytes
-    (all of it when it is no larger than three blocks), hex.
-
-    Raises
-    ------
-    UnreadableLogError
-        The file cannot be read.
-    """
-    h = hashlib.sha256(b"%d\0" % size)
-    try:
-        with open(path, "rb") as f:
-            if size <= 3 * SAMPLE_BLOCK:
-                h.update(f.read())
-            else:
-                for offset in (0, (size - SAMPLE_BLOCK) // 2, size - SAMPLE_BLOCK):
-                    f.seek(offset)
-                    h.update(f.read(SAMPLE_BLOCK))
-    except OSError as exc:
-        raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
-    return h.hexdigest()
-
-
-def file_identity(path: str | Path, st: os.stat_result | None = None) -> str:
-    """The key of a log's record in ``files/``: host, absolute path, device, inode, size,
-    mtime and ctime (ns), hashed (hex)."""
-    st = st if st is not None else os.stat(path)
-    doc = [CACHE_SCHEMA, _HOST, os.path.abspath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
-           st.st_ctime_ns]
-    return hashlib.sha256(json.dumps(doc).encode()).hexdigest()
-
-
-_HOST = platform.node()
-
-
-def _read_record(path: Path, sample: str) -> str | None:
-    """The content hash a record holds, if it is whole and its sample digest is ``sample``."""
-    try:
-        doc = json.loads(path.read_bytes())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(doc, dict) or doc.get("sample") != sample:
-        return None
-    content = doc.get("content")
-    if not isinstance(content, str) or len(content) != 64:
-        return None
-    return content
-
-
-@lru_cache(maxsize=1)
-def code_fingerprint() -> str:
-    """A hash of gtrac-id's version, the decode path's source files and numpy/pyarrow versions."""
-    import pyarrow
-
-
-    root = Path(__file__).resolve().parent.parent  # gtrac_id/
-    files = sorted(f for d in _CODE_DIRS for f in (root / d).rglob("*.py"))
-    files += [root / f for f in _CODE_FILES]
-    h = hashlib.sha256(f"gtrac-id {gtrac_id.__version__} numpy {np.__version__} pyarrow {pyarrow.__version__}\0".encode())
-    for f in files:
-        h.update(f.relative_to(root).as_posix().encode() + b"\0")
-        try:
-            h.update(f.read_bytes())
-        except OSError:  # a zipped install: the version has to do
-            pass
-        h.update(b"\0")
-    return h.hexdigest()
-
-
-def dbc_fingerprint(extra_dbc: Any = ()) -> str:
-    """A hash of the project DBC and the extra DBC files, in order.
-
-    Raises
-    ------
-    DbcError
-        A DBC file cannot be read (as loading it would).
-    """
-    h = hashlib.sha256()
-    for p in (project_dbc_path(), *map(Path, extra_dbc)):
-        h.update(hashlib.sha256(read_dbc_bytes(p)).digest())
-    return h.hexdigest()
-
-
-def _options_doc(options: Any) -> dict:
-    frame = options.frame
-    return {
-        "channel": options.channel,
-        "sources": sorted([int(k), int(v)] for k, v in options.sources.items()),
-        "frame": None if frame is None else [repr(frame.lat0_deg), repr(frame.lon0_deg), repr(frame.height0_m)],
-        "chunk_frames": int(options.chunk_frames),
-    }
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-
-    replace_atomically(path, data)
-
-
-class DecodeCache:
-    """The decode cache under one folder (see the module doc).
+class DecodeCache(CacheIndex):
+    """The decode cache under one folder (see the module doc): the look-ups of
+    :class:`~gtrac_id.fleet.cache_keys.CacheIndex`, and the decode on a miss.
 
     Parameters
     ----------
@@ -262,102 +132,14 @@ class DecodeCache:
     hits, misses : int
         Look-ups of this object that found an entry, or decoded.
     """
-    def __init__(self, root: str | Path) -> None:
-        self.root = Path(os.path.abspath(root))
-        self.hits = 0
-        self.misses = 0
-        self._content: dict[tuple, str] = {}
-
-    def __getstate__(self) -> dict:  # workers start with their own counters
-        return {"root": self.root}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__init__(state["root"])
-
-    # -- keys -------------------------------------------------------------------
-    def _content_of(self, path: Path) -> str:
-        """The log's content hash: remembered under its identity (module doc), else hashed."""
-        content, ident, record, sample = self._remembered(path)
-        if content is None:
-            content = content_hash(path)
-            try:
-                self._prepare(record.parent)
-                _atomic_write(record, json.dumps({"content": content, "sample": sample}).encode())
-            except OSError:  # a read-only cache still serves; the log is hashed again next time
-                pass
-        self._content[ident] = content
-        return content
-
-    def _remembered(self, path: Path) -> tuple[str | None, str, Path, str]:
-        """(the content hash remembered under the log's identity, or None; the identity;
-        its record's path; the log's sampled digest): a stat and three blocks, no hash."""
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise UnreadableLogError(f"cannot read: {exc.strerror or exc}", path) from None
-        ident = file_identity(path, st)
-        record = self._entry("files", ident, ".json")
-        if ident in self._content:  # one run asks once per log for several entries
-            return self._content[ident], ident, record, ""
-        sample = sampled_digest(path, st.st_size)
-        return _read_record(record, sample), ident, record, sample
-
-    def _key(self, kind: str, path: Path, doc: dict) -> str:
-        body = {"schema": CACHE_SCHEMA, "kind": kind, "code": code_fingerprint(),
-                "content": self._content_of(path), **doc}
-        return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-
-    def channels_key(self, path: str | Path, options: Any = None) -> str:
-        """The key of a log's channel table and summary under ``options`` (DecodeOptions)."""
-        options = options or DecodeOptions()
-        path = self._check(path)
-        return self._key("channels", path, {"dbc": dbc_fingerprint(options.dbc), **_options_doc(options)})
 
     def logdata_key(self, path: str | Path, channel: str | None = None,
                     signals: Mapping[int, Sequence[str]] | None = None) -> str:
         """The key of a log's :class:`~gtrac_id.analysis.logdata.LogData` (project DBC)
         with the selection ``signals`` (default :data:`~gtrac_id.analysis.logdata.ANALYSIS_SIGNALS`)."""
-        path = self._check(path)
+        path = self.check_log(path)
         kept = {str(p): list(names) for p, names in sorted((signals or ANALYSIS_SIGNALS).items())}
-        return self._key("logdata", path, {"dbc": dbc_fingerprint(), "channel": channel, "signals": kept})
-
-    def _entry(self, kind: str, key: str, suffix: str) -> Path:
-        return self.root / kind / key[:2] / f"{key}{suffix}"
-
-    @staticmethod
-    def _check(path: str | Path) -> Path:
-        path = Path(path)
-        if path.is_dir():
-            raise UnreadableLogError("is a folder, not a log", path)
-        if not path.exists():
-            raise UnreadableLogError("no such file or folder", path)
-        return path
-
-    def _prepare(self, folder: Path) -> None:
-
-        make_folder(folder)  # a --cache that names a file: 'DIR: Not a directory
-        tag = self.root / "CACHEDIR.TAG"
-        if not tag.exists():
-            try:
-                _atomic_write(tag, _TAG.encode())
-            except OSError:
-                pass
-
-    # -- channel tables and summaries ---------------------------------------------
-    @staticmethod
-    def _read_summary(path: Path, log: Path) -> dict | None:
-        try:
-            summary = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return None
-        if not isinstance(summary, dict):
-            return None
-        summary["log"] = str(log)  # the summary names the log it was asked for
-        return summary
-
-    def _write_summary(self, path: Path, summary: dict) -> None:
-        self._prepare(path.parent)
-        _atomic_write(path, json.dumps(summary, allow_nan=False).encode("utf-8"))
+        return self.key("logdata", path, {"dbc": dbc_fingerprint(), "channel": channel, "signals": kept})
 
     def channels(self, path: str | Path, options: Any = None, database: Any = None) -> tuple[Path, dict]:
         """A log's native-rate channel table in the cache, decoding it on a miss.
@@ -378,46 +160,34 @@ class DecodeCache:
         summary : dict
             The decode summary, ``log`` set to ``path``.
         """
-        path = self._check(path)
-        key = self.channels_key(path, options)
-        table, meta = self._entry("channels", key, ".parquet"), self._entry("channels", key, ".json")
-        summary = self._read_summary(meta, path) if _readable_parquet(table) else None
-        if summary is not None:
+        found = self.cached_channels(path, options)
+        if found is not None:
             self.hits += 1
-            return table, summary
+            return found
+        path = self.check_log(path)
+        key = self.channels_key(path, options)
+        table, meta = self.entry("channels", key, ".parquet"), self.entry("channels", key, ".json")
         self.misses += 1
-        self._prepare(table.parent)
+        self.prepare(table.parent)
         # written whole under a temporary name, then renamed (gtrac_id.outputs)
         summary = decode_to_file(path, table, options=options, database=database, compression=CACHE_COMPRESSION)
-        self._write_summary(meta, summary)
+        self.write_summary(meta, summary)
         return table, summary
-
-    def has_channels(self, path: str | Path, options: Any = None) -> bool:
-        """Whether a log's channel table and summary are in the cache (a look-up, no decode):
-        for a caller that would start worker processes only for logs still to decode.  A
-        log this cache has not seen under its identity is not hashed here (False): the
-        decode that follows hashes it, and still finds a copy of a cached log."""
-        if self._remembered(Path(path))[0] is None:
-            return False
-        key = self.channels_key(path, options)
-        meta = self._entry("channels", key, ".json")
-        return meta.is_file() and _readable_parquet(self._entry("channels", key, ".parquet"))
 
     def summary(self, path: str | Path, options: Any = None, database: Any = None) -> dict:
         """A log's decode summary (what ``gtrac-id decode --summary-json`` writes), from the
         cache or by a decode that assembles no rows (and then cached)."""
-        path = self._check(path)
-        key = self.channels_key(path, options)
-        meta = self._entry("channels", key, ".json")
-        summary = self._read_summary(meta, path)
+        summary = self.cached_summary(path, options)
         if summary is not None:
             self.hits += 1
             return summary
         self.misses += 1
+        path = self.check_log(path)
+        meta = self.entry("channels", self.channels_key(path, options), ".json")
         stream = ChannelStream(path, options, database)
         for _ in stream.iter_parts():
             pass
-        self._write_summary(meta, stream.summary)
+        self.write_summary(meta, stream.summary)
         return stream.summary
 
     def decode_to_file(self, path: str | Path, out: str | Path, *, rate_hz: float | None = None,
@@ -468,10 +238,10 @@ class DecodeCache:
         """A log's :class:`~gtrac_id.analysis.logdata.LogData` with the selection
         ``signals`` (default :data:`~gtrac_id.analysis.logdata.ANALYSIS_SIGNALS`), from the
         cache or by :func:`~gtrac_id.analysis.logdata.read_log_data` (then cached)."""
-        path = self._check(path)
+        path = self.check_log(path)
         signals = signals or ANALYSIS_SIGNALS
         key = self.logdata_key(path, channel, signals)
-        entry = self._entry("logdata", key, ".parquet")
+        entry = self.entry("logdata", key, ".parquet")
         if entry.is_file():
             try:
                 data = _read_log_data(entry, path)
@@ -482,7 +252,7 @@ class DecodeCache:
                 return data
         self.misses += 1
         data = read_log_data(path, channel=channel, signals=signals)
-        self._prepare(entry.parent)
+        self.prepare(entry.parent)
         _write_log_data(data, entry)
         return data
 
@@ -500,74 +270,29 @@ def write_from_table(table: str | Path, out: str | Path, *, rate_hz: float | Non
     UsageError
         ``out`` is neither ``.parquet`` nor ``.csv``, or one of ``inputs``.
     """
-    import pyarrow.parquet as pq
-
-
     out, kind = table_output(out, kind)
-    with AtomicOutput(out, inputs=inputs) as target:  # whole or not at all (gtrac_id.outputs)
-        if kind == ".parquet" and rate_hz is None and compression == CACHE_COMPRESSION:
-            with open(table, "rb") as src_file:
-                copy_file(src_file, target.fd)
-        else:
-            src = pq.ParquetFile(table)
-            epoch = _is_epoch_table(src)
-            writer = TableWriter(target.native_path, kind, compression=compression, epoch=epoch)
-            try:
-                if rate_hz is not None:
-                    rows = (rows_from_arrow(src.read_row_group(i)) for i in range(src.num_row_groups))
-                    for piece in resampled_tables(rows, rate_hz):
-                        writer.put(piece)
-                else:
-                    for i in range(src.num_row_groups):
-                        rg = src.read_row_group(i)
-                        writer.put(rg.drop_columns(["time"]) if kind == ".csv" else rg)
-            except BaseException:
-                writer.abort()
-                raise
-            writer.close()
-
-
-def copy_file(src: Any, fd: int) -> None:
-    """Copy an open file, from its start, to the file descriptor ``fd`` (at its position):
-    in the kernel where the OS can (``copy_file_range``: a reflink on btrfs and XFS;
-    ``sendfile``), else through a 1 MiB buffer."""
-    size = os.fstat(src.fileno()).st_size
-    done = 0
-    for call in ("copy_file_range", "sendfile"):
-        func = getattr(os, call, None)
-        if func is None:
-            continue
-        try:
-            while done < size:
-                if call == "sendfile":
-                    n = func(fd, src.fileno(), done, size - done)
-                else:
-                    n = func(src.fileno(), fd, size - done, done)
-                if n == 0:
-                    break
-                done += n
-            if done >= size:
-                return
-        except OSError as exc:
-            if exc.errno not in (errno.EXDEV, errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP,
-                                 errno.EBADF):
-                raise
-    src.seek(done)
-    while block := src.read(_HASH_BLOCK):
-        view = memoryview(block)
-        while view:
-            view = view[os.write(fd, view):]
-
-
-def _readable_parquet(path: Path) -> bool:
-    """Whether a cached table is there and whole (its footer reads: a few kB)."""
+    if kind == ".parquet" and rate_hz is None and compression == CACHE_COMPRESSION:
+        copy_table(Path(table), out, inputs=inputs)
+        return
     import pyarrow.parquet as pq
 
-    try:
-        pq.read_metadata(path)
-    except (OSError, ValueError, Exception):  # noqa: BLE001 - pyarrow raises ArrowInvalid for damage
-        return False
-    return True
+    with AtomicOutput(out, inputs=inputs) as target:  # whole or not at all (gtrac_id.outputs)
+        src = pq.ParquetFile(table)
+        epoch = _is_epoch_table(src)
+        writer = TableWriter(target.native_path, kind, compression=compression, epoch=epoch)
+        try:
+            if rate_hz is not None:
+                rows = (rows_from_arrow(src.read_row_group(i)) for i in range(src.num_row_groups))
+                for piece in resampled_tables(rows, rate_hz):
+                    writer.put(piece)
+            else:
+                for i in range(src.num_row_groups):
+                    rg = src.read_row_group(i)
+                    writer.put(rg.drop_columns(["time"]) if kind == ".csv" else rg)
+        except BaseException:
+            writer.abort()
+            raise
+        writer.close()
 
 
 def _is_epoch_table(src) -> bool:
