@@ -120,18 +120,8 @@ __all__ = [
 
 class DecodeCache(CacheIndex):
     """The decode cache under one folder (see the module doc): the look-ups of
-    :class:`~gtrac_id.fleet.cache_keys.CacheIndex`, and the decode on a miss.
-
-    Parameters
-    ----------
-    root : str or Path
-        The cache folder (created on first write).
-
-    Attributes
-    ----------
-    hits, misses : int
-        Look-ups of this object that found an entry, or decoded.
-    """
+    :class:`~gtrac_id.fleet.cache_keys.CacheIndex` (its parameters and attributes), and
+    the decode on a miss."""
 
     def logdata_key(self, path: str | Path, channel: str | None = None,
                     signals: Mapping[int, Sequence[str]] | None = None) -> str:
@@ -154,11 +144,8 @@ class DecodeCache(CacheIndex):
 
         Returns
         -------
-        table : Path
-            The cached parquet file (what ``decode_to_file(path, OUT.parquet)`` writes);
-            read it, never change it.
-        summary : dict
-            The decode summary, ``log`` set to ``path``.
+        (table, summary)
+            As :meth:`~gtrac_id.fleet.cache_keys.CacheIndex.cached_channels`.
         """
         found = self.cached_channels(path, options)
         if found is not None:
