@@ -53,7 +53,14 @@ def _small_problem(exp, *, free_delay: bool, n_int: int = 3) -> ShootingProblem:
                            CHANNELS, M=2, n_sub=4, delay_s=bench.COMMAND_DELAY_S, free_delay=free_delay, huber_k=None)
 
 
-@pytest.mark.parametrize("free_delay", [False, True])
+#: The derivative checks with the delay held (a subset of the free-delay problem's
+#: structure, 4-6 s each): with the slow tests (``GTRAC_ID_SLOW_TESTS=1``), so that the
+#: README's test command stays within its 3 minutes.
+FIXED_DELAY_SLOW = pytest.param(False, id="False", marks=pytest.mark.skipif(
+    os.environ.get("GTRAC_ID_SLOW_TESTS") != "1", reason="the fixed-delay check: set GTRAC_ID_SLOW_TESTS=1"))
+
+
+@pytest.mark.parametrize("free_delay", [FIXED_DELAY_SLOW, True])
 def test_newton_hessian_matches_finite_differences(experiment, free_delay):
     pb = _small_problem(experiment, free_delay=free_delay)
     sd = StructuredDerivatives(pb, second_order=True)
@@ -80,7 +87,7 @@ def test_newton_hessian_matches_finite_differences(experiment, free_delay):
     assert np.abs(H_gn - H_fd).max() > 1e-4 * scale
 
 
-@pytest.mark.parametrize("free_delay", [False, True])
+@pytest.mark.parametrize("free_delay", [FIXED_DELAY_SLOW, True])
 def test_chunked_interval_maps_give_the_whole_map_s_derivatives(experiment, free_delay, monkeypatch):
     """The interval functions are mapped in chunks of MAP_CHUNK_INTERVALS (memory):
     chunks of 2 over 7 intervals (three full, one shorter) give every derivative the

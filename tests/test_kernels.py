@@ -306,6 +306,8 @@ def test_kernels_refuse_bad_arguments():
 # ------------------------------------------------- the property tests, numpy kernels
 
 @needs_ext
+@pytest.mark.skipif(os.environ.get("GTRAC_ID_SLOW_TESTS") != "1",
+                    reason="the candump property tests again on the numpy kernels (7 s): set GTRAC_ID_SLOW_TESTS=1")
 def test_candump_properties_with_numpy_kernels(tmp_path_factory):
     import test_io_candump_runs as runs
     import test_io_hypothesis as hyp

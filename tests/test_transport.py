@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 import re
 
 import numpy as np
@@ -715,7 +716,12 @@ def bus_scenario(rnd) -> FrameChunk:
 _TIMEOUT_CHOICES = [J1939_TIMEOUTS, None, Timeouts(t1=0.05, fast_packet=0.004)]
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+#: Examples of the vectorised-against-state-machine property: 300 with the slow tests
+#: (``GTRAC_ID_SLOW_TESTS=1``, 10 s), 75 in the README's test command.
+EQUIVALENCE_EXAMPLES = 300 if os.environ.get("GTRAC_ID_SLOW_TESTS") == "1" else 75
+
+
+@settings(max_examples=EQUIVALENCE_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.randoms(use_true_random=False), st.sampled_from(_TIMEOUT_CHOICES), st.lists(st.integers(0, 10_000), max_size=5))
 def test_vectorised_equals_state_machine(rnd, timeouts, cuts):
     chunk = bus_scenario(rnd)
