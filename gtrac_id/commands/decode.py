@@ -170,7 +170,9 @@ def run(args: argparse.Namespace) -> int:
     for out in [*outputs, args.summary_json]:
         if out is not None:
             check_not_input(out, inputs)
-    copies = not args.dataset and rate is None and args.compression == CACHE_COMPRESSION
+    # every output a native-rate parquet file in the cache's codec (or none: the summary)
+    copies = (not args.dataset and rate is None and args.compression == CACHE_COMPRESSION
+              and all(o is None or o.suffix.lower() == ".parquet" for o in outputs))
     results = _map_decodes(runner, task, items, options, copies=copies)
     summaries = [r for r in results if not isinstance(r, LogFailure)]
     if args.dataset:
@@ -211,16 +213,16 @@ def _map_decodes(runner, task, items: list, options, *, copies: bool) -> list:
     their outputs costs less than starting a pool), the rest on the runner; a folder too
     small for a pool decodes in this process too (cheap, fleet.runner.pool_pays).
 
-    ``copies``: the outputs are native-rate parquet in the cache's codec, so that a hit
-    is a copy of the cached table (:meth:`~gtrac_id.fleet.cache_keys.CacheIndex.copy_hit`),
-    which needs neither numpy nor the decode path: a run whose logs are all in the cache
-    never imports them."""
+    ``copies``: the outputs are native-rate parquet files (suffix ``.parquet``) in the
+    cache's codec, or none, so that a hit is a copy of the cached table
+    (:meth:`~gtrac_id.fleet.cache_keys.CacheIndex.copy_hit`), which needs neither numpy
+    nor the decode path: a run whose logs are all in the cache never imports them."""
     if runner.cache is None or runner.scheduler is not None:
         return runner.map(task(), items, desc="decode", cheap=True)
     index = CacheIndex(runner.cache)
     here = replace(runner, jobs=1)
     if copies:
-        done = here.map(partial(_copied, index=index, options=options), items, desc="decode (cached)")
+        done = here.map(partial(index.copy_hit, options=options), items, desc="decode (cached)")
         hit = [r is not None for r in done]
         done = iter([r for r in done if r is not None])
     else:
@@ -230,15 +232,6 @@ def _map_decodes(runner, task, items: list, options, *, copies: bool) -> list:
     rest = [it for it, h in zip(items, hit) if not h]
     decoded = iter(runner.map(task(), rest, desc="decode", cheap=True) if rest else [])
     return [next(done) if h else next(decoded) for h in hit]
-
-
-def _copied(item: tuple, *, index, options) -> dict | None:
-    """One item's output copied from the cache, with its summary; None on a miss.
-    Native-rate parquet outputs only (and summaries): see :func:`_map_decodes`."""
-    out = item[1]
-    if out is not None and out.suffix.lower() != ".parquet":
-        return None  # a device or a name without a suffix: the decode's own rules (table_output)
-    return index.copy_hit(item, options)
 
 
 def _dataset_root(args: argparse.Namespace, rate: float | None) -> Path:

@@ -151,9 +151,7 @@ class DecodeCache(CacheIndex):
         if found is not None:
             self.hits += 1
             return found
-        path = self.check_log(path)
-        key = self.channels_key(path, options)
-        table, meta = self.entry("channels", key, ".parquet"), self.entry("channels", key, ".json")
+        path, table, meta = self.channels_entry(path, options)
         self.misses += 1
         self.prepare(table.parent)
         # written whole under a temporary name, then renamed (gtrac_id.outputs)
@@ -169,8 +167,7 @@ class DecodeCache(CacheIndex):
             self.hits += 1
             return summary
         self.misses += 1
-        path = self.check_log(path)
-        meta = self.entry("channels", self.channels_key(path, options), ".json")
+        path, _, meta = self.channels_entry(path, options)
         stream = ChannelStream(path, options, database)
         for _ in stream.iter_parts():
             pass

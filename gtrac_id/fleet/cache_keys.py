@@ -345,6 +345,13 @@ class CacheIndex:
         replace_atomically(path, json.dumps(summary, allow_nan=False).encode("utf-8"))
 
     # -- look-ups -------------------------------------------------------------------
+    def channels_entry(self, path: str | Path, options: Any = None) -> tuple[Path, Path, Path]:
+        """(the log, checked; the entry of its channel table; the entry of its summary)
+        under ``options``: where they are or would be written."""
+        path = self.check_log(path)
+        key = self.channels_key(path, options)
+        return path, self.entry("channels", key, ".parquet"), self.entry("channels", key, ".json")
+
     def cached_channels(self, path: str | Path, options: Any = None) -> tuple[Path, dict] | None:
         """A log's native-rate channel table and summary if the cache holds them, else
         None (no decode, nothing counted).
@@ -357,9 +364,7 @@ class CacheIndex:
         summary : dict
             The decode summary, ``log`` set to ``path``.
         """
-        path = self.check_log(path)
-        key = self.channels_key(path, options)
-        table, meta = self.entry("channels", key, ".parquet"), self.entry("channels", key, ".json")
+        path, table, meta = self.channels_entry(path, options)
         summary = self.read_summary(meta, path) if readable_parquet(table) else None
         return None if summary is None else (table, summary)
 
@@ -368,17 +373,13 @@ class CacheIndex:
         for a caller that would start worker processes only for logs still to decode.  A
         log this cache has not seen under its identity is not hashed here (False): the
         decode that follows hashes it, and still finds a copy of a cached log."""
-        if self.remembered(Path(path))[0] is None:
-            return False
-        key = self.channels_key(path, options)
-        meta = self.entry("channels", key, ".json")
-        return meta.is_file() and readable_parquet(self.entry("channels", key, ".parquet"))
+        return self.remembered(Path(path))[0] is not None and self.cached_channels(path, options) is not None
 
     def cached_summary(self, path: str | Path, options: Any = None) -> dict | None:
         """A log's decode summary if the cache holds it (with or without its table: a
         summary-only decode keeps the summary alone), else None; ``log`` set to ``path``."""
-        path = self.check_log(path)
-        return self.read_summary(self.entry("channels", self.channels_key(path, options), ".json"), path)
+        path, _, meta = self.channels_entry(path, options)
+        return self.read_summary(meta, path)
 
     def copy_hit(self, item: tuple[str | Path, Path | None], options: Any = None) -> dict | None:
         """The output of one ``(log, out)`` of a native-rate parquet decode, copied from
