@@ -10,8 +10,8 @@ from gtrac_id.commands.bus_options import add_bus_options, check_duration
 
 # The bus and the recorder (gtrac_id.twin) are imported inside the functions that use
 # them, on purpose: importing this module stays cheap (the CLI imports only the command
-# that runs; `--help` imports neither: the bus
-# options are in gtrac_id.commands.bus_options).
+# that runs; `--help` imports neither: the bus options are
+# in gtrac_id.commands.bus_options).
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:

@@ -7,9 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from gtrac_id.commands.bus_options import add_bus_options, check_duration
-
 from gtrac_id.argtypes import integer, number
+from gtrac_id.commands.bus_options import add_bus_options, check_duration
 
 # The bus, the twin and the model (gtrac_id.twin, gtrac_id.model: CasADi) are imported
 # inside the functions that use them, on purpose: importing this module stays cheap (the
